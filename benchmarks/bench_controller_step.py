@@ -3,10 +3,12 @@
 The controller node's compute time per step is measured in the loop, where the process
 sleeps ~1 ms between samples. On a shared VM the same Python code then runs several times
 slower than back-to-back (cold caches and predictors after the sleep). This benchmark shows
-that in one process: the step of ``ControllerRuntime`` (accept + tick + update) and, as
-the baseline, a fixed small numpy workload (8 ufunc calls on 4-vectors, what any Python
-step costs at least), each back-to-back and paced at 1 kHz with a sleep in between; it
-prints the times and the ratios step / baseline, which stay comparable across machines.
+that in one process: the step of ``ControllerRuntime`` (accept + tick + update) with the
+compiled kernel (rail_core.compiled, the default) and with its numpy twin, and, as the
+baseline, a fixed small numpy workload (8 ufunc calls on 4-vectors, what any Python step
+costs at least), each back-to-back and paced at 1 kHz with a sleep in between; it prints
+the times and the ratios to the baseline and compiled / numpy, which stay comparable
+across machines.
 
     .venv/bin/python benchmarks/bench_controller_step.py [--controller FILE] [--n 3000]
 """
@@ -41,14 +43,18 @@ def main(argv=None) -> int:
     from rail_core.controller_file import load_controller
     from rail_controller_node.runtime import ControllerRuntime
     c = load_controller(args.controller)
-    rt = ControllerRuntime(c)
     y = np.full(c.Bc.shape[1], 1e-3)
 
-    def step(k):
-        now = time.monotonic()
-        rt.accept(y, k * 1_000_000, now)
-        rt.tick(now)
-        return rt.update_once()
+    def make_step(compiled_kernels):
+        rt = ControllerRuntime(c, compiled_kernels=compiled_kernels)
+
+        def step(k):
+            now = time.monotonic()
+            rt.accept(y, k * 1_000_000, now)
+            rt.tick(now)
+            return rt.update_once()
+        return step
+    steps = {'compiled': make_step(True), 'numpy': make_step(False)}
 
     a, b = np.ones(4), np.zeros(4)
 
@@ -60,15 +66,18 @@ def main(argv=None) -> int:
     pace = 0.0008
     res = {}
     for label, p in (('back-to-back', 0.0), ('paced 1 kHz', pace)):
-        res[label] = (_timed(step, args.n, p), _timed(baseline, args.n, p))
+        res[label] = {k: _timed(f, args.n, p) for k, f in steps.items()}
+        res[label]['baseline'] = _timed(baseline, args.n, p)
     print(f'controller step ({c.n_states} states, {c.Bc.shape[1]} in, {c.Cc.shape[0]} out), '
           f'median of {args.n}')
-    print(f"{'':16s}{'step us':>10s}{'baseline us':>13s}{'ratio':>8s}")
-    for label, (s, b0) in res.items():
-        print(f'{label:16s}{s:10.1f}{b0:13.1f}{s / b0:8.2f}')
-    hot, cold = res['back-to-back'][0], res['paced 1 kHz'][0]
-    print(f'paced / back-to-back: step {cold / hot:.2f}, baseline '
-          f"{res['paced 1 kHz'][1] / res['back-to-back'][1]:.2f}")
+    print(f"{'':16s}{'compiled us':>12s}{'numpy us':>10s}{'baseline us':>13s}"
+          f"{'compiled/base':>15s}{'numpy/base':>12s}{'compiled/numpy':>16s}")
+    for label, r in res.items():
+        cm, npy, b0 = r['compiled'], r['numpy'], r['baseline']
+        print(f'{label:16s}{cm:12.1f}{npy:10.1f}{b0:13.1f}{cm / b0:15.2f}{npy / b0:12.2f}'
+              f'{cm / npy:16.2f}')
+    hot, cold = res['back-to-back'], res['paced 1 kHz']
+    print('paced / back-to-back: ' + ', '.join(f'{k} {cold[k] / hot[k]:.2f}' for k in cold))
     return 0
 
 

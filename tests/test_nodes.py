@@ -60,6 +60,32 @@ def test_actuator_lag_is_exact_first_order_and_removes_feedthrough():
     np.testing.assert_allclose(plant.applied_forces, 100.0 * (1 - a ** 5), rtol=1e-12)
 
 
+def test_plant_and_controller_compiled_kernels_equal_their_numpy_twins():
+    from rail_core import compiled
+    if not compiled.numba_enabled():
+        pytest.skip('numba not importable or RAIL_NUMBA=0')
+    act = ActuatorConfig(20.0, 1000.0, 5e4)              # limits active part of the time
+    fast, ref = (Plant(_toy_model(), 1e-3, act, compiled_kernels=c) for c in (True, False))
+    rng = np.random.default_rng(5)
+    for k in range(300):
+        u, w = rng.standard_normal(4) * (3000.0 if k % 3 else 10.0), rng.standard_normal(1)
+        a, b = fast.step(u, w), ref.step(u, w)
+        assert (a.force_limited, a.rate_limited) == (b.force_limited, b.rate_limited)
+        np.testing.assert_allclose(a.u_applied, b.u_applied, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(fast.x, ref.x, rtol=1e-12, atol=1e-9)
+        ya, ea = fast.measure(w)
+        yb, eb = ref.measure(w)
+        np.testing.assert_allclose(ya, yb, rtol=1e-12, atol=1e-12)
+    assert fast.counters == ref.counters and fast.counters['force_limited'] > 0
+    c = _gain_controller(-3e4)
+    rts = [ControllerRuntime(c, compiled_kernels=k) for k in (True, False)]
+    for k in range(300):
+        y = rng.standard_normal(8)
+        outs = [rt.step(y, k, k * 1e-3).copy() for rt in rts]
+        np.testing.assert_allclose(outs[0], outs[1], rtol=1e-12, atol=1e-9)
+    assert rts[0].saturations == rts[1].saturations > 0
+
+
 def test_plant_force_and_rate_limits():
     plant = Plant(_toy_model(), 1e-3, ActuatorConfig(20.0, 1000.0, 5e4))
     du = 5e4 / (2 * math.pi * 20.0)                     # max |u - F| per step

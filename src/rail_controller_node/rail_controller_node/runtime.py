@@ -33,6 +33,8 @@ from collections import Counter
 
 import numpy as np
 
+from rail_core import compiled
+
 __all__ = ['ControllerRuntime', 'WatchdogState', 'OK', 'WARN', 'ERROR']
 
 OK, WARN, ERROR = 0, 1, 2          # diagnostic_msgs/DiagnosticStatus levels
@@ -57,10 +59,14 @@ class ControllerRuntime:
         Time to ramp the output from its value at the trip to zero (s); 0 = immediately.
     force_limit_n, rate_limit_n_per_s : float, optional
         Override the file's limits (must not exceed them: a limit can only be tightened).
+    compiled_kernels : bool
+        Run the update as one compiled call (:mod:`rail_core.compiled`, the default when
+        numba is available); False = its numpy twin (the same arithmetic, for comparison).
     """
 
     def __init__(self, controller, *, stale_timeout_s: float = 0.05, ramp_time_s: float = 0.02,
-                 force_limit_n: float | None = None, rate_limit_n_per_s: float | None = None):
+                 force_limit_n: float | None = None, rate_limit_n_per_s: float | None = None,
+                 compiled_kernels: bool = True):
         for nm, v, lo in (('stale_timeout_s', stale_timeout_s, 0.0),
                           ('ramp_time_s', ramp_time_s, -1.0)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > lo):
@@ -81,9 +87,14 @@ class ControllerRuntime:
         self._M = np.ascontiguousarray(np.block([[controller.Cc, controller.Dc],
                                                  [controller.Ac, controller.Bc]]))
         self._z = np.zeros(nx + self.n_in)     # [x_c; y], x_c is a view into it
-        self._out = np.zeros(self.n_out + nx)
-        self._lo = np.zeros(self.n_out)
-        self._hi = np.zeros(self.n_out)
+        # the update and the finiteness check are compiled kernels (numpy twins when numba
+        # is missing or RAIL_NUMBA=0), compiled or loaded from the cache here, not at the
+        # first sample
+        kernel = compiled.get if compiled_kernels else compiled.REFERENCE.__getitem__
+        if compiled_kernels:
+            compiled.warm_up()
+        self._k_lti = kernel('lti_limits')
+        self._k_finite = kernel('all_finite')
         self._du = self.rate_limit_n_per_s * self.dt   # largest force change per update (N)
         self.u = np.zeros(self.n_out)          # last output (after limits)
         self.y = np.zeros(self.n_in)           # newest accepted measurement
@@ -129,7 +140,7 @@ class ControllerRuntime:
             if v.shape != (self.n_in,):
                 reason, kind = (f'measurement has {v.size} values, expected {self.n_in}',
                                 'wrong_length')
-            elif not np.isfinite(v).all():
+            elif not self._k_finite(v):
                 bad = [int(i) for i in np.flatnonzero(~np.isfinite(v))]
                 reason, kind = f'measurement has non-finite values at {bad}', 'non_finite'
         if reason is None and stamp_ns is not None and self.y_stamp_ns is not None \
@@ -231,20 +242,12 @@ class ControllerRuntime:
         self._z[:self._nx] = value
 
     def _lti(self) -> None:
-        # hot path (1 kHz): one matrix-vector product, limits with in-place ufuncs
-        z, out, nu = self._z, self._out, self.n_out
-        z[self._nx:] = self.y
-        np.dot(self._M, z, out=out)
-        u_raw = out[:nu]
-        z[:self._nx] = out[nu:]
-        du = self._du
-        lo, hi, f = self._lo, self._hi, self.force_limit_n
-        np.subtract(self.u, du, out=lo)
-        np.add(self.u, du, out=hi)
-        np.maximum(lo, -f, out=lo)               # rate band within the force limit
-        np.minimum(hi, f, out=hi)
-        u = np.minimum(np.maximum(u_raw, lo), hi)
-        if (u != u_raw).any():
+        # hot path (1 kHz): one compiled call (product [u_raw; x+] = M [x; y], then the rate
+        # band within the force limit); u is a new array each update, so an answer a
+        # caller keeps is never overwritten
+        u = np.empty(self.n_out)
+        if self._k_lti(self._M, self._z, self.y, self._nx, self.u, self._du,
+                       self.force_limit_n, u):
             self.saturations += 1
             self._win['saturations'] += 1
         self.u = u

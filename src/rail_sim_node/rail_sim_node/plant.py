@@ -33,6 +33,7 @@ from typing import Sequence
 
 import numpy as np
 
+from rail_core import compiled
 from rail_core.actuator import ActuatorModel, with_actuator_dynamics
 from rail_core.simulation import discretize
 from rail_core.statespace import NamedStateSpace
@@ -101,6 +102,9 @@ class Plant:
     extra_outputs : sequence of str
         More model outputs to compute each sample (default: the comfort accelerations
         that the model has).
+    compiled_kernels : bool
+        Step with the compiled kernels of :mod:`rail_core.compiled` (default when numba
+        is available); False = their numpy twins (the same arithmetic, for comparison).
 
     Attributes
     ----------
@@ -112,7 +116,7 @@ class Plant:
 
     def __init__(self, model: NamedStateSpace, dt: float, actuator: ActuatorConfig | None = None,
                  *, acc_noise_std: float = 0.0, defl_noise_std: float = 0.0, seed: int = 0,
-                 extra_outputs: Sequence[str] | None = None):
+                 extra_outputs: Sequence[str] | None = None, compiled_kernels: bool = True):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f'dt must be a positive sample time, got {dt!r}')
         self.actuator = actuator or ActuatorConfig()
@@ -128,13 +132,23 @@ class Plant:
         self.extra_outputs = tuple(extra_outputs)
         self._im = dm.output_index(list(MEASURED))
         self._ie = dm.output_index(list(self.extra_outputs)) if self.extra_outputs else []
-        self._Cm, self._Mm = dm.C[self._im].copy(), dm.M[self._im].copy()
-        self._Ce, self._Me = dm.C[self._ie].copy(), dm.M[self._ie].copy()
+        # hot path (compiled kernels, rail_core.compiled): outputs [y; extra] = C x + M w in
+        # one call, x_{k+1} = [A B N] @ [x; u; w] with the actuator limits in another
+        io = list(self._im) + list(self._ie)
+        self._C_out = np.ascontiguousarray(dm.C[io])
+        self._M_out = np.ascontiguousarray(dm.M[io])
+        self._out = np.zeros(len(io))
+        self._n_meas = len(self._im)
         self._nu = dm.n_inputs
-        # hot path: x_{k+1} = [A B N] @ [x; u; w], one product on a preallocated [x; u; w]
         self._ABN = np.ascontiguousarray(np.hstack([dm.A, dm.B, dm.N]))
         self._z = np.zeros(self._ABN.shape[1])
         self._nx = dm.n_states
+        kernel = compiled.get if compiled_kernels else compiled.REFERENCE.__getitem__
+        if compiled_kernels:
+            compiled.warm_up()
+        self._k_step = kernel('plant_step')
+        self._k_out = kernel('matvec2')
+        self._k_finite = kernel('all_finite')
         self.set_noise(acc_noise_std, defl_noise_std)
         self._rng = np.random.default_rng(seed)
         self._is_acc = np.array([nm.startswith('acc_') for nm in MEASURED])
@@ -175,40 +189,34 @@ class Plant:
     def measure(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(y_measured, extra)`` at the current sample: 8 measurements with sensor noise
         (MEASURED order) and the noise-free extra outputs (e.g. comfort accelerations)."""
-        y = self._Cm @ self.x + self._Mm @ w
+        out = np.empty(self._out.shape[0])
+        self._k_out(self._C_out, self.x, self._M_out, np.asarray(w, dtype=float), out)
+        y, extra = out[:self._n_meas], out[self._n_meas:]
         if self.acc_noise_std or self.defl_noise_std:
             std = np.where(self._is_acc, self.acc_noise_std, self.defl_noise_std)
             y = y + std * self._rng.standard_normal(y.size)
-        extra = self._Ce @ self.x + self._Me @ w if self._ie else np.zeros(0)
         return y, extra
 
-    def limit_command(self, u: np.ndarray) -> tuple[np.ndarray, bool, bool]:
-        """Actuator limits on a held command: force clip, then rate clip around ``F_k``."""
-        lim = self.actuator.force_limit_n
-        uf = np.minimum(np.maximum(u, -lim), lim)
-        F = self.x[-self._nu:]
-        du = self.actuator.rate_limit_n_per_s / self.actuator.omega_rad_s
-        ur = np.minimum(np.maximum(uf, F - du), F + du)
-        return ur, bool((uf != u).any()), bool((ur != uf).any())
-
     def step(self, u_cmd: np.ndarray | None, w: np.ndarray) -> PlantStep:
-        """Advance ``x_k -> x_{k+1}`` holding ``u_cmd`` (None = passive: zero command)."""
+        """Advance ``x_k -> x_{k+1}`` holding ``u_cmd`` (None = passive: zero command).
+
+        Actuator limits on the held command first: force clip to ``+-force_limit_n``, then
+        rate clip to ``F_k +- rate_limit / omega_a`` around the applied forces.
+        """
         passive = u_cmd is None
         if passive:
-            u_cmd = np.zeros(self._nu)
+            u = np.zeros(self._nu)
         else:
-            u_cmd = np.asarray(u_cmd, dtype=float)
-            if u_cmd.shape != (self._nu,) or not np.isfinite(u_cmd).all():
+            u = np.array(u_cmd, dtype=float)        # a copy: the limits write into it
+            if u.shape != (self._nu,) or not self._k_finite(u):
                 raise ValueError(f'u_cmd must be {self._nu} finite forces, got {u_cmd!r}')
-        u, fl, rl = self.limit_command(u_cmd)
         w = np.asarray(w, dtype=float)
         if w.shape != (self.n_disturbances,):
             raise ValueError(f'w must have {self.n_disturbances} values, got shape {w.shape}')
-        z, nx = self._z, self._nx
-        z[:nx] = self.x
-        z[nx:nx + self._nu] = u
-        z[nx + self._nu:] = w
-        self.x = self._ABN @ z
+        a = self.actuator
+        flags = self._k_step(self._ABN, self._z, self.x, u, w, self._nu, float(a.force_limit_n),
+                             float(a.rate_limit_n_per_s / a.omega_rad_s))
+        fl, rl = bool(flags & 1), bool(flags & 2)
         self.k += 1
         self.counters['force_limited'] += fl
         self.counters['rate_limited'] += rl

@@ -1,0 +1,205 @@
+"""Compiled kernels of the 1 kHz hot paths (numba), each beside its numpy reference.
+
+The controller update and the plant step are a handful of small-vector operations. In
+numpy each is a separate call (about 1 us warm, 3-5 us when the process has just woken
+from sleeping between samples, as a 1 kHz loop does: cold caches and predictors), so a
+numpy step costs ~100 us in the loop although it is ~20 us back-to-back. One compiled call
+does the same arithmetic in a few microseconds either way (``benchmarks/
+bench_controller_step.py`` prints both).
+
+Every kernel has a numpy twin with the same contract; :func:`get` returns the compiled one
+when numba is importable and ``RAIL_NUMBA`` is not ``0``, else the twin. Tests run both
+and compare them (summation order differs: results agree to rounding, not bit for bit).
+Compiled code is cached on disk (numba ``cache=True``), so a node's start-up pays the
+compilation once per machine; :func:`warm_up` runs a kernel once so that the first real
+sample does not.
+
+Kernels
+
+``lti_limits(M, z, y, nx, u_prev, du, f, u_out) -> int``
+    One step of the discrete controller ``[u_raw; x+] = M [x; y]`` with ``z = [x; y]``
+    (``z[:nx]`` is the controller state, updated in place; ``y`` is copied into
+    ``z[nx:]``), then the limits ``u = clip(u_raw, max(u_prev - du, -f),
+    min(u_prev + du, f))`` written to ``u_out``. Returns 1 when a limit was active
+    (``u != u_raw``), else 0. ``y`` must be finite (checked by the caller).
+``all_finite(v) -> bool``
+    True when every element of the 1-D float array ``v`` is finite.
+``plant_step(ABN, z, x, u, w, nu, f, du) -> int``
+    Actuator limits on the held command ``u`` (force clip to ``+-f``, then rate clip to
+    ``F +- du`` around the applied forces ``F = x[-nu:]``; ``u`` is overwritten with the
+    limited command) and the state update ``x <- ABN [x; u; w]`` in place (``z`` is
+    scratch of length ``ABN.shape[1]``). Returns ``1 * force_limited + 2 * rate_limited``.
+``matvec2(A, x, B, w, out) -> None``
+    ``out = A x + B w`` (outputs of a state-space model at one sample).
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+__all__ = ['get', 'numba_enabled', 'warm_up', 'REFERENCE']
+
+
+# ---------------------------------------------------------------------------- numpy twins
+def _lti_limits_np(M, z, y, nx, u_prev, du, f, u_out):
+    nu = u_out.shape[0]
+    z[nx:] = y
+    out = M @ z
+    u_raw = out[:nu]
+    z[:nx] = out[nu:]
+    lo = np.maximum(u_prev - du, -f)
+    hi = np.minimum(u_prev + du, f)
+    np.minimum(np.maximum(u_raw, lo), hi, out=u_out)
+    return int((u_out != u_raw).any())
+
+
+def _all_finite_np(v):
+    return bool(np.isfinite(v).all())
+
+
+def _plant_step_np(ABN, z, x, u, w, nu, f, du):
+    uf = np.minimum(np.maximum(u, -f), f)
+    F = x[x.shape[0] - nu:]
+    ur = np.minimum(np.maximum(uf, F - du), F + du)
+    flags = int((uf != u).any()) + 2 * int((ur != uf).any())
+    u[:] = ur
+    nx = x.shape[0]
+    z[:nx] = x
+    z[nx:nx + nu] = u
+    z[nx + nu:] = w
+    np.dot(ABN, z, out=x)
+    return flags
+
+
+def _matvec2_np(A, x, B, w, out):
+    np.add(A @ x, B @ w, out=out)
+
+
+#: the numpy reference of every kernel, by name
+REFERENCE = {'lti_limits': _lti_limits_np, 'all_finite': _all_finite_np,
+             'plant_step': _plant_step_np, 'matvec2': _matvec2_np}
+
+
+# ---------------------------------------------------------------------------- compiled
+def _compile():
+    import numba
+
+    # nogil=False: with the GIL released inside the kernels, a SIGKILLed simulator left other
+    # processes' DDS reception stalled for 1-3 s (test_nodes stale-stream test); the
+    # kernels are microseconds long, nothing gains from running other threads meanwhile
+    jit = numba.njit(cache=True, nogil=False, fastmath=False, boundscheck=False)
+
+    @jit
+    def lti_limits(M, z, y, nx, u_prev, du, f, u_out):
+        nu = u_out.shape[0]
+        ny = y.shape[0]
+        nc = M.shape[1]
+        for i in range(ny):
+            z[nx + i] = y[i]
+        sat = 0
+        for r in range(nu):
+            s = 0.0
+            for c in range(nc):
+                s += M[r, c] * z[c]
+            lo = max(u_prev[r] - du, -f)
+            hi = min(u_prev[r] + du, f)
+            v = min(max(s, lo), hi)
+            if v != s:
+                sat = 1
+            u_out[r] = v
+        xn = np.empty(nx)
+        for r in range(nx):
+            s = 0.0
+            for c in range(nc):
+                s += M[nu + r, c] * z[c]
+            xn[r] = s
+        for r in range(nx):
+            z[r] = xn[r]
+        return sat
+
+    @jit
+    def all_finite(v):
+        for i in range(v.shape[0]):
+            if not np.isfinite(v[i]):
+                return False
+        return True
+
+    @jit
+    def plant_step(ABN, z, x, u, w, nu, f, du):
+        nx = x.shape[0]
+        flags_f = 0
+        flags_r = 0
+        for i in range(nu):
+            ui = u[i]
+            uf = min(max(ui, -f), f)
+            if uf != ui:
+                flags_f = 1
+            Fi = x[nx - nu + i]
+            ur = min(max(uf, Fi - du), Fi + du)
+            if ur != uf:
+                flags_r = 2
+            u[i] = ur
+        for i in range(nx):
+            z[i] = x[i]
+        for i in range(nu):
+            z[nx + i] = u[i]
+        nw = w.shape[0]
+        for i in range(nw):
+            z[nx + nu + i] = w[i]
+        nc = ABN.shape[1]
+        for r in range(nx):
+            s = 0.0
+            for c in range(nc):
+                s += ABN[r, c] * z[c]
+            x[r] = s
+        return flags_f + flags_r
+
+    @jit
+    def matvec2(A, x, B, w, out):
+        for r in range(out.shape[0]):
+            s = 0.0
+            for c in range(x.shape[0]):
+                s += A[r, c] * x[c]
+            for c in range(w.shape[0]):
+                s += B[r, c] * w[c]
+            out[r] = s
+
+    return {'lti_limits': lti_limits, 'all_finite': all_finite, 'plant_step': plant_step,
+            'matvec2': matvec2}
+
+
+_compiled = None
+_failed: str | None = None
+
+
+def numba_enabled() -> bool:
+    """True when the compiled kernels are used (numba importable, ``RAIL_NUMBA`` != 0)."""
+    global _compiled, _failed
+    if os.environ.get('RAIL_NUMBA', '1') == '0':
+        return False
+    if _compiled is None and _failed is None:
+        try:
+            _compiled = _compile()
+        except ImportError as exc:            # numba missing: the numpy twins still work
+            _failed = str(exc)
+    return _compiled is not None
+
+
+def get(name: str):
+    """The kernel ``name`` (compiled when :func:`numba_enabled`, else its numpy twin)."""
+    if name not in REFERENCE:
+        raise KeyError(f'no kernel {name!r}; kernels: {sorted(REFERENCE)}')
+    return _compiled[name] if numba_enabled() else REFERENCE[name]
+
+
+def warm_up() -> None:
+    """Compile (or load from the on-disk cache) every kernel with the hot-path types."""
+    if not numba_enabled():
+        return
+    M, z, y = np.zeros((3, 3)), np.zeros(3), np.zeros(2)
+    get('lti_limits')(M, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2))
+    get('all_finite')(y)
+    get('plant_step')(np.zeros((2, 4)), np.zeros(4), np.zeros(2), np.zeros(1), np.zeros(1),
+                      1, 1.0, 1.0)
+    get('matvec2')(M, z, M, z, z.copy())

@@ -1,0 +1,94 @@
+"""The compiled hot-path kernels against their numpy twins (rail_core.compiled)."""
+import numpy as np
+import pytest
+
+from rail_core import compiled
+
+pytestmark = pytest.mark.skipif(not compiled.numba_enabled(),
+                                reason='numba not importable or RAIL_NUMBA=0')
+
+
+def _pair(name):
+    return compiled.get(name), compiled.REFERENCE[name]
+
+
+@pytest.mark.parametrize('nx', [0, 1, 14])
+def test_lti_limits_matches_numpy_with_and_without_active_limits(nx):
+    fast, ref = _pair('lti_limits')
+    rng = np.random.default_rng(nx)
+    M = rng.standard_normal((4 + nx, nx + 8)) * (0.5 / np.sqrt(nx + 8))   # stable A_c
+    sat_seen = {0: 0, 1: 0}
+    z1, z2 = np.zeros(nx + 8), np.zeros(nx + 8)
+    u_prev = np.zeros(4)
+    for k in range(200):
+        y = rng.standard_normal(8) * (20.0 if k % 7 == 0 else 0.5)
+        u1, u2 = np.empty(4), np.empty(4)
+        s1 = fast(M, z1, y, nx, u_prev, 1.5, 3.0, u1)
+        s2 = ref(M, z2, y, nx, u_prev, 1.5, 3.0, u2)
+        assert s1 == s2
+        sat_seen[s1] += 1
+        np.testing.assert_allclose(u1, u2, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(z1, z2, rtol=1e-12, atol=1e-12)
+        assert np.all(np.abs(u1 - u_prev) <= 1.5 + 1e-12) and np.all(np.abs(u1) <= 3.0)
+        u_prev = u1
+    assert sat_seen[0] > 10 and sat_seen[1] > 10        # both branches exercised
+
+
+def test_all_finite_finds_nan_and_inf_anywhere():
+    fast, ref = _pair('all_finite')
+    v = np.ones(8)
+    assert fast(v) and ref(v)
+    for i in range(8):
+        for bad in (np.nan, np.inf, -np.inf):
+            w = v.copy()
+            w[i] = bad
+            assert not fast(w) and not ref(w)
+    assert fast(np.zeros(0))
+
+
+def test_plant_step_matches_numpy_and_reports_each_limit():
+    fast, ref = _pair('plant_step')
+    rng = np.random.default_rng(3)
+    nx, nu, nw = 12, 4, 5
+    ABN = rng.standard_normal((nx, nx + nu + nw)) * 0.3
+    w = rng.standard_normal(nw)
+    # applied forces F = x[-nu:] = 0; force limit 2, rate band 0.5 around F
+    for u0, flags, u_lim in (([0.1, -0.2, 0.3, 0.0], 0, [0.1, -0.2, 0.3, 0.0]),
+                             ([1.0, 0.0, 0.0, 0.0], 2, [0.5, 0.0, 0.0, 0.0]),
+                             ([10.0, 0.0, -9.0, 0.0], 3, [0.5, 0.0, -0.5, 0.0])):
+        x1 = np.r_[rng.standard_normal(nx - nu), np.zeros(nu)]
+        x2 = x1.copy()
+        z1, z2 = np.zeros(nx + nu + nw), np.zeros(nx + nu + nw)
+        u1, u2 = np.array(u0), np.array(u0)
+        x_expect = ABN @ np.r_[x1, u_lim, w]
+        assert fast(ABN, z1, x1, u1, w, nu, 2.0, 0.5) == flags
+        assert ref(ABN, z2, x2, u2, w, nu, 2.0, 0.5) == flags
+        np.testing.assert_array_equal(u1, u_lim)
+        np.testing.assert_array_equal(u2, u_lim)
+        np.testing.assert_allclose(x1, x_expect, rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(x2, x_expect, rtol=1e-12, atol=1e-13)
+
+
+def test_matvec2_matches_numpy():
+    fast, ref = _pair('matvec2')
+    rng = np.random.default_rng(4)
+    A, B = rng.standard_normal((18, 100)), rng.standard_normal((18, 37))
+    x, w = rng.standard_normal(100), rng.standard_normal(37)
+    o1, o2 = np.empty(18), np.empty(18)
+    fast(A, x, B, w, o1)
+    ref(A, x, B, w, o2)
+    np.testing.assert_allclose(o1, o2, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(o1, A @ x + B @ w, rtol=1e-12, atol=1e-12)
+
+
+def test_unknown_kernel_is_a_clear_error():
+    with pytest.raises(KeyError, match='plant_step'):
+        compiled.get('no_such_kernel')
+
+
+def test_rail_numba_0_selects_the_numpy_twins(monkeypatch):
+    monkeypatch.setenv('RAIL_NUMBA', '0')
+    assert not compiled.numba_enabled()
+    assert compiled.get('lti_limits') is compiled.REFERENCE['lti_limits']
+    monkeypatch.delenv('RAIL_NUMBA')
+    assert compiled.get('lti_limits') is not compiled.REFERENCE['lti_limits']
