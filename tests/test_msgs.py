@@ -270,6 +270,61 @@ def _plain(obj):
     return obj.item() if hasattr(obj, 'item') else obj
 
 
+def test_cdr_parser_reads_what_rclpy_serializes_for_any_layout():
+    """Every frame id / name length (all CDR padding cases), empty and full sequences."""
+    rng = np.random.default_rng(0)
+    parse = convert.JointStateParser()
+    for k in range(300):
+        m = JointState()
+        m.header.stamp.sec = int(rng.integers(0, 2 ** 31 - 1))
+        m.header.stamp.nanosec = int(rng.integers(0, 10 ** 9))
+        m.header.frame_id = 'f' * int(rng.integers(0, 9))
+        names = [('ch%d' % i) + 'x' * int(rng.integers(0, 7))
+                 for i in range(int(rng.integers(0, 10)))]
+        if k % 5 == 0:
+            names = list(channels.MEASUREMENT_CHANNELS)      # repeated: the cached path
+        m.name = names
+        for field in ('position', 'velocity', 'effort'):
+            if rng.random() < 0.7:
+                setattr(m, field, rng.standard_normal(int(rng.integers(0, 10))).tolist())
+        data = serialize_message(m)
+        v = parse(data)
+        assert v.stamp_ns == m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+        assert v.frame_id == m.header.frame_id and v.name == tuple(m.name)
+        for field in ('position', 'velocity', 'effort'):
+            np.testing.assert_array_equal(getattr(v, field), np.asarray(getattr(m, field)))
+        if names:
+            # the same reading as from the rclpy message (validation included)
+            stamp, vals = convert.read_joint_state(v, names, 'position') if \
+                len(m.position) == len(names) else (None, None)
+            if stamp is not None:
+                np.testing.assert_array_equal(vals, np.asarray(m.position))
+
+
+def test_cdr_parser_rejects_truncated_and_foreign_bytes():
+    parse = convert.JointStateParser()
+    w = convert.JointStateWriter(channels.MEASUREMENT_CHANNELS, 'position')
+    data = w.fill_serialized(np.arange(8.0), 5 * 10 ** 6)
+    assert parse(data).stamp_ns == 5 * 10 ** 6
+    # rclpy's bytes end with 8 bytes of padding after the last count (never read): cut
+    # into the effort count at the latest
+    for cut in (0, 3, 7, 13, 20, 60, 150, len(data) - 10):
+        with pytest.raises(MessageError, match='JointState|stamp'):
+            convert.JointStateParser()(data[:cut])
+        with pytest.raises(MessageError):
+            parse(data[:cut])                       # also after a good one (cached names)
+    with pytest.raises(MessageError, match='little-endian'):
+        parse(b'\x00\x00\x00\x00' + data[4:])
+    bad = bytearray(data)
+    bad[8:12] = (2 * 10 ** 9).to_bytes(4, 'little')            # nanosec out of range
+    with pytest.raises(MessageError, match='nanosec'):
+        parse(bytes(bad))
+    bad = bytearray(data)
+    bad[12:16] = (10 ** 6).to_bytes(4, 'little')               # frame id length
+    with pytest.raises(MessageError, match='frame_id'):
+        parse(bytes(bad))
+
+
 @pytest.mark.parametrize('type_name', schemas.RECORDED_TYPES)
 def test_schema_text_parses_and_decodes_real_cdr(type_name):
     from mcap_ros2._dynamic import generate_dynamic

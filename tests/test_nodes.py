@@ -410,7 +410,8 @@ def test_lockstep_through_ros_equals_offline_closed_loop(ros_ctx, procs, tmp_pat
 
 
 @ros
-def test_controller_rejects_nan_and_wrong_length_and_counts_them(ros_ctx, procs, tmp_path):
+def test_controller_rejects_nan_wrong_length_and_malformed_bytes_and_counts_them(ros_ctx, procs,
+                                                                               tmp_path):
     from sensor_msgs.msg import JointState
     from rail_msgs_py import topics as tp
     from rail_msgs_py.channels import MEASUREMENT_CHANNELS
@@ -438,15 +439,20 @@ def test_controller_rejects_nan_and_wrong_length_and_counts_them(ros_ctx, procs,
     send(2, np.r_[np.nan, good[1:]])
     send(3, good[:7], MEASUREMENT_CHANNELS[:7])          # wrong length
     send(4, np.r_[good[:7], np.inf])
+    from rclpy.serialization import serialize_message
+    m = JointState(name=list(MEASUREMENT_CHANNELS), position=[float(v) for v in good])
+    m.header.stamp.nanosec = 4_500_000
+    pub.publish(serialize_message(m)[:60])               # truncated CDR bytes
     send(5, 2 * good)
     assert spin_until(lambda: len(us) >= 2 and any(
-        d[2].get('rejected_total') == '3' for d in diag), 15), (us, diag[-1:])
+        d[2].get('rejected_total') == '4' for d in diag), 15), (us, diag[-1:])
     stamps = [s for s, _ in us]
     assert stamps == [1 * 10 ** 6, 5 * 10 ** 6]          # bad samples never answered
     assert all(np.all(np.isfinite(u)) for _, u in us)
     np.testing.assert_allclose(us[0][1], TEST_GAIN * good[[0, 1, 4, 5]], rtol=1e-12)
-    last = [d for d in diag if d[2].get('rejected_total') == '3'][-1]
+    last = [d for d in diag if d[2].get('rejected_total') == '4'][-1]
     assert last[2]['rejected_non_finite'] == '2' and last[2]['rejected_wrong_length'] == '1'
+    assert last[2]['rejected_malformed'] == '1'
     for s in (s1, s2):
         node.destroy_subscription(s)
     node.destroy_publisher(pub)
@@ -563,3 +569,42 @@ def test_launcher_lockstep_run_records_every_sample(tmp_path):
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
     assert counts['/rail/measurements'] >= 200          # >= : a re-sent sample is recorded
     assert counts['/rail/actuator_forces'] == 200 and counts['/clock'] == 200
+
+
+@ros
+def test_simulator_rejects_malformed_and_non_finite_commands_and_counts_them(ros_ctx, procs):
+    """Lock-step simulator fed by this test: a truncated command (unreadable: no step) and a
+    NaN command for step 0 (readable: step 0 runs passive), then a good one for step 1."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    from rail_msgs_py import topics as tp
+    from rail_msgs_py.channels import ACTUATOR_CHANNELS
+    from rail_msgs_py.qos import qos_for
+    node, spin_until = ros_ctx
+    ys, s1 = _collector(node, tp.MEASUREMENTS, 'lockstep', 'position')
+    diag, s2 = _diag_collector(node, 'rail_sim')
+    pub = node.create_publisher(JointState, tp.ACTUATOR_FORCES_STAMPED,
+                                qos_for(tp.ACTUATOR_FORCES_STAMPED, 'lockstep'))
+    sim = procs(SIM + _args(mode='lockstep', start_settle_s=0.2), 'sim')
+    assert spin_until(lambda: len(ys) >= 1 and pub.get_subscription_count() >= 1, 40), \
+        sim.output()
+
+    def command(k, u):
+        m = JointState(name=list(ACTUATOR_CHANNELS), effort=[float(v) for v in u])
+        m.header.stamp.nanosec = k * 10 ** 6
+        return serialize_message(m)
+    pub.publish(command(0, np.zeros(4))[:40])            # truncated: not a command
+    pub.publish(command(0, [0.0, np.nan, 0.0, 0.0]))     # step 0: passive
+    assert spin_until(lambda: any(s == 10 ** 6 for s, _ in ys), 10), (ys[-2:], sim.output())
+    pub.publish(command(1, np.full(4, 10.0)))
+    assert spin_until(lambda: any(s == 2 * 10 ** 6 for s, _ in ys), 10), sim.output()
+    assert spin_until(lambda: any(d[2].get('invalid_commands') == '2' and
+                                  d[2].get('steps') == '2' for d in diag), 10), diag[-1:]
+    last = [d for d in diag if d[2].get('invalid_commands') == '2'][-1][2]
+    assert last['passive_steps'] == '1'
+    assert 'non-finite' in last['last_invalid_reason'] or 'JointState' in \
+        last['last_invalid_reason']
+    assert 'invalid command rejected: JointState' in sim.output()   # (then throttled)
+    for s in (s1, s2):
+        node.destroy_subscription(s)
+    node.destroy_publisher(pub)

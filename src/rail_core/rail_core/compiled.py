@@ -200,6 +200,8 @@ def warm_up() -> None:
     M, z, y = np.zeros((3, 3)), np.zeros(3), np.zeros(2)
     get('lti_limits')(M, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2))
     get('all_finite')(y)
+    y.flags.writeable = False                 # a view of message bytes is read-only: its
+    get('all_finite')(y)                      # own specialisation, compiled here too
     get('plant_step')(np.zeros((2, 4)), np.zeros(4), np.zeros(2), np.zeros(1), np.zeros(1),
                       1, 1.0, 1.0)
     get('matvec2')(M, z, M, z, z.copy())

@@ -42,7 +42,7 @@ __all__ = [
     'stamp_from_seconds', 'as_vector', 'joint_state', 'read_joint_state',
     'measurements_to_msg', 'msg_to_measurements', 'forces_to_command', 'command_to_forces',
     'forces_to_stamped', 'stamped_to_forces', 'JointStateWriter', 'CommandWriter',
-    'clock_serialized',
+    'clock_serialized', 'JointStateView', 'JointStateParser',
 ]
 
 #: ``layout.dim[0].label`` of the command array (ros2_control forward-command convention).
@@ -150,7 +150,7 @@ def read_joint_state(msg: JointState, names: Optional[Sequence[str]] = None,
 
     Parameters
     ----------
-    msg : sensor_msgs.msg.JointState
+    msg : sensor_msgs.msg.JointState or JointStateView
     names : sequence of str, optional
         Expected channels. Same order: fast path; same set in another order: the values
         are reordered to ``names``; anything else raises.
@@ -169,7 +169,7 @@ def read_joint_state(msg: JointState, names: Optional[Sequence[str]] = None,
             else np.asarray(raw, dtype=np.float64))
     got = msg.name
     if names is not None:
-        if len(got) != len(names) or list(got) != list(names):
+        if len(got) != len(names) or tuple(got) != tuple(names):
             if sorted(got) != sorted(names) or len(set(got)) != len(got):
                 raise MessageError(f'name: expected channels {list(names)}, got {list(got)}')
             index = [list(got).index(n) for n in names]
@@ -181,7 +181,8 @@ def read_joint_state(msg: JointState, names: Optional[Sequence[str]] = None,
     if not np.isfinite(vals).all():
         bad = [int(i) for i in np.flatnonzero(~np.isfinite(vals))]
         raise MessageError(f'{field}: non-finite value at index {bad}')
-    return ns_from_stamp(msg.header.stamp), (vals.copy() if copy else vals)
+    stamp_ns = msg.stamp_ns if isinstance(msg, JointStateView) else ns_from_stamp(msg.header.stamp)
+    return stamp_ns, (vals.copy() if copy else vals)
 
 
 def measurements_to_msg(y, stamp_ns: int) -> JointState:
@@ -385,3 +386,104 @@ def clock_serialized(t_ns: int) -> bytes:
     """``rosgraph_msgs/Clock`` of ``t_ns`` as CDR bytes (a Time: sec, nanosec)."""
     stamp = stamp_from_ns(t_ns)
     return _CDR_LE + _STAMP.pack(stamp.sec, stamp.nanosec)
+
+
+# ---------------------------------------------------------------------------- raw reading
+_U32 = struct.Struct('<I')
+
+
+class JointStateView:
+    """A ``sensor_msgs/msg/JointState`` read straight from its CDR bytes
+    (:func:`parse_joint_state`): the fields the loop needs, no rclpy message object.
+
+    ``position``, ``velocity`` and ``effort`` are read-only float64 views of the bytes;
+    ``name`` is a tuple of str. :func:`read_joint_state` takes it like a message.
+    """
+
+    __slots__ = ('stamp_ns', 'sec', 'nanosec', 'frame_id', 'name', 'position', 'velocity',
+                 'effort')
+
+    def __repr__(self) -> str:
+        return (f'JointStateView(stamp_ns={self.stamp_ns}, name={self.name}, '
+                f'position={self.position}, velocity={self.velocity}, effort={self.effort})')
+
+
+class JointStateParser:
+    """Parse serialized JointState messages (a raw subscription's bytes), fast.
+
+    rclpy's deserialization of an 8-channel JointState costs ~47 us here (a Python
+    message with its strings and arrays); this reads the little-endian CDR layout directly
+    (~5 us): the stamp, the frame id, the names (the name block of the previous message
+    is remembered: the same channels are recognised by one bytes comparison, not decoded
+    again) and the three float64 sequences as views. A truncated or malformed message
+    raises :class:`MessageError` saying where.
+    """
+
+    def __init__(self):
+        self._block = b''          # name block (count + strings) of the last message
+        self._names: tuple = ()
+
+    def __call__(self, data) -> JointStateView:
+        try:
+            return self._parse(data)
+        except (struct.error, ValueError, UnicodeDecodeError) as exc:
+            if isinstance(exc, MessageError):
+                raise
+            raise MessageError(f'JointState: malformed CDR ({len(data)} bytes): '
+                               f'{exc}') from None
+
+    def _parse(self, data) -> JointStateView:
+        if data[:4] != _CDR_LE:
+            raise MessageError(f'JointState: encapsulation {bytes(data[:4])!r} is not '
+                               'little-endian CDR')
+        end = len(data)
+        v = JointStateView()
+        v.sec, v.nanosec = _STAMP.unpack_from(data, 4)
+        if not 0 <= v.nanosec < _NS:
+            raise MessageError(f'stamp: nanosec {v.nanosec} is outside 0..999999999')
+        v.stamp_ns = v.sec * _NS + v.nanosec
+        # offsets below are absolute; CDR alignment is relative to the payload (offset 4)
+        (n,) = _U32.unpack_from(data, 12)
+        o = 16 + n
+        if n == 0 or o > end:
+            raise MessageError('JointState: frame_id string runs past the end')
+        v.frame_id = bytes(data[16:o - 1]).decode()
+        o += -(o - 4) % 4
+        blk = self._block
+        if blk and data[o:o + len(blk)] == blk:
+            v.name = self._names
+            o += len(blk)
+        else:
+            start = o
+            (count,) = _U32.unpack_from(data, o)
+            o += 4
+            if count > end:
+                raise MessageError(f'JointState: {count} names in {end} bytes')
+            names = []
+            for _ in range(count):
+                o += -(o - 4) % 4
+                (n,) = _U32.unpack_from(data, o)
+                if n == 0 or o + 4 + n > end:
+                    raise MessageError('JointState: a name string runs past the end')
+                names.append(bytes(data[o + 4:o + 3 + n]).decode())
+                o += 4 + n
+            v.name = self._names = tuple(names)
+            self._block = bytes(data[start:o])
+        for field in _FIELDS:
+            o += -(o - 4) % 4
+            (n,) = _U32.unpack_from(data, o)
+            o += 4
+            if n:
+                o += -(o - 4) % 8
+                if o + 8 * n > end:
+                    raise MessageError(f'JointState: {field} ({n} values) runs past the end')
+                arr = np.frombuffer(data, dtype='<f8', count=n, offset=o)
+                o += 8 * n
+            else:
+                arr = _EMPTY
+            setattr(v, field, arr)
+        return v
+
+
+_EMPTY = np.zeros(0)
+_EMPTY.flags.writeable = False

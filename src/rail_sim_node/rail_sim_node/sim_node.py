@@ -51,8 +51,8 @@ from sensor_msgs.msg import JointState
 
 from rail_msgs_py import channels as ch
 from rail_msgs_py import topics as tp
-from rail_msgs_py.convert import (JointStateWriter, MessageError, clock_serialized,
-                                  stamped_to_forces)
+from rail_msgs_py.convert import (JointStateParser, JointStateWriter, MessageError,
+                                  clock_serialized, stamped_to_forces)
 from rail_msgs_py.executor import make_executor, set_realtime_priority, spin_until
 from rail_msgs_py.qos import qos_for
 
@@ -117,8 +117,11 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, tp.CLOCK, q(tp.CLOCK))
         self.pub_diag = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS,
                                               q(tp.DIAGNOSTICS))
+        # raw: the CDR bytes are read by JointStateParser (~5 us, rclpy's JointState
+        # deserialization ~47 us)
+        self._parse = JointStateParser()
         self.create_subscription(JointState, tp.ACTUATOR_FORCES_STAMPED, self._on_command,
-                                 q(tp.ACTUATOR_FORCES_STAMPED))
+                                 q(tp.ACTUATOR_FORCES_STAMPED), raw=True)
         self.w_y = JointStateWriter(ch.MEASUREMENT_CHANNELS, 'position')
         self.w_cf = JointStateWriter(ch.COMFORT_CHANNELS, 'position')
         self.w_f = JointStateWriter(ch.ACTUATOR_CHANNELS, 'effort')
@@ -232,17 +235,17 @@ class SimNode(Node):
         self._publish_diagnostics()
 
     # ------------------------------------------------------------------ commands
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, data: bytes) -> None:
         now = time.monotonic()
+        msg = None
         try:
+            msg = self._parse(data)
             stamp_ns, u = stamped_to_forces(msg)
             reason = None
         except MessageError as exc:
             stamp_ns, u, reason = None, None, str(exc)
-            try:
-                stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            except AttributeError:
-                pass
+            if msg is not None:                 # readable, but not a valid command
+                stamp_ns = msg.stamp_ns
         if reason is not None:
             self.counts['invalid_commands'] += 1
             self.last_invalid_reason = reason
