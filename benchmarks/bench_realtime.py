@@ -159,6 +159,9 @@ def realtime_phase(tmp: Path, duration: float, ctl: str, rate: float,
             'sim_period': _period_stats(sim['tick_s'], T),
             'controller_compute': _pct(c['compute_s'][1000:]),
             'controller_publish': _pct(c['publish_s'][1000:]),
+            'controller_read': _pct(c['read_s'][1000:]) if 'read_s' in c else None,
+            'controller_law': _pct((c['compute_s'] - c['read_s'])[1000:])
+            if 'read_s' in c and len(c['read_s']) == len(c['compute_s']) else None,
             'empty_timer_compute': _pct(e['compute_s'][1000:]),
             'latency': _pct(sim['latency_s'][1000:]),
             **_latency_legs(sim, c, rate),
@@ -254,6 +257,8 @@ def main(argv=None) -> int:
                 print(f"{lbl:28s}{s['p50_us']:10.0f}{s['p99_us']:10.0f}{s['max_us']:10.0f}"
                       f"{s['misses']:8d}{s['achieved_hz']:8.0f}{s['p99_error_us']:9.0f}")
         for lbl, key in (('controller compute/step', 'controller_compute'),
+                         ('  reading the CDR bytes', 'controller_read'),
+                         ('  the rest (check, law)', 'controller_law'),
                          ('controller publish/step', 'controller_publish'),
                          ('empty timer callback', 'empty_timer_compute'),
                          ('meas -> command latency', 'latency'),

@@ -489,8 +489,16 @@ def test_measurement_stream_stops_controller_ramps_to_zero_and_reports_error(
     err = [d for d in diag if d[0] == ERROR][-1]
     assert 'stale' in err[1] and err[2]['watchdog'] == 'stale'
     assert int(err[2]['watchdog_trips']) >= 1
-    print(f'zero force {t_zero * 1e3:.0f} ms after the simulator was killed')
-    assert t_zero < 2.0                                  # stale 50 ms + ramp 20 ms, loose
+    # the time to zero as the controller itself reports it (age of its newest measurement
+    # in the first report with zero force): stale 50 ms + ramp 20 ms + one report period
+    # 200 ms. What this probe observes can be later: after a participant is SIGKILLed,
+    # DDS reception in the surviving processes was seen to stall for up to ~1 s here.
+    assert spin_until(lambda: any(d[2].get('force_max_abs_n') == '0' for d in diag), 5)
+    zero = [d for d in diag if d[2].get('force_max_abs_n') == '0'][0][2]
+    age = float(zero['measurement_age_s'])
+    print(f'zero force {t_zero * 1e3:.0f} ms after the simulator was killed (observed), '
+          f'{age * 1e3:.0f} ms measurement age at the first zero-force report')
+    assert age < 0.5 and t_zero < 4.0
     for s in (*subs, s3):
         node.destroy_subscription(s)
 

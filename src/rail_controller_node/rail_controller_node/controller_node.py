@@ -142,6 +142,7 @@ class ControllerNode(Node):
         self._timing_log = g('timing_log')
         self._tick_log: List[float] = []
         self._compute_log: List[float] = []
+        self._read_log: List[float] = []       # of compute: reading the CDR bytes
         self._publish_log: List[float] = []
         self._answer_log: List[tuple] = []     # (stamp, arrival, answer sent) monotonic
         self._stamp_warned = False
@@ -211,6 +212,7 @@ class ControllerNode(Node):
         t0 = time.perf_counter()
         try:
             msg = self._parse(data)
+            t_read = time.perf_counter()
         except MessageError as exc:
             self.rt.reject('malformed', str(exc))
             self.get_logger().warning(f'measurement rejected: {exc}',
@@ -256,6 +258,7 @@ class ControllerNode(Node):
         if self._timing_log:
             self._tick_log.append(now)
             self._compute_log.append(t1 - t0)
+            self._read_log.append(t_read - t0)
             self._publish_log.append(t2 - t1)
             self._answer_log.append((stamp_ns, now, time.monotonic()))
 
@@ -303,6 +306,7 @@ class ControllerNode(Node):
         if self._timing_log:
             np.savez(self._timing_log, tick_s=np.asarray(self._tick_log),
                      compute_s=np.asarray(self._compute_log),
+                     read_s=np.asarray(self._read_log),
                      publish_s=np.asarray(self._publish_log),
                      answer_log=np.asarray(self._answer_log, dtype=float).reshape(-1, 3))
 
