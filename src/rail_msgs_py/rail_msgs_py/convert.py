@@ -18,7 +18,10 @@ readers in other processes went from ~104 to ~89 us median here). Measured on th
 development machine (shared, best of 5 x 20000; 8 channels): ``JointStateWriter.fill`` 3 us,
 ``CommandWriter.fill`` 2 us, ``msg_to_measurements`` 4 us, ``command_to_forces`` 2.4 us,
 ``measurements_to_msg`` (new message each time) 9 us; rclpy's own
-``serialize_message(JointState)`` 5 us for comparison.
+``serialize_message(JointState)`` 5 us for comparison. Reading works the other way round:
+the nodes subscribe raw and :class:`JointStateParser` reads the CDR bytes (5.5 us for 8
+channels; 13.9 us with :func:`read_joint_state`'s validation) where rclpy's
+``deserialize_message(JointState)`` takes 47 us.
 
 Time stamps are integer nanoseconds of *simulation* time (``t_k = k * dt``), carried in
 ``header.stamp`` (``builtin_interfaces/Time``: ``sec`` int32, ``nanosec`` uint32).
