@@ -24,7 +24,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _timed(fn, n: int, pace_s: float) -> float:
+def timed_median_us(fn, n: int, pace_s: float) -> float:
+    """Median time (us) of ``fn(k)`` over the last 90 % of ``n`` calls, ``pace_s`` sleep between."""
     ts = np.empty(n)
     for k in range(n):
         t0 = time.perf_counter()
@@ -66,8 +67,8 @@ def main(argv=None) -> int:
     pace = 0.0008
     res = {}
     for label, p in (('back-to-back', 0.0), ('paced 1 kHz', pace)):
-        res[label] = {k: _timed(f, args.n, p) for k, f in steps.items()}
-        res[label]['baseline'] = _timed(baseline, args.n, p)
+        res[label] = {k: timed_median_us(f, args.n, p) for k, f in steps.items()}
+        res[label]['baseline'] = timed_median_us(baseline, args.n, p)
     print(f'controller step ({c.n_states} states, {c.Bc.shape[1]} in, {c.Cc.shape[0]} out), '
           f'median of {args.n}')
     print(f"{'':16s}{'compiled us':>12s}{'numpy us':>10s}{'baseline us':>13s}"

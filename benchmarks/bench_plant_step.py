@@ -13,20 +13,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 import numpy as np
 
-
-def _timed(fn, n: int, pace_s: float) -> float:
-    ts = np.empty(n)
-    for k in range(n):
-        t0 = time.perf_counter()
-        fn(k)
-        ts[k] = time.perf_counter() - t0
-        if pace_s:
-            time.sleep(pace_s)
-    return float(np.median(ts[n // 10:])) * 1e6
+from bench_controller_step import timed_median_us     # benchmarks/ is on sys.path
 
 
 def main(argv=None) -> int:
@@ -52,7 +42,7 @@ def main(argv=None) -> int:
     pace = 0.0008
     res = {}
     for label, pc in (('back-to-back', 0.0), ('paced 1 kHz', pace)):
-        res[label] = {k: _timed(make(p), args.n, pc) for k, p in plants.items()}
+        res[label] = {k: timed_median_us(make(p), args.n, pc) for k, p in plants.items()}
     print(f'simulator sample ({plant.dmodel.n_states} states, {plant.n_disturbances} '
           f'disturbances, fidelity {args.fidelity}), median of {args.n}')
     print(f"{'':16s}{'compiled us':>12s}{'numpy us':>10s}{'compiled/numpy':>16s}")
