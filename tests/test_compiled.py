@@ -90,5 +90,8 @@ def test_rail_numba_0_selects_the_numpy_twins(monkeypatch):
     monkeypatch.setenv('RAIL_NUMBA', '0')
     assert not compiled.numba_enabled()
     assert compiled.get('lti_limits') is compiled.REFERENCE['lti_limits']
+    assert compiled.status() == 'numpy (RAIL_NUMBA=0)'
     monkeypatch.delenv('RAIL_NUMBA')
     assert compiled.get('lti_limits') is not compiled.REFERENCE['lti_limits']
+    assert compiled.get('lti_limits', compiled=False) is compiled.REFERENCE['lti_limits']
+    assert compiled.status().startswith('compiled (numba ')

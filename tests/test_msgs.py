@@ -293,12 +293,12 @@ def test_cdr_parser_reads_what_rclpy_serializes_for_any_layout():
         assert v.frame_id == m.header.frame_id and v.name == tuple(m.name)
         for field in ('position', 'velocity', 'effort'):
             np.testing.assert_array_equal(getattr(v, field), np.asarray(getattr(m, field)))
-        if names:
+        if names and len(m.position) == len(names):
             # the same reading as from the rclpy message (validation included)
-            stamp, vals = convert.read_joint_state(v, names, 'position') if \
-                len(m.position) == len(names) else (None, None)
-            if stamp is not None:
-                np.testing.assert_array_equal(vals, np.asarray(m.position))
+            assert convert.read_joint_state(v, names)[0] == \
+                convert.read_joint_state(m, names)[0]
+            np.testing.assert_array_equal(convert.read_joint_state(v, names)[1],
+                                          np.asarray(m.position))
 
 
 def test_cdr_parser_rejects_truncated_and_foreign_bytes():

@@ -610,8 +610,7 @@ def test_simulator_rejects_malformed_and_non_finite_commands_and_counts_them(ros
                                   d[2].get('steps') == '2' for d in diag), 10), diag[-1:]
     last = [d for d in diag if d[2].get('invalid_commands') == '2'][-1][2]
     assert last['passive_steps'] == '1'
-    assert 'non-finite' in last['last_invalid_reason'] or 'JointState' in \
-        last['last_invalid_reason']
+    assert 'non-finite' in last['last_invalid_reason']        # the NaN command came last
     assert 'invalid command rejected: JointState' in sim.output()   # (then throttled)
     for s in (s1, s2):
         node.destroy_subscription(s)

@@ -42,6 +42,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from rail_core import compiled
 from rail_core.controller_file import ControllerFileError, load_controller
 from rail_msgs_py import channels as ch
 from rail_msgs_py import topics as tp
@@ -157,7 +158,8 @@ class ControllerNode(Node):
             f"controller {path}: {c.n_states} states, {c.rate_hz:g} Hz, method "
             f"{c.provenance.get('method', '?')}, limits {self.rt.force_limit_n:g} N / "
             f'{self.rt.rate_limit_n_per_s:g} N/s, mode {self.mode}'
-            + (f', trigger {self.trigger}' if self.mode == 'realtime' else ''))
+            + (f', trigger {self.trigger}' if self.mode == 'realtime' else '')
+            + f', kernels {compiled.status()}')
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         for prm in parameters:
@@ -250,8 +252,7 @@ class ControllerNode(Node):
                 u = self.rt.bridge(y_prev, gap - 1)
             u = self.rt.update_once()
         t1 = time.perf_counter()
-        u = u.copy()
-        self._publish(u, stamp_ns)
+        self._publish(u, stamp_ns)          # u: a new array each update, safe to keep
         self._last_answer = (stamp_ns, u)
         t2 = time.perf_counter()
         self.rt.record_compute(t1 - t0)

@@ -90,11 +90,8 @@ class ControllerRuntime:
         # the update and the finiteness check are compiled kernels (numpy twins when numba
         # is missing or RAIL_NUMBA=0), compiled or loaded from the cache here, not at the
         # first sample
-        kernel = compiled.get if compiled_kernels else compiled.REFERENCE.__getitem__
-        if compiled_kernels:
-            compiled.warm_up()
-        self._k_lti = kernel('lti_limits')
-        self._k_finite = kernel('all_finite')
+        self._k_lti = compiled.get('lti_limits', compiled_kernels)
+        self._k_finite = compiled.get('all_finite', compiled_kernels)
         self._du = self.rate_limit_n_per_s * self.dt   # largest force change per update (N)
         self.u = np.zeros(self.n_out)          # last output (after limits)
         self.y = np.zeros(self.n_in)           # newest accepted measurement

@@ -3,16 +3,17 @@
 The controller update and the plant step are a handful of small-vector operations. In
 numpy each is a separate call (about 1 us warm, 3-5 us when the process has just woken
 from sleeping between samples, as a 1 kHz loop does: cold caches and predictors), so a
-numpy step costs ~100 us in the loop although it is ~20 us back-to-back. One compiled call
-does the same arithmetic in a few microseconds either way (``benchmarks/
-bench_controller_step.py`` prints both).
+numpy controller step costs ~110 us in the loop although it is 20-45 us back-to-back. One
+compiled call does the same arithmetic in a few microseconds (the whole step with its Python
+around it: 8 us back-to-back, 34 us paced; ``benchmarks/bench_controller_step.py`` and
+``bench_plant_step.py`` print both, compiled against numpy).
 
 Every kernel has a numpy twin with the same contract; :func:`get` returns the compiled one
-when numba is importable and ``RAIL_NUMBA`` is not ``0``, else the twin. Tests run both
-and compare them (summation order differs: results agree to rounding, not bit for bit).
-Compiled code is cached on disk (numba ``cache=True``), so a node's start-up pays the
-compilation once per machine; :func:`warm_up` runs a kernel once so that the first real
-sample does not.
+when numba is importable and ``RAIL_NUMBA`` is not ``0`` (and the caller does not ask for
+the twin), else the twin. Tests run both and compare them (summation order differs:
+results agree to rounding, not bit for bit). Compiled code is cached on disk (numba
+``cache=True``), so a node's start-up pays the compilation once per machine; the first
+:func:`get` runs every kernel once, so that the first real sample does not.
 
 Kernels
 
@@ -38,7 +39,7 @@ import os
 
 import numpy as np
 
-__all__ = ['get', 'numba_enabled', 'warm_up', 'REFERENCE']
+__all__ = ['get', 'numba_enabled', 'status', 'warm_up', 'REFERENCE']
 
 
 # ---------------------------------------------------------------------------- numpy twins
@@ -85,9 +86,10 @@ REFERENCE = {'lti_limits': _lti_limits_np, 'all_finite': _all_finite_np,
 def _compile():
     import numba
 
-    # nogil=False: with the GIL released inside the kernels, a SIGKILLed simulator left other
-    # processes' DDS reception stalled for 1-3 s (test_nodes stale-stream test); the
-    # kernels are microseconds long, nothing gains from running other threads meanwhile
+    # nogil=False: with the GIL released inside the kernels, a SIGKILLed simulator left the
+    # other processes' DDS reception stalled for 1-3 s (test_nodes stale-stream test failed
+    # 2 of 2; with the GIL held it passed 4 of 4, stalls of up to ~1 s still seen now and
+    # then); the kernels are microseconds long, nothing gains from other threads meanwhile
     jit = numba.njit(cache=True, nogil=False, fastmath=False, boundscheck=False)
 
     @jit
@@ -171,6 +173,7 @@ def _compile():
 
 _compiled = None
 _failed: str | None = None
+_warm = False
 
 
 def numba_enabled() -> bool:
@@ -186,22 +189,42 @@ def numba_enabled() -> bool:
     return _compiled is not None
 
 
-def get(name: str):
-    """The kernel ``name`` (compiled when :func:`numba_enabled`, else its numpy twin)."""
+def status() -> str:
+    """Which kernels run, and why (for a node's start-up log line)."""
+    if numba_enabled():
+        import numba
+        return f'compiled (numba {numba.__version__})'
+    if os.environ.get('RAIL_NUMBA', '1') == '0':
+        return 'numpy (RAIL_NUMBA=0)'
+    return f'numpy (numba not importable: {_failed})'
+
+
+def get(name: str, compiled: bool = True):
+    """The kernel ``name``: compiled when ``compiled`` and :func:`numba_enabled`, else its
+    numpy twin. The first compiled kernel handed out compiles (or loads from the on-disk
+    cache) all of them with the hot-path types (:func:`warm_up`), so that a node pays it
+    at start-up, not at its first sample."""
     if name not in REFERENCE:
         raise KeyError(f'no kernel {name!r}; kernels: {sorted(REFERENCE)}')
-    return _compiled[name] if numba_enabled() else REFERENCE[name]
+    if not (compiled and numba_enabled()):
+        return REFERENCE[name]
+    if not _warm:
+        warm_up()
+    return _compiled[name]
 
 
 def warm_up() -> None:
     """Compile (or load from the on-disk cache) every kernel with the hot-path types."""
+    global _warm
     if not numba_enabled():
         return
+    k = _compiled
     M, z, y = np.zeros((3, 3)), np.zeros(3), np.zeros(2)
-    get('lti_limits')(M, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2))
-    get('all_finite')(y)
+    k['lti_limits'](M, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2))
+    k['all_finite'](y)
     y.flags.writeable = False                 # a view of message bytes is read-only: its
-    get('all_finite')(y)                      # own specialisation, compiled here too
-    get('plant_step')(np.zeros((2, 4)), np.zeros(4), np.zeros(2), np.zeros(1), np.zeros(1),
-                      1, 1.0, 1.0)
-    get('matvec2')(M, z, M, z, z.copy())
+    k['all_finite'](y)                        # own specialisation, compiled here too
+    k['plant_step'](np.zeros((2, 4)), np.zeros(4), np.zeros(2), np.zeros(1), np.zeros(1),
+                    1, 1.0, 1.0)
+    k['matvec2'](M, z, M, z, z.copy())
+    _warm = True

@@ -184,7 +184,8 @@ def read_joint_state(msg: JointState, names: Optional[Sequence[str]] = None,
     if not np.isfinite(vals).all():
         bad = [int(i) for i in np.flatnonzero(~np.isfinite(vals))]
         raise MessageError(f'{field}: non-finite value at index {bad}')
-    stamp_ns = msg.stamp_ns if isinstance(msg, JointStateView) else ns_from_stamp(msg.header.stamp)
+    stamp_ns = msg.stamp_ns if isinstance(msg, JointStateView) else \
+        ns_from_stamp(msg.header.stamp)
     return stamp_ns, (vals.copy() if copy else vals)
 
 
@@ -397,14 +398,14 @@ _U32 = struct.Struct('<I')
 
 class JointStateView:
     """A ``sensor_msgs/msg/JointState`` read straight from its CDR bytes
-    (:func:`parse_joint_state`): the fields the loop needs, no rclpy message object.
+    (:class:`JointStateParser`): the fields the loop needs, no rclpy message object.
 
-    ``position``, ``velocity`` and ``effort`` are read-only float64 views of the bytes;
-    ``name`` is a tuple of str. :func:`read_joint_state` takes it like a message.
+    ``stamp_ns`` is the header stamp in integer nanoseconds; ``position``, ``velocity``
+    and ``effort`` are read-only float64 views of the bytes; ``name`` is a tuple of str.
+    :func:`read_joint_state` takes it like a message.
     """
 
-    __slots__ = ('stamp_ns', 'sec', 'nanosec', 'frame_id', 'name', 'position', 'velocity',
-                 'effort')
+    __slots__ = ('stamp_ns', 'frame_id', 'name', 'position', 'velocity', 'effort')
 
     def __repr__(self) -> str:
         return (f'JointStateView(stamp_ns={self.stamp_ns}, name={self.name}, '
@@ -429,9 +430,9 @@ class JointStateParser:
     def __call__(self, data) -> JointStateView:
         try:
             return self._parse(data)
-        except (struct.error, ValueError, UnicodeDecodeError) as exc:
-            if isinstance(exc, MessageError):
-                raise
+        except MessageError:
+            raise
+        except (struct.error, ValueError) as exc:       # incl. UnicodeDecodeError
             raise MessageError(f'JointState: malformed CDR ({len(data)} bytes): '
                                f'{exc}') from None
 
@@ -441,10 +442,10 @@ class JointStateParser:
                                'little-endian CDR')
         end = len(data)
         v = JointStateView()
-        v.sec, v.nanosec = _STAMP.unpack_from(data, 4)
-        if not 0 <= v.nanosec < _NS:
-            raise MessageError(f'stamp: nanosec {v.nanosec} is outside 0..999999999')
-        v.stamp_ns = v.sec * _NS + v.nanosec
+        sec, nanosec = _STAMP.unpack_from(data, 4)
+        if not 0 <= nanosec < _NS:
+            raise MessageError(f'stamp: nanosec {nanosec} is outside 0..999999999')
+        v.stamp_ns = sec * _NS + nanosec
         # offsets below are absolute; CDR alignment is relative to the payload (offset 4)
         (n,) = _U32.unpack_from(data, 12)
         o = 16 + n

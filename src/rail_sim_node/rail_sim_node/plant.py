@@ -130,25 +130,18 @@ class Plant:
         if extra_outputs is None:
             extra_outputs = [o for o in COMFORT_MODEL_OUTPUTS if o in dm.output_names]
         self.extra_outputs = tuple(extra_outputs)
-        self._im = dm.output_index(list(MEASURED))
-        self._ie = dm.output_index(list(self.extra_outputs)) if self.extra_outputs else []
         # hot path (compiled kernels, rail_core.compiled): outputs [y; extra] = C x + M w in
         # one call, x_{k+1} = [A B N] @ [x; u; w] with the actuator limits in another
-        io = list(self._im) + list(self._ie)
+        io = dm.output_index(list(MEASURED) + list(self.extra_outputs))
         self._C_out = np.ascontiguousarray(dm.C[io])
         self._M_out = np.ascontiguousarray(dm.M[io])
-        self._out = np.zeros(len(io))
-        self._n_meas = len(self._im)
+        self._n_meas = len(MEASURED)
         self._nu = dm.n_inputs
         self._ABN = np.ascontiguousarray(np.hstack([dm.A, dm.B, dm.N]))
         self._z = np.zeros(self._ABN.shape[1])
-        self._nx = dm.n_states
-        kernel = compiled.get if compiled_kernels else compiled.REFERENCE.__getitem__
-        if compiled_kernels:
-            compiled.warm_up()
-        self._k_step = kernel('plant_step')
-        self._k_out = kernel('matvec2')
-        self._k_finite = kernel('all_finite')
+        self._k_step = compiled.get('plant_step', compiled_kernels)
+        self._k_out = compiled.get('matvec2', compiled_kernels)
+        self._k_finite = compiled.get('all_finite', compiled_kernels)
         self.set_noise(acc_noise_std, defl_noise_std)
         self._rng = np.random.default_rng(seed)
         self._is_acc = np.array([nm.startswith('acc_') for nm in MEASURED])
@@ -173,6 +166,18 @@ class Plant:
             else rate_limit_n_per_s)
 
     @property
+    def actuator(self) -> ActuatorConfig:
+        """The actuator model (limits changeable with :meth:`set_limits`)."""
+        return self._actuator
+
+    @actuator.setter
+    def actuator(self, a: ActuatorConfig) -> None:
+        self._actuator = a
+        # what the step kernel needs, once per change instead of once per sample
+        self._f_lim = float(a.force_limit_n)
+        self._du_lim = float(a.rate_limit_n_per_s / a.omega_rad_s)   # max |u - F_k| (N)
+
+    @property
     def n_disturbances(self) -> int:
         return self.dmodel.n_disturbances
 
@@ -189,7 +194,7 @@ class Plant:
     def measure(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(y_measured, extra)`` at the current sample: 8 measurements with sensor noise
         (MEASURED order) and the noise-free extra outputs (e.g. comfort accelerations)."""
-        out = np.empty(self._out.shape[0])
+        out = np.empty(self._C_out.shape[0])
         self._k_out(self._C_out, self.x, self._M_out, np.asarray(w, dtype=float), out)
         y, extra = out[:self._n_meas], out[self._n_meas:]
         if self.acc_noise_std or self.defl_noise_std:
@@ -213,9 +218,8 @@ class Plant:
         w = np.asarray(w, dtype=float)
         if w.shape != (self.n_disturbances,):
             raise ValueError(f'w must have {self.n_disturbances} values, got shape {w.shape}')
-        a = self.actuator
-        flags = self._k_step(self._ABN, self._z, self.x, u, w, self._nu, float(a.force_limit_n),
-                             float(a.rate_limit_n_per_s / a.omega_rad_s))
+        flags = self._k_step(self._ABN, self._z, self.x, u, w, self._nu, self._f_lim,
+                             self._du_lim)
         fl, rl = bool(flags & 1), bool(flags & 2)
         self.k += 1
         self.counters['force_limited'] += fl

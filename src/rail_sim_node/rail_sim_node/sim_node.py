@@ -49,6 +49,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from rail_core import compiled
 from rail_msgs_py import channels as ch
 from rail_msgs_py import topics as tp
 from rail_msgs_py.convert import (JointStateParser, JointStateWriter, MessageError,
@@ -103,7 +104,8 @@ class SimNode(Node):
         self.get_logger().info(
             f"plant: {info['n_states']} states ({self.p['model']}, {self.p['scenario']}, "
             f"{self.p['payload']}), {self.p['rate_hz']:g} Hz, mode {self.p['mode']}, "
-            f"speed {self.p['speed_kmh']:g} km/h, built in {time.monotonic() - t0:.2f} s")
+            f"speed {self.p['speed_kmh']:g} km/h, built in {time.monotonic() - t0:.2f} s, "
+            f'kernels {compiled.status()}')
         self.mode = self.p['mode']
         self.dt_ns = int(round(1e9 / self.p['rate_hz']))
         self.n_steps = (int(round(self.p['duration_s'] * self.p['rate_hz']))
