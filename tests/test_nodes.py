@@ -576,7 +576,11 @@ def test_launcher_lockstep_run_records_every_sample(tmp_path):
         for _, channel, _ in make_reader(f).iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
     assert counts['/rail/measurements'] >= 200          # >= : a re-sent sample is recorded
-    assert counts['/rail/actuator_forces'] == 200 and counts['/clock'] == 200
+    assert counts['/rail/actuator_forces_stamped'] == 200
+    assert counts['/rail/plant_forces'] == 200 and counts['/rail/comfort_accelerations'] == 200
+    # repeats of the stamps and of the stamped commands: not recorded by default, and then
+    # not published at all (nobody subscribes)
+    assert '/clock' not in counts and '/rail/actuator_forces' not in counts
 
 
 @ros

@@ -1,9 +1,10 @@
 """``controller_node``: a controller file run as an rclpy node (adapter over ControllerRuntime).
 
 Subscribes ``/rail/measurements`` (JointState, y1..y8); publishes the forces on
-``/rail/actuator_forces`` (Float64MultiArray, ros2_control forward command) and
-``/rail/actuator_forces_stamped`` (JointState, stamp = the measurement answered), and
-``/diagnostics`` (~2 Hz, see :meth:`ControllerRuntime.status`).
+``/rail/actuator_forces_stamped`` (JointState, stamp = the measurement answered) and, when
+it has a subscriber (real hardware behind a ``forward_command_controller``, a recorder
+asked for it), on ``/rail/actuator_forces`` (Float64MultiArray, ros2_control forward
+command); ``/diagnostics`` (~2 Hz, see :meth:`ControllerRuntime.status`).
 
 Parameters
     ``controller_file`` (str, required): the controller (:func:`load_controller`); a
@@ -204,7 +205,11 @@ class ControllerNode(Node):
     def _publish(self, u: np.ndarray, stamp_ns: int) -> None:
         try:
             self.pub_st.publish(self.w_st.fill_serialized(u, stamp_ns))
-            self.pub_cmd.publish(self.w_cmd.fill_serialized(u))
+            # the unstamped forward command only when something subscribes to it (real
+            # hardware, a recorder told to record it): asking costs ~4 us, a publish
+            # nobody receives 30-100 us (the simulator reads the stamped copy)
+            if self.pub_cmd.get_subscription_count():
+                self.pub_cmd.publish(self.w_cmd.fill_serialized(u))
         except MessageError as exc:          # cannot happen with finite u; never publish junk
             self.get_logger().error(f'command not published: {exc}')
 

@@ -13,7 +13,7 @@ from .channels import (ACTUATOR_CHANNELS, ACTUATOR_UNITS, COMFORT_CHANNELS,  # n
                        MEASUREMENT_CHANNELS, MEASUREMENT_UNITS, TRACK_PREVIEW_CHANNELS,
                        UNITS, comfort_channels, track_preview_channels, unit_of)
 from .convert import MessageError  # noqa: F401
-from .topics import (ACTUATOR_FORCES, ACTUATOR_FORCES_STAMPED, CLOCK,  # noqa: F401
+from .topics import (ACTUATOR_FORCES, ACTUATOR_FORCES_STAMPED, ALL_TOPICS, CLOCK,  # noqa: F401
                      COMFORT_ACCELERATIONS, DIAGNOSTICS, MEASUREMENTS, PLANT_FORCES,
                      RECORDED_TOPICS, TOPICS, TRACK_PREVIEW, TopicSpec, topic_spec)
 

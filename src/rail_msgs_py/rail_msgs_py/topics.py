@@ -33,7 +33,7 @@ from . import channels as _ch
 __all__ = ['MEASUREMENTS', 'ACTUATOR_FORCES', 'ACTUATOR_FORCES_STAMPED',
            'COMFORT_ACCELERATIONS', 'TRACK_PREVIEW', 'PLANT_FORCES', 'CLOCK', 'DIAGNOSTICS',
            'JOINT_STATE', 'FLOAT64_MULTI_ARRAY', 'CLOCK_TYPE', 'DIAGNOSTIC_ARRAY',
-           'TopicSpec', 'TOPICS', 'RECORDED_TOPICS', 'topic_spec']
+           'TopicSpec', 'TOPICS', 'ALL_TOPICS', 'RECORDED_TOPICS', 'topic_spec']
 
 MEASUREMENTS = '/rail/measurements'
 ACTUATOR_FORCES = '/rail/actuator_forces'
@@ -77,8 +77,16 @@ TOPICS = {spec.name: spec for spec in (
     TopicSpec(DIAGNOSTICS, DIAGNOSTIC_ARRAY, None, None, 'faults and counters'),
 )}
 
-#: What the recorder records by default.
-RECORDED_TOPICS: Tuple[str, ...] = tuple(TOPICS)
+#: Every rail topic.
+ALL_TOPICS: Tuple[str, ...] = tuple(TOPICS)
+
+#: What the recorder records by default: every rail topic but the two that repeat what
+#: another carries, ``/rail/actuator_forces`` (the same values as the stamped copy, minus
+#: the stamp) and ``/clock`` (the stamps of every message; ``ros2 bag play --clock``
+#: regenerates it). Not recording them spares the loop two messages per sample (the
+#: publishers skip topics nobody subscribes to); ``topics:=[...]`` records them if wanted.
+RECORDED_TOPICS: Tuple[str, ...] = tuple(t for t in TOPICS
+                                         if t not in (ACTUATOR_FORCES, CLOCK))
 
 
 def topic_spec(name: str) -> TopicSpec:

@@ -9,7 +9,10 @@ Parameters (all read-only after start; a bad value stops the node with a reason)
     ``output`` (str, '')            bag file; '' = ``<bag_directory>/<run_name>_<stamp>.mcap``
     ``bag_directory`` (str, '')     '' = ``$RAIL_ROOT/bags`` if set, else ``./bags``
     ``run_name`` (str, 'run')
-    ``topics`` (str[])              default: every rail topic (:data:`RECORDED_TOPICS`)
+    ``topics`` (str[])              default :data:`RECORDED_TOPICS`: every rail topic but
+                                    ``/clock`` and ``/rail/actuator_forces``, which repeat
+                                    the stamps and the stamped commands (name them to record
+                                    them; :data:`~rail_msgs_py.topics.ALL_TOPICS` is all)
     ``types`` (str[], [])           optional, parallel to ``topics``; '' = from the graph
     ``flush_period_s`` (0.5)        chunk close + write period; bounds what a SIGKILL loses
     ``chunk_size`` (1048576)        bytes

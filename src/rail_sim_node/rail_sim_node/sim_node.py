@@ -6,6 +6,9 @@ Publishes (stamp = the sample's simulation time ``t_k = k dt``)
     ``/rail/track_preview`` (leading wheelset's track input, if ``publish_preview``),
     ``/diagnostics`` (~2 Hz: steps, passive steps and why, invalid/late commands,
     actuator limit counts, measurement-to-command latency, real-time factor).
+    Measurements always; the comfort accelerations, plant forces, ``/clock`` and preview
+    only while something subscribes to them (a recorder, a plot, a ``use_sim_time``
+    node): each unheard publish would cost 30-100 us of the 1 ms step.
 Subscribes
     ``/rail/actuator_forces_stamped`` (JointState, stamp = the measurement answered).
 
@@ -198,11 +201,16 @@ class SimNode(Node):
         y_first = self.mode == 'lockstep' and not self.freerun
         if y_first:
             self._publish_measurements(k, y, stamp_ns)
-        self.pub_clock.publish(clock_serialized(stamp_ns))
-        self.pub_f.publish(self.w_f.fill_serialized(self.plant.applied_forces, stamp_ns))
-        if self._comfort_ok and self.p['publish_comfort']:
+        # the side topics only when subscribed (a recorder, a plot, a use_sim_time node):
+        # asking costs ~4 us, a publish nobody receives 30-100 us of the 1 ms step
+        if self.pub_clock.get_subscription_count():
+            self.pub_clock.publish(clock_serialized(stamp_ns))
+        if self.pub_f.get_subscription_count():
+            self.pub_f.publish(self.w_f.fill_serialized(self.plant.applied_forces, stamp_ns))
+        if self._comfort_ok and self.p['publish_comfort'] and \
+                self.pub_cf.get_subscription_count():
             self.pub_cf.publish(self.w_cf.fill_serialized(extra, stamp_ns))
-        if self.p['publish_preview']:
+        if self.p['publish_preview'] and self.pub_pv.get_subscription_count():
             self.pub_pv.publish(self.w_pv.fill_serialized(self.feed.preview(k), stamp_ns))
         if not y_first:
             self._publish_measurements(k, y, stamp_ns)
