@@ -11,7 +11,9 @@ latency (simulator publish -> command back at the simulator, p50/p99), the simul
 real-time factor and late (caught-up) steps, each beside the empty timer's figures.
 
 Lock-step phase (``--lockstep-duration`` s simulated, default 5): full model, controller
-and recorder; steps per second of wall time (and real-time factor).
+and recorder; steps per second of wall time (and real-time factor), and the CPU time per
+step of each process (user + system, between the first and the last sample; a figure the
+noise of a shared host moves far less than the wall time).
 
 The executor is ``$RAIL_EXECUTOR`` (default events, see rail_msgs_py.executor);
 ``--executor single`` runs everything on the classic SingleThreadedExecutor for
@@ -28,6 +30,8 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -79,6 +83,46 @@ def _stop(p: subprocess.Popen, timeout=10.0):
         except subprocess.TimeoutExpired:
             pass
     return p.wait()
+
+
+def _cpu_s(pid: int) -> float:
+    """CPU time (user + system, s) a live process has used so far (0 if gone)."""
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+class _CpuSampler(threading.Thread):
+    """Samples the CPU time of some processes every ``period_s`` (monotonic clock), so the
+    CPU used between two instants (the first and last sample of a run, start-up and
+    shut-down left out) can be read off by :meth:`used_s`."""
+
+    def __init__(self, pids: dict, period_s: float = 0.05):
+        super().__init__(daemon=True)
+        self.pids, self.period_s = pids, period_s
+        self.rows: list = []
+        self._stop_event = threading.Event()
+
+    def run(self) -> None:
+        while not self._stop_event.is_set():
+            self.rows.append((time.monotonic(), *(_cpu_s(p) for p in self.pids.values())))
+            self._stop_event.wait(self.period_s)
+
+    def stop(self) -> None:
+        self._stop_event.set()
+        self.join()
+
+    def used_s(self, t0: float, t1: float) -> dict:
+        r = np.asarray(self.rows)
+        out = {}
+        for i, name in enumerate(self.pids, start=1):
+            alive = r[r[:, i] > 0]          # a process that has exited reads 0
+            out[name] = float(np.interp(t1, alive[:, 0], alive[:, i])
+                              - np.interp(t0, alive[:, 0], alive[:, i])) if len(alive) else 0.0
+        return out
 
 
 def _controller_file(tmp: Path, path: str | None) -> str:
@@ -188,16 +232,29 @@ def lockstep_phase(tmp: Path, duration: float, ctl: str, record: bool) -> dict:
                             '-p', f'min_subscribers:={2 if record else 1}',
                             '-p', f'timing_log:={log}'], env=env, stdout=out,
                            stderr=subprocess.STDOUT)
+    pids = {'simulator': sim.pid, 'controller': ps[-1].pid}
+    if record:
+        pids['recorder'] = ps[0].pid
+    sampler = _CpuSampler(pids)
+    sampler.start()
     try:
         sim.wait(duration * 50 + 120)
     except subprocess.TimeoutExpired:
         _stop(sim)
+    sampler.stop()
     for p in ps:
         _stop(p)
     d = np.load(log)
     sps = float(d['steps'] / d['wall_s'])
+    # CPU per step between the first and the last sample: far less sensitive than the
+    # wall time to what else the shared host runs
+    pub = d['pub_log']
+    used = sampler.used_s(pub[0, 1], pub[-1, 1])
+    per = 1e6 / max(int(pub[-1, 0] - pub[0, 0]), 1)
     return {'steps': int(d['steps']), 'wall_s': float(d['wall_s']), 'steps_per_s': sps,
-            'realtime_factor_at_1kHz': sps / 1000.0, 'recorder': record}
+            'realtime_factor_at_1kHz': sps / 1000.0, 'recorder': record,
+            'cpu_us_per_step': sum(used.values()) * per,
+            'cpu_us_per_step_by_process': {k: v * per for k, v in used.items()}}
 
 
 def main(argv=None) -> int:
@@ -282,6 +339,9 @@ def main(argv=None) -> int:
         print(f"lock-step ({lbl}): {s['steps']} steps in {s['wall_s']:.2f} s = "
               f"{s['steps_per_s']:.0f} steps/s ({s['realtime_factor_at_1kHz']:.2f} x real "
               'time at 1 kHz)')
+        by = s['cpu_us_per_step_by_process']
+        print(f"  CPU per step {s['cpu_us_per_step']:.0f} us: "
+              + ', '.join(f'{k} {v:.0f}' for k, v in by.items() if v))
     return 0
 
 

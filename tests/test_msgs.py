@@ -301,6 +301,64 @@ def test_cdr_parser_reads_what_rclpy_serializes_for_any_layout():
                                           np.asarray(m.position))
 
 
+def test_cdr_parser_layout_fast_path_reads_a_stream_and_notices_any_layout_change():
+    """A stream of one layout is read through the remembered layout (stamp and values
+    only); a message that differs anywhere else (frame id, a name, an array length, one
+    more array, trailing bytes) is read afresh, each as rclpy wrote it."""
+    parse = convert.JointStateParser()
+    rng = np.random.default_rng(1)
+
+    def msg(frame='base', names=channels.ACTUATOR_CHANNELS, effort=4, position=0):
+        m = JointState()
+        m.header.stamp.sec = int(rng.integers(0, 2 ** 31 - 1))
+        m.header.stamp.nanosec = int(rng.integers(0, 10 ** 9))
+        m.header.frame_id, m.name = frame, list(names)
+        m.effort = rng.standard_normal(effort).tolist()
+        m.position = rng.standard_normal(position).tolist()
+        return m
+
+    def check(m, data=None):
+        v = parse(serialize_message(m) if data is None else data)
+        assert v.stamp_ns == m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+        assert (v.frame_id, v.name) == (m.header.frame_id, tuple(m.name))
+        for field in ('position', 'velocity', 'effort'):
+            np.testing.assert_array_equal(getattr(v, field), np.asarray(getattr(m, field)))
+        return v
+
+    first = check(msg())
+    assert parse._layout is not None                    # one non-empty array: remembered
+    for _ in range(20):
+        v = check(msg())
+        assert v.name is first.name and v.frame_id is first.frame_id       # fast path
+    renamed = list(channels.ACTUATOR_CHANNELS)
+    renamed[2] = renamed[2][:-1] + 'X'                  # same length, one byte differs
+    for m in (msg(frame='bash'), msg(names=renamed), msg(effort=3), msg(position=2),
+              msg(), msg(effort=0, position=4)):
+        check(m)
+    m = msg()
+    check(m)
+    check(m, serialize_message(m) + b'\x00' * 8)        # trailing bytes: general path
+    with pytest.raises(MessageError, match='nanosec'):   # a bad stamp on the fast path
+        bad = bytearray(serialize_message(msg()))
+        check(msg())
+        bad[8:12] = (2 * 10 ** 9).to_bytes(4, 'little')
+        parse(bytes(bad))
+    # validation of a fast-path view is the general one's
+    w = convert.JointStateWriter(channels.ACTUATOR_CHANNELS, 'effort')
+    cached = parse(w.fill_serialized(np.ones(4), 0))
+    m = JointState(name=list(channels.ACTUATOR_CHANNELS), effort=[1.0, np.nan, 3.0, np.inf])
+    m.header.frame_id = w.msg.header.frame_id
+    v = parse(serialize_message(m))
+    assert v.name is cached.name and v.frame_id is cached.frame_id     # fast path
+    with pytest.raises(MessageError, match=r'non-finite value at index \[1, 3\]'):
+        convert.stamped_to_forces(v)
+    with pytest.raises(MessageError, match='name: expected channels'):
+        convert.read_joint_state(v, channels.MEASUREMENT_CHANNELS[:4], 'effort')
+    v = parse(w.fill_serialized(np.arange(4.0), 2 * 10 ** 6))
+    stamp, u = convert.stamped_to_forces(v)
+    assert stamp == 2 * 10 ** 6 and u.flags.writeable and list(u) == [0, 1, 2, 3]
+
+
 def test_cdr_parser_rejects_truncated_and_foreign_bytes():
     parse = convert.JointStateParser()
     w = convert.JointStateWriter(channels.MEASUREMENT_CHANNELS, 'position')

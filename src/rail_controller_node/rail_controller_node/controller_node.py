@@ -150,6 +150,7 @@ class ControllerNode(Node):
         self._stamp_warned = False
         self._dt_ns = int(round(c.dt * _NS))
         self._channels = tuple(ch.MEASUREMENT_CHANNELS)
+        self._names_ok: Optional[tuple] = None      # a name tuple known to be _channels
         if self.trigger == 'timer':
             self.create_timer(c.dt, self._tick)
         else:
@@ -180,7 +181,12 @@ class ControllerNode(Node):
         """(stamp_ns, y) of a measurement, or None after counting why it was rejected."""
         n = len(ch.MEASUREMENT_CHANNELS)
         y = msg.position
-        if msg.name != self._channels:
+        if msg.name is self._names_ok:      # the parser's tuple of the stream's names
+            pass
+        elif msg.name == self._channels:
+            self._names_ok = msg.name
+        else:
+            self._names_ok = None
             if len(y) != n or len(msg.name) != n:
                 kind = 'wrong_length'
                 reason = (f'measurement has {len(y)} values for {len(msg.name)} names, '
@@ -238,7 +244,7 @@ class ControllerNode(Node):
         if self._read(msg, now, stamp_ns) is None:
             return
         gap = 1
-        if prev is not None:
+        if prev is not None and stamp_ns - prev != self._dt_ns:     # not the next sample
             gap = (stamp_ns - prev) / self._dt_ns
             if abs(gap - round(gap)) > 1e-3 and not self._stamp_warned:
                 self._stamp_warned = True

@@ -40,6 +40,9 @@ __all__ = ['ControllerRuntime', 'WatchdogState', 'OK', 'WARN', 'ERROR']
 OK, WARN, ERROR = 0, 1, 2          # diagnostic_msgs/DiagnosticStatus levels
 
 
+_F64 = np.dtype(np.float64)
+
+
 class WatchdogState:
     WAITING = 'waiting'      # no measurement yet: zero output
     RUNNING = 'running'
@@ -95,6 +98,7 @@ class ControllerRuntime:
         self._du = self.rate_limit_n_per_s * self.dt   # largest force change per update (N)
         self.u = np.zeros(self.n_out)          # last output (after limits)
         self.y = np.zeros(self.n_in)           # newest accepted measurement
+        self._y_shape = (self.n_in,)
         self.y_stamp_ns: int | None = None
         self.y_time_s: float | None = None     # wall time it was accepted
         self._new = False
@@ -130,11 +134,11 @@ class ControllerRuntime:
         """Take a measurement; returns None, or the reason it was rejected (counted)."""
         reason = None
         try:
-            v = np.asarray(y, dtype=float)
+            v = y if type(y) is np.ndarray and y.dtype is _F64 else np.asarray(y, dtype=float)
         except (TypeError, ValueError):
             reason, kind = f'measurement is not numeric ({type(y).__name__})', 'not_numeric'
         else:
-            if v.shape != (self.n_in,):
+            if v.shape != self._y_shape:
                 reason, kind = (f'measurement has {v.size} values, expected {self.n_in}',
                                 'wrong_length')
             elif not self._k_finite(v):

@@ -62,14 +62,21 @@ class MessageError(ValueError):
 
 
 # ---------------------------------------------------------------------------- stamps
-def stamp_from_ns(t_ns: int) -> Time:
-    """``builtin_interfaces/Time`` of a non-negative time in integer nanoseconds."""
-    if isinstance(t_ns, (bool, float)) or not isinstance(t_ns, (int, np.integer)):
-        raise MessageError(f'stamp: must be integer nanoseconds, got {type(t_ns).__name__}')
-    t_ns = int(t_ns)
+def _stamp_parts(t_ns: int) -> Tuple[int, int]:
+    """``(sec, nanosec)`` of a non-negative time in integer nanoseconds, validated."""
+    if type(t_ns) is not int:
+        if isinstance(t_ns, (bool, float)) or not isinstance(t_ns, (int, np.integer)):
+            raise MessageError(
+                f'stamp: must be integer nanoseconds, got {type(t_ns).__name__}')
+        t_ns = int(t_ns)
     if not 0 <= t_ns <= _MAX_NS:
         raise MessageError(f'stamp: {t_ns} ns is outside 0..{_MAX_NS} (int32 seconds)')
-    sec, nanosec = divmod(t_ns, _NS)
+    return divmod(t_ns, _NS)
+
+
+def stamp_from_ns(t_ns: int) -> Time:
+    """``builtin_interfaces/Time`` of a non-negative time in integer nanoseconds."""
+    sec, nanosec = _stamp_parts(t_ns)
     return Time(sec=sec, nanosec=nanosec)
 
 
@@ -168,6 +175,9 @@ def read_joint_state(msg: JointState, names: Optional[Sequence[str]] = None,
     """
     _check_field(field)
     raw = getattr(msg, field)
+    if type(msg) is JointStateView and (names is None or msg.name == names) \
+            and len(raw) == len(msg.name) and np.isfinite(raw).all():
+        return msg.stamp_ns, (raw.copy() if copy else raw)     # the usual case, quickly
     vals = (np.frombuffer(raw, dtype=np.float64) if isinstance(raw, array.array)
             else np.asarray(raw, dtype=np.float64))
     got = msg.name
@@ -312,9 +322,9 @@ class JointStateWriter:
         stamp and the values change; :attr:`msg` is not touched. Also kept as
         :attr:`last_serialized` (to re-send)."""
         vec = self._check(values)
-        stamp = stamp_from_ns(stamp_ns)
+        sec, nanosec = _stamp_parts(stamp_ns)
         self._cdr_view[:] = vec
-        _STAMP.pack_into(self._cdr, 4, stamp.sec, stamp.nanosec)
+        _STAMP.pack_into(self._cdr, 4, sec, nanosec)
         self.last_serialized = bytes(self._cdr)
         return self.last_serialized
 
@@ -388,8 +398,7 @@ def _cdr_template(msg, view: np.ndarray, stamped: bool):
 
 def clock_serialized(t_ns: int) -> bytes:
     """``rosgraph_msgs/Clock`` of ``t_ns`` as CDR bytes (a Time: sec, nanosec)."""
-    stamp = stamp_from_ns(t_ns)
-    return _CDR_LE + _STAMP.pack(stamp.sec, stamp.nanosec)
+    return _CDR_LE + _STAMP.pack(*_stamp_parts(t_ns))
 
 
 # ---------------------------------------------------------------------------- raw reading
@@ -415,19 +424,42 @@ class JointStateView:
 class JointStateParser:
     """Parse serialized JointState messages (a raw subscription's bytes), fast.
 
-    rclpy's deserialization of an 8-channel JointState costs ~47 us here (a Python
-    message with its strings and arrays); this reads the little-endian CDR layout directly
-    (~5 us): the stamp, the frame id, the names (the name block of the previous message
-    is remembered: the same channels are recognised by one bytes comparison, not decoded
-    again) and the three float64 sequences as views. A truncated or malformed message
-    raises :class:`MessageError` saying where.
+    rclpy's deserialization of an 8-channel JointState costs ~35-47 us here (a Python
+    message with its strings and arrays); this reads the little-endian CDR layout directly:
+    the stamp, the frame id, the names and the three float64 sequences as views. A
+    truncated or malformed message raises :class:`MessageError` saying where.
+
+    A stream repeats its layout: the same frame id, names and array lengths, only the
+    stamp and the values change. So the layout of the last message with exactly one
+    non-empty array (every rail signal topic) is remembered as its size and the bytes
+    before and after the stamp and the values; a message that matches it in two bytes
+    comparisons is read as the stamp and one ``np.frombuffer`` (the frame id and the name
+    tuple are the remembered objects). Anything else takes the general path (the name
+    block alone is still recognised by one comparison). ``benchmarks/bench_cdr_read.py``
+    gives the figures.
     """
 
     def __init__(self):
         self._block = b''          # name block (count + strings) of the last message
         self._names: tuple = ()
+        # fast path: (size, value offset, value count, field, head, tail, frame id)
+        self._layout: Optional[tuple] = None
 
     def __call__(self, data) -> JointStateView:
+        lay = self._layout
+        if lay is not None:
+            size, at, n, field, head, tail, frame_id = lay
+            if len(data) == size and data[12:at] == head and data[at + 8 * n:] == tail \
+                    and data[:4] == _CDR_LE:
+                sec, nanosec = _STAMP.unpack_from(data, 4)
+                if nanosec < _NS:
+                    v = JointStateView()
+                    v.stamp_ns = sec * _NS + nanosec
+                    v.frame_id = frame_id
+                    v.name = self._names
+                    v.position = v.velocity = v.effort = _EMPTY
+                    setattr(v, field, np.frombuffer(data, dtype='<f8', count=n, offset=at))
+                    return v
         try:
             return self._parse(data)
         except MessageError:
@@ -437,6 +469,7 @@ class JointStateParser:
                                f'{exc}') from None
 
     def _parse(self, data) -> JointStateView:
+        self._layout = None
         if data[:4] != _CDR_LE:
             raise MessageError(f'JointState: encapsulation {bytes(data[:4])!r} is not '
                                'little-endian CDR')
@@ -473,6 +506,7 @@ class JointStateParser:
                 o += 4 + n
             v.name = self._names = tuple(names)
             self._block = bytes(data[start:o])
+        filled = []
         for field in _FIELDS:
             o += -(o - 4) % 4
             (n,) = _U32.unpack_from(data, o)
@@ -482,10 +516,15 @@ class JointStateParser:
                 if o + 8 * n > end:
                     raise MessageError(f'JointState: {field} ({n} values) runs past the end')
                 arr = np.frombuffer(data, dtype='<f8', count=n, offset=o)
+                filled.append((o, n, field))
                 o += 8 * n
             else:
                 arr = _EMPTY
             setattr(v, field, arr)
+        if len(filled) == 1:
+            at, n, field = filled[0]
+            self._layout = (end, at, n, field, bytes(data[12:at]), bytes(data[at + 8 * n:]),
+                            v.frame_id)
         return v
 
 
