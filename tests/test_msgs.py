@@ -211,17 +211,29 @@ def test_preallocated_writers_reuse_one_message_and_keep_it_on_rejection():
                                          (('one',), 'velocity')])
 def test_serialized_writers_give_exactly_rclpys_bytes(names, field):
     """fill_serialized patches a template: it must equal serialize_message of the same
-    message for any values and stamps (odd channel counts move the float alignment)."""
+    message for any values and stamps (odd channel counts move the float alignment), minus
+    the padding rclpy leaves after the last field, so that the strict rosbags reader takes
+    it as it is (it refuses rclpy's own buffer)."""
+    from rosbags.serde import SerdeError
+    from rosbags.typesys import Stores, get_typestore
     from rosgraph_msgs.msg import Clock
+    store = get_typestore(Stores.ROS2_JAZZY)
     rng = np.random.default_rng(3)
     w = convert.JointStateWriter(names, field, frame_id='car_body')
     for stamp in (0, 1, 999_999_999, 1_000_000_000, 123 * 10 ** 9 + 456, 2 ** 31 * 10 ** 9 - 1):
         v = rng.standard_normal(len(names)) * 10.0 ** rng.integers(-8, 8)
         raw = w.fill_serialized(v, stamp)
-        assert raw == serialize_message(w.fill(v, stamp)) == w.last_serialized
+        full = serialize_message(w.fill(v, stamp))
+        assert raw == w.last_serialized and len(raw) == convert.joint_state_cdr_size(full)
+        assert full[:len(raw)] == raw and 0 < len(full) - len(raw) <= 8   # not even zeros
         back = deserialize_message(raw, JointState)
         assert list(back.name) == list(names) and back.header.frame_id == 'car_body'
         np.testing.assert_array_equal(getattr(back, field), v)
+        strict = store.deserialize_cdr(raw, 'sensor_msgs/msg/JointState')
+        assert strict.header.stamp.sec * 10 ** 9 + strict.header.stamp.nanosec == stamp
+        np.testing.assert_array_equal(getattr(strict, field), v)
+        with pytest.raises(SerdeError):                  # why the padding is cut
+            store.deserialize_cdr(full, 'sensor_msgs/msg/JointState')
     with pytest.raises(MessageError, match='non-finite'):
         w.fill_serialized(np.full(len(names), math.nan), 0)
     assert w.last_serialized == raw                 # a rejected sample changes nothing

@@ -576,6 +576,12 @@ def test_launcher_lockstep_run_records_every_sample(tmp_path):
         for _, channel, _ in make_reader(f).iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
     assert counts['/rail/measurements'] >= 200          # >= : a re-sent sample is recorded
+    # every message as the nodes published it deserializes with the strict rosbags reader
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bag]) as reader:
+        n = sum(1 for conn, _, raw in reader.messages()
+                if reader.deserialize(raw, conn.msgtype) is not None)
+    assert n == sum(counts.values())
     assert counts['/rail/actuator_forces_stamped'] == 200
     assert counts['/rail/plant_forces'] == 200 and counts['/rail/comfort_accelerations'] == 200
     # repeats of the stamps and of the stamped commands: not recorded by default, and then

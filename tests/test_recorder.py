@@ -1,6 +1,7 @@
 """rail_recorder: rosbag2-compatible MCAP writing, recovery, and the recorder node over
 real DDS on loopback (recorder as a subprocess, publishers in the test's own context)."""
 
+import re
 import signal
 import sys
 import time
@@ -11,6 +12,7 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import QosReliability
@@ -269,6 +271,82 @@ def test_recorder_records_every_message_and_closes_cleanly_on_sigint(
         bag = yaml.safe_load(next(m for m in reader.iter_metadata() if m.name == 'rosbag2')
                              .metadata['serialized_metadata'])
         assert bag['message_count'] == sum(expected.values())
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_recorder_stopped_right_after_a_burst_still_writes_every_message(
+        tmp_path, ros_env, ros_node, publishers, sig):
+    """A stop that comes while received messages are still queued (the recorder runs at
+    nice 10, behind the publishers): they are written before the bag is closed."""
+    from sensor_msgs.msg import JointState
+    pubs, diag = publishers
+    name = f'burst{int(sig)}'
+    n = 6000
+    # a publisher that keeps the whole burst: a sample the transport drops is resent
+    burst_pub = ros_node.node.create_publisher(JointState, topics.MEASUREMENTS, _reliable(n))
+    out, proc = _recorder(tmp_path, ros_env, name, '-p', 'flush_period_s:=5.0',
+                          '-p', f'queue_depth:={n}')
+    try:
+        with proc:
+            assert _wait_matched(ros_node, {topics.MEASUREMENTS: burst_pub, **pubs}, name), \
+                proc.output()
+            meas = convert.JointStateWriter(channels.MEASUREMENT_CHANNELS)
+            for k in range(n):          # ~20 us each: faster than the recorder writes
+                burst_pub.publish(meas.fill_serialized(np.full(8, float(k)), k * 1_000_000))
+            # every message has reached the recorder (acknowledged), not yet every one written
+            assert burst_pub.wait_for_all_acked(Duration(seconds=30))
+            assert proc.stop(sig) == 0, proc.output()
+    finally:
+        ros_node.node.destroy_publisher(burst_pub)
+    out_text = proc.output()
+    assert scan(out).complete, out_text
+    msgs, _ = _read_all(out)
+    assert [float(m.position[0]) for _, m in msgs[topics.MEASUREMENTS]] == \
+        [float(k) for k in range(n)], out_text
+    # how far behind it was depends on the machine (often thousands here; without the
+    # drain those were lost): the deterministic case is the test below
+    assert re.search(r'drained \d+ queued message', out_text), out_text
+
+
+@pytest.mark.ros
+def test_recorder_drain_takes_everything_queued(tmp_path, ros_node):
+    """In process, deterministically: messages queue while the recorder's executor does
+    not spin; drain() writes all of them, in order, and stops once none comes."""
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from rail_msgs_py.executor import make_executor
+    from rail_recorder.recorder_node import RecorderNode
+    topic, n = '/rail_test/drain', 500
+    pub = ros_node.node.create_publisher(JointState, topic, _reliable(n))
+    out = tmp_path / 'drain.mcap'
+    rec = RecorderNode('rec_drain', context=ros_node.context, parameter_overrides=[
+        Parameter('output', value=str(out)), Parameter('topics', value=[topic]),
+        Parameter('nice', value=0)])
+    ex = make_executor(context=ros_node.context)
+    ex.add_node(rec)
+    try:
+        deadline = time.monotonic() + 20
+        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        assert pub.get_subscription_count() == 1
+        meas = convert.JointStateWriter(channels.MEASUREMENT_CHANNELS)
+        for k in range(n):
+            pub.publish(meas.fill_serialized(np.full(8, float(k)), k * 1_000_000))
+        assert pub.wait_for_all_acked(Duration(seconds=20))    # all queued at the recorder
+        assert rec.counts()[topic] == 0                         # none taken yet
+        t0 = time.monotonic()
+        assert rec.drain(ex, timeout_s=30.0, quiet_s=0.25) == n
+        assert time.monotonic() - t0 < 25.0                     # ended by the quiet time
+        assert rec.drain(ex, timeout_s=5.0, quiet_s=0.1) == 0   # nothing left
+        assert rec.drain(ex, timeout_s=5.0, give_up=lambda: True) == 0
+        rec.close()
+    finally:
+        ex.shutdown(timeout_sec=1.0)
+        rec.destroy_node()
+        ros_node.node.destroy_publisher(pub)
+    msgs, _ = _read_all(out)
+    assert [float(m.position[0]) for _, m in msgs[topic]] == [float(k) for k in range(n)]
 
 
 @pytest.mark.ros

@@ -45,7 +45,7 @@ __all__ = [
     'stamp_from_seconds', 'as_vector', 'joint_state', 'read_joint_state',
     'measurements_to_msg', 'msg_to_measurements', 'forces_to_command', 'command_to_forces',
     'forces_to_stamped', 'stamped_to_forces', 'JointStateWriter', 'CommandWriter',
-    'clock_serialized', 'JointStateView', 'JointStateParser',
+    'clock_serialized', 'JointStateView', 'JointStateParser', 'joint_state_cdr_size',
 ]
 
 #: ``layout.dim[0].label`` of the command array (ros2_control forward-command convention).
@@ -297,7 +297,10 @@ class JointStateWriter:
         buf = array.array('d', bytes(8 * self._n))
         setattr(self.msg, field, buf)
         self._view = np.frombuffer(getattr(self.msg, field), dtype=np.float64)
-        self._cdr, self._cdr_view = _cdr_template(self.msg, self._view, stamped=True)
+        # rclpy's buffer ends with 8 bytes of padding after the last field, which strict
+        # CDR readers (rosbags) refuse in a bag: the template is the exact message
+        self._cdr, self._cdr_view = _cdr_template(self.msg, self._view, stamped=True,
+                                                  size_of=joint_state_cdr_size)
         self.last_serialized: bytes = b''
 
     def _check(self, values) -> np.ndarray:
@@ -364,10 +367,11 @@ _STAMP = struct.Struct('<iI')          # builtin_interfaces/Time in little-endia
 _CDR_LE = b'\x00\x01\x00\x00'         # encapsulation header: plain CDR, little endian
 
 
-def _cdr_template(msg, view: np.ndarray, stamped: bool):
+def _cdr_template(msg, view: np.ndarray, stamped: bool, size_of=None):
     """A serialized copy of ``msg`` and a float64 view onto the bytes of the array that
     ``view`` shows, found by serializing a sentinel pattern (so the layout is rclpy's own,
-    not re-derived here); for a ``stamped`` message the stamp must be the first field."""
+    not re-derived here); for a ``stamped`` message the stamp must be the first field.
+    ``size_of(raw)``, if given, is the message's exact size: trailing padding is cut."""
     from rclpy.serialization import serialize_message
     saved = view.copy()
     sentinel = (np.arange(1, view.size + 1) * np.pi * 1e-300).astype(np.float64)
@@ -387,6 +391,8 @@ def _cdr_template(msg, view: np.ndarray, stamped: bool):
                            f'{bytes(raw[:4])!r}, expected little-endian CDR')
     if stamped and _STAMP.unpack_from(raw, 4) != (0x12345678, 0x1ABCDEF0):
         raise RuntimeError(f'{type(msg).__name__}: the stamp is not the first field')
+    if size_of is not None:
+        del raw[size_of(raw):]
     if not view.size:
         return raw, np.zeros(0)
     pattern = sentinel.tobytes()
@@ -440,6 +446,7 @@ class JointStateParser:
     """
 
     def __init__(self):
+        self._end = 0              # general path: where the last message's fields ended
         self._block = b''          # name block (count + strings) of the last message
         self._names: tuple = ()
         # fast path: (size, value offset, value count, field, head, tail, frame id)
@@ -521,6 +528,7 @@ class JointStateParser:
             else:
                 arr = _EMPTY
             setattr(v, field, arr)
+        self._end = o
         if len(filled) == 1:
             at, n, field = filled[0]
             self._layout = (end, at, n, field, bytes(data[12:at]), bytes(data[at + 8 * n:]),
@@ -530,3 +538,13 @@ class JointStateParser:
 
 _EMPTY = np.zeros(0)
 _EMPTY.flags.writeable = False
+
+
+def joint_state_cdr_size(data) -> int:
+    """Bytes of the JointState CDR message in ``data`` (encapsulation header included) up
+    to the end of its last field; what follows is padding (rclpy's ``serialize_message``
+    leaves 8 bytes there, which ``rosbags`` refuses). Raises :class:`MessageError` if
+    ``data`` is not a JointState."""
+    parser = JointStateParser()
+    parser(data)
+    return parser._end

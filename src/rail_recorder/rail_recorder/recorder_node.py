@@ -19,6 +19,8 @@ Parameters (all read-only after start; a bad value stops the node with a reason)
     ``compression`` ('zstd')        'zstd', 'lz4' or 'none'
     ``queue_depth`` (1000)          subscription history depth
     ``discovery_period_s`` (0.2)    graph poll period while topics wait for a publisher
+    ``drain_timeout_s`` (3.0)       at a stop, the longest time spent writing what is
+                                    still queued (see below)
     ``nice`` (10)                   niceness (0..19) set on every thread of the process:
                                     recording yields the CPU to the simulator and controller
                                     (it has a deep queue and only needs throughput on average)
@@ -29,8 +31,10 @@ from the graph (or checked against ``types``), and the publishers' QoS and type 
 written into the channel metadata. Topics whose publisher never appears still get a
 channel (when their type is known) so the bag says they were asked for.
 
-SIGINT/SIGTERM: the bag is closed cleanly (metadata, summary, footer) and its path
-printed. SIGKILL: every chunk flushed so far stays readable (see
+SIGINT/SIGTERM: first what has already reached the recorder is written (it runs behind
+the loop, so its queues may hold thousands of messages: it keeps taking them until none has
+come for 0.25 s, at most ``drain_timeout_s``; a second signal cuts this short), then the
+bag is closed cleanly (metadata, summary, footer) and its path printed. SIGKILL: every chunk flushed so far stays readable (see
 :mod:`rail_recorder.recover`).
 
 Executor: :func:`rail_msgs_py.executor.make_executor` (the EventsExecutor driven by
@@ -41,10 +45,11 @@ another process here and ignored signals, see :mod:`rail_msgs_py.executor`).
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import time
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Callable, Dict, List, Optional
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
@@ -52,6 +57,7 @@ from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 
 from rail_msgs_py import schemas as _schemas
 from rail_msgs_py.executor import make_executor, set_niceness, spin_until
@@ -95,9 +101,11 @@ class RecorderNode(Node):
         self.declare_parameter('queue_depth', 1000, ParameterDescriptor(**ro))
         self.declare_parameter('discovery_period_s', 0.2, ParameterDescriptor(**ro))
         self.declare_parameter('nice', 10, ParameterDescriptor(**ro))
+        self.declare_parameter('drain_timeout_s', 3.0, ParameterDescriptor(**ro))
         p = {name: self._value(name) for name in (
             'output', 'bag_directory', 'run_name', 'topics', 'types', 'flush_period_s',
-            'chunk_size', 'compression', 'queue_depth', 'discovery_period_s', 'nice')}
+            'chunk_size', 'compression', 'queue_depth', 'discovery_period_s', 'nice',
+            'drain_timeout_s')}
 
         topics = list(p['topics'] or [])
         types = list(p['types'] or [])
@@ -125,6 +133,9 @@ class RecorderNode(Node):
                              f"got {p['compression']!r}")
         if not (isinstance(p['nice'], int) and 0 <= p['nice'] <= 19):
             raise ValueError(f"nice: must be an integer 0..19, got {p['nice']!r}")
+        if not (isinstance(p['drain_timeout_s'], (int, float)) and p['drain_timeout_s'] >= 0):
+            raise ValueError(f"drain_timeout_s: must be >= 0 s, got {p['drain_timeout_s']!r}")
+        self.drain_timeout_s = float(p['drain_timeout_s'])
         if p['queue_depth'] <= 0:
             raise ValueError(f"queue_depth: must be > 0, got {p['queue_depth']}")
         if p['chunk_size'] <= 0:
@@ -203,6 +214,27 @@ class RecorderNode(Node):
         self.get_logger().info(f'{topic} [{msg_type}] subscribed '
                                f'({qos.reliability.name.lower()}, {len(infos)} publisher(s))')
 
+    # ------------------------------------------------------------------ stopping
+    def drain(self, executor, timeout_s: float, quiet_s: float = 0.25,
+              give_up: Callable[[], bool] = lambda: False) -> int:
+        """Write what is still on its way when a stop is asked for: keep taking messages
+        until none has come for ``quiet_s`` (the publishers have stopped and the queues
+        are empty), at most ``timeout_s``, or ``give_up()``; returns how many were written.
+
+        The recorder runs behind the loop on purpose (nice 10, deep queues): at a stop the
+        subscriptions may still hold thousands of received, acknowledged messages, which
+        closing at once would lose."""
+        n0 = last = self._writer.message_count
+        t0 = t_last = time.monotonic()
+        while not give_up() and time.monotonic() - t0 < timeout_s:
+            executor.spin_once(timeout_sec=quiet_s / 5)
+            n = self._writer.message_count
+            if n != last:
+                last, t_last = n, time.monotonic()
+            elif time.monotonic() - t_last >= quiet_s:
+                break
+        return last - n0
+
     # ------------------------------------------------------------------ results
     def counts(self) -> Dict[str, int]:
         """Messages written per topic so far."""
@@ -223,16 +255,39 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
+class _StopRequests:
+    """SIGINT/SIGTERM handler that only counts: the first ends the recording loop (then
+    the queues are drained), a second one ends the draining."""
+
+    def __init__(self):
+        self.count = 0
+
+    def __call__(self, signum, frame) -> None:
+        self.count += 1
+
+
 def main(args: Optional[List[str]] = None) -> int:
     """Console entry point ``recorder``; returns 0 on a clean stop, 2 on bad parameters."""
-    rclpy.init(args=args)
+    # our own signal handlers: rclpy's would raise KeyboardInterrupt anywhere (inside a
+    # write) and shut the context down before the queues are drained
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stops = _StopRequests()
+    signal.signal(signal.SIGINT, stops)
+    signal.signal(signal.SIGTERM, stops)
     node = None
     rc = 0
     try:
         node = RecorderNode()
         executor = make_executor()
         executor.add_node(node)
-        spin_until(executor)
+        spin_until(executor, stop=lambda: stops.count > 0)
+        if stops.count:
+            t0 = time.monotonic()
+            n = node.drain(executor, node.drain_timeout_s, give_up=lambda: stops.count > 1)
+            print(f'recorder: stop: drained {n} queued message(s) in '
+                  f'{time.monotonic() - t0:.2f} s'
+                  + (' (cut short by a second signal)' if stops.count > 1 else ''),
+                  flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, FileExistsError, FileNotFoundError, ParameterException) as exc:
