@@ -416,16 +416,22 @@ def test_controller_rejects_nan_wrong_length_and_malformed_bytes_and_counts_them
     from rail_msgs_py import topics as tp
     from rail_msgs_py.channels import MEASUREMENT_CHANNELS
     from rail_msgs_py.qos import qos_for
+    from std_msgs.msg import Float64MultiArray
     node, spin_until = ros_ctx
     ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')
     us, s1 = _collector(node, tp.ACTUATOR_FORCES_STAMPED, 'lockstep', 'effort')
     diag, s2 = _diag_collector(node, 'rail_controller')
+    plain = []                  # the forward command: published since this test listens
+    s4 = node.create_subscription(Float64MultiArray, tp.ACTUATOR_FORCES,
+                                  lambda m: plain.append(np.array(m.data)),
+                                  qos_for(tp.ACTUATOR_FORCES, 'lockstep'))
     pub = node.create_publisher(JointState, tp.MEASUREMENTS, qos_for(tp.MEASUREMENTS,
                                                                      'lockstep'))
     procs(CTL + _args(controller_file=ctl_file, mode='lockstep',
                       diagnostics_period_s=0.2), 'ctl')
     assert spin_until(lambda: pub.get_subscription_count() >= 1 and
-                      node.count_subscribers(tp.MEASUREMENTS) >= 1, 20)
+                      node.count_subscribers(tp.MEASUREMENTS) >= 1 and
+                      node.count_publishers(tp.ACTUATOR_FORCES) >= 1, 20)
     spin_until(lambda: False, 0.5)
 
     def send(k, values, names=MEASUREMENT_CHANNELS):
@@ -453,7 +459,10 @@ def test_controller_rejects_nan_wrong_length_and_malformed_bytes_and_counts_them
     last = [d for d in diag if d[2].get('rejected_total') == '4'][-1]
     assert last[2]['rejected_non_finite'] == '2' and last[2]['rejected_wrong_length'] == '1'
     assert last[2]['rejected_malformed'] == '1'
-    for s in (s1, s2):
+    assert last[2]['forward_command_subscribers'] == '1'
+    assert spin_until(lambda: len(plain) >= 2, 5)
+    np.testing.assert_array_equal(np.array(plain), np.array([u for _, u in us]))
+    for s in (s1, s2, s4):
         node.destroy_subscription(s)
     node.destroy_publisher(pub)
 

@@ -303,6 +303,8 @@ class ControllerNode(Node):
     def _publish_diagnostics(self) -> None:
         level, message, values = self.rt.status(time.monotonic())
         values['mode'] = self.mode
+        # 0: the unstamped forward command is not being published (nobody subscribes)
+        values['forward_command_subscribers'] = self.pub_cmd.get_subscription_count()
         st = DiagnosticStatus(name=f'{self.get_name()}: loop', message=message,
                               hardware_id=self.get_name())
         st.level = bytes([level])
