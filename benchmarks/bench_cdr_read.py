@@ -25,7 +25,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--n', type=int, default=3000)
     args = ap.parse_args(argv)
-    from rclpy.serialization import deserialize_message, serialize_message
+    from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
     from rail_msgs_py import channels as ch
     from rail_msgs_py.convert import (JointStateParser, JointStateWriter, read_joint_state,
@@ -44,7 +44,8 @@ def main(argv=None) -> int:
         w = JointStateWriter(names, field)
         data = [w.fill_serialized(np.full(len(names), 1e-3 * k), k * 1_000_000)
                 for k in range(64)]
-        assert serialize_message(w.fill(np.full(len(names), 1e-3), 1_000_000)) == data[1]
+        np.testing.assert_array_equal(getattr(deserialize_message(data[1], JointState), field),
+                                      np.full(len(names), 1e-3))
         parser = JointStateParser()
 
         def general(k, p=JointStateParser):

@@ -18,10 +18,14 @@ readers in other processes went from ~104 to ~89 us median here). Measured on th
 development machine (shared, best of 5 x 20000; 8 channels): ``JointStateWriter.fill`` 3 us,
 ``CommandWriter.fill`` 2 us, ``msg_to_measurements`` 4 us, ``command_to_forces`` 2.4 us,
 ``measurements_to_msg`` (new message each time) 9 us; rclpy's own
-``serialize_message(JointState)`` 5 us for comparison. Reading works the other way round:
-the nodes subscribe raw and :class:`JointStateParser` reads the CDR bytes (5.5 us for 8
-channels; 13.9 us with :func:`read_joint_state`'s validation) where rclpy's
-``deserialize_message(JointState)`` takes 47 us.
+``serialize_message(JointState)`` 5 us for comparison. The JointState template is cut to
+the exact message: rclpy's buffer carries 4-8 bytes of uninitialised padding after the
+last field, which the strict ``rosbags`` reader refuses in a bag. Reading works the other
+way round: the nodes subscribe raw and :class:`JointStateParser` reads the CDR bytes
+(3.2 us for 8 channels through the remembered layout, 8.6 us with
+:func:`read_joint_state`'s validation, best of 5 x 50000) where rclpy's
+``deserialize_message(JointState)`` takes 27-55 us; paced at 1 kHz as in the loop, 30-33
+against 108-117 us (``benchmarks/bench_cdr_read.py``).
 
 Time stamps are integer nanoseconds of *simulation* time (``t_k = k * dt``), carried in
 ``header.stamp`` (``builtin_interfaces/Time``: ``sec`` int32, ``nanosec`` uint32).
@@ -321,8 +325,9 @@ class JointStateWriter:
 
     def fill_serialized(self, values, stamp_ns: int) -> bytes:
         """The same message as :meth:`fill` would give, already serialized (CDR bytes
-        for ``Publisher.publish``; rclpy then skips its per-message conversion). Only the
-        stamp and the values change; :attr:`msg` is not touched. Also kept as
+        for ``Publisher.publish``; rclpy then skips its per-message conversion), without
+        the padding rclpy's ``serialize_message`` leaves at the end. Only the stamp and
+        the values change; :attr:`msg` is not touched. Also kept as
         :attr:`last_serialized` (to re-send)."""
         vec = self._check(values)
         sec, nanosec = _stamp_parts(stamp_ns)
