@@ -289,7 +289,7 @@ def test_recorder_stopped_right_after_a_burst_still_writes_every_message(
                           '-p', f'queue_depth:={n}')
     try:
         with proc:
-            assert _wait_matched(ros_node, {topics.MEASUREMENTS: burst_pub, **pubs}, name), \
+            assert _wait_matched(ros_node, {**pubs, topics.MEASUREMENTS: burst_pub}, name), \
                 proc.output()
             meas = convert.JointStateWriter(channels.MEASUREMENT_CHANNELS)
             for k in range(n):          # ~20 us each: faster than the recorder writes
@@ -304,8 +304,8 @@ def test_recorder_stopped_right_after_a_burst_still_writes_every_message(
     msgs, _ = _read_all(out)
     assert [float(m.position[0]) for _, m in msgs[topics.MEASUREMENTS]] == \
         [float(k) for k in range(n)], out_text
-    # how far behind it was depends on the machine (often thousands here; without the
-    # drain those were lost): the deterministic case is the test below
+    # how far behind it was depends on the machine (0 to a few thousand messages here;
+    # without the drain those were lost): the deterministic case is the test below
     assert re.search(r'drained \d+ queued message', out_text), out_text
 
 

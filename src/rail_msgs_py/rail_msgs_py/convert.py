@@ -301,7 +301,7 @@ class JointStateWriter:
         buf = array.array('d', bytes(8 * self._n))
         setattr(self.msg, field, buf)
         self._view = np.frombuffer(getattr(self.msg, field), dtype=np.float64)
-        # rclpy's buffer ends with 8 bytes of padding after the last field, which strict
+        # rclpy's buffer ends with 4-8 bytes of padding after the last field, which strict
         # CDR readers (rosbags) refuse in a bag: the template is the exact message
         self._cdr, self._cdr_view = _cdr_template(self.msg, self._view, stamped=True,
                                                   size_of=joint_state_cdr_size)
@@ -548,8 +548,8 @@ _EMPTY.flags.writeable = False
 def joint_state_cdr_size(data) -> int:
     """Bytes of the JointState CDR message in ``data`` (encapsulation header included) up
     to the end of its last field; what follows is padding (rclpy's ``serialize_message``
-    leaves 8 bytes there, which ``rosbags`` refuses). Raises :class:`MessageError` if
-    ``data`` is not a JointState."""
+    leaves 4-8 uninitialised bytes there, which ``rosbags`` refuses). Raises
+    :class:`MessageError` if ``data`` is not a JointState."""
     parser = JointStateParser()
     parser(data)
     return parser._end

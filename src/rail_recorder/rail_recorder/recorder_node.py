@@ -34,8 +34,8 @@ channel (when their type is known) so the bag says they were asked for.
 SIGINT/SIGTERM: first what has already reached the recorder is written (it runs behind
 the loop, so its queues may hold thousands of messages: it keeps taking them until none has
 come for 0.25 s, at most ``drain_timeout_s``; a second signal cuts this short), then the
-bag is closed cleanly (metadata, summary, footer) and its path printed. SIGKILL: every chunk flushed so far stays readable (see
-:mod:`rail_recorder.recover`).
+bag is closed cleanly (metadata, summary, footer) and its path printed. SIGKILL: every
+chunk flushed so far stays readable (see :mod:`rail_recorder.recover`).
 
 Executor: :func:`rail_msgs_py.executor.make_executor` (the EventsExecutor driven by
 ``spin_once()`` in a loop; its ``spin()`` delivered none of 100 reliable messages from
@@ -133,7 +133,8 @@ class RecorderNode(Node):
                              f"got {p['compression']!r}")
         if not (isinstance(p['nice'], int) and 0 <= p['nice'] <= 19):
             raise ValueError(f"nice: must be an integer 0..19, got {p['nice']!r}")
-        if not (isinstance(p['drain_timeout_s'], (int, float)) and p['drain_timeout_s'] >= 0):
+        if isinstance(p['drain_timeout_s'], bool) or not (
+                isinstance(p['drain_timeout_s'], (int, float)) and p['drain_timeout_s'] >= 0):
             raise ValueError(f"drain_timeout_s: must be >= 0 s, got {p['drain_timeout_s']!r}")
         self.drain_timeout_s = float(p['drain_timeout_s'])
         if p['queue_depth'] <= 0:
