@@ -414,6 +414,7 @@ def clock_serialized(t_ns: int) -> bytes:
 
 # ---------------------------------------------------------------------------- raw reading
 _U32 = struct.Struct('<I')
+_F8 = np.dtype('<f8')     # positional np.frombuffer(data, _F8, n, offset): 0.5 us, 1.3 with keywords
 
 
 class JointStateView:
@@ -470,7 +471,7 @@ class JointStateParser:
                     v.frame_id = frame_id
                     v.name = self._names
                     v.position = v.velocity = v.effort = _EMPTY
-                    setattr(v, field, np.frombuffer(data, dtype='<f8', count=n, offset=at))
+                    setattr(v, field, np.frombuffer(data, _F8, n, at))
                     return v
         try:
             return self._parse(data)
@@ -527,7 +528,7 @@ class JointStateParser:
                 o += -(o - 4) % 8
                 if o + 8 * n > end:
                     raise MessageError(f'JointState: {field} ({n} values) runs past the end')
-                arr = np.frombuffer(data, dtype='<f8', count=n, offset=o)
+                arr = np.frombuffer(data, _F8, n, o)
                 filled.append((o, n, field))
                 o += 8 * n
             else:
