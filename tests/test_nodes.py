@@ -548,9 +548,10 @@ def test_bad_controller_file_exits_nonzero_with_reason(tmp_path, content, needle
 
 @ros
 def test_realtime_sim_never_publishes_a_sample_before_it_is_due(tmp_path):
-    """Sample k is due at t0 + k dt: a late tick publishes the overdue samples, but no
-    sample leaves before t0 + (k - 1/2) dt (no timing assertion: this holds on any machine
-    if the catch-up logic is right; the old off-by-one published one sample early)."""
+    """Sample k is due at t0 + k dt (t0 = the timer's phase): a late tick publishes the
+    overdue samples, but no sample leaves before it is due (no timing assertion: this
+    holds on any machine if the catch-up logic is right; an old off-by-one published one
+    sample a period early, the rounding after it up to half a period early)."""
     log = tmp_path / 'sim_timing.npz'
     r = subprocess.run(SIM + _args(mode='realtime', duration_s=0.4, timing_log=log),
                        env=ENV, capture_output=True, text=True, timeout=120)
@@ -558,8 +559,8 @@ def test_realtime_sim_never_publishes_a_sample_before_it_is_due(tmp_path):
     d = np.load(log)
     k, t = d['pub_log'][:, 0], d['pub_log'][:, 1]
     assert k[0] == 0 and np.all(np.diff(k) == 1) and k[-1] >= 399   # every sample, in order
-    assert np.all(t - float(d['clock_t0']) >= (k - 0.5) * 1e-3), \
-        np.min(t - float(d['clock_t0']) - (k - 0.5) * 1e-3)
+    early = (k - 0.021) * 1e-3 - (t - float(d['clock_t0']))   # 0.02 dt: float tolerance
+    assert np.all(early <= 0), np.max(early)
 
 @ros
 def test_bad_trigger_parameter_exits_nonzero_with_reason(tmp_path):

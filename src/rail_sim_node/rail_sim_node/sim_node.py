@@ -17,10 +17,11 @@ Modes
     the newest valid command (normally the answer to sample ``k-1``, which had a period
     to come back: then the loop is the lock-step one, counted as ``answered_in_time``,
     else ``answered_late``), then publishes sample k. Sample k is due at ``t0 + k dt``
-    (wall): a tick that finds samples overdue (a late timer under load) computes and
-    publishes them all (up to ``max_catch_up_steps``; counted as ``late_steps``), so
-    simulated time keeps wall time on average; further behind, the sample clock is
-    re-aligned (``overruns``).
+    (wall; ``t0`` = the timer's phase, i.e. its least late tick): a tick late by less than
+    a period publishes its one sample; one that finds more samples overdue (a timer late
+    by over a period under load) computes and publishes them all (up to
+    ``max_catch_up_steps``; counted as ``late_steps``), so simulated time keeps wall time
+    on average; further behind, the sample clock is re-aligned (``overruns``).
     A command older than ``command_timeout_s`` (wall) or none at all -> passive (zero
     command), counted and logged.
     ``lockstep``: after the subscribers appeared, sample 0 is published; sample k+1 is
@@ -65,6 +66,7 @@ from . import params as P
 __all__ = ['SimNode', 'main', 'diagnostic_status']
 
 _RING = 8192
+_DUE_TOLERANCE = 0.02      # of a period: a sample due this much later counts as due now
 
 
 def diagnostic_status(name: str, level: int, message: str, values: dict,
@@ -329,11 +331,16 @@ class SimNode(Node):
             dt = self.dt_ns * 1e-9
             k_pub = self._published_k if self._published_k == self.plant.k else \
                 self.plant.k - 1                       # newest sample already out
-            if self._clock_t0 is None:
-                self._clock_t0 = now - (k_pub + 1) * dt
-            # sample k is due at t0 + k dt: publish every sample due by now (rounded, so a
-            # tick a little early or late does not skip or double a sample)
-            n = round((now - self._clock_t0) / dt) - k_pub
+            # sample k is due at t0 + k dt, t0 = the timer's phase: its least late tick so
+            # far (a tick never comes early, so one that finds the next sample not yet due
+            # shows the phase was later than assumed). Publish every sample due by now: a
+            # tick late by less than a period publishes its one sample (late), and only one
+            # late by more catches up overdue ones (rounding instead made every tick late
+            # by over half a period publish two at once, ~1 ms apart from the next)
+            offset = now - (k_pub + 1) * dt
+            if self._clock_t0 is None or offset < self._clock_t0:
+                self._clock_t0 = offset
+            n = math.floor((now - self._clock_t0) / dt + _DUE_TOLERANCE) - k_pub
             if n > self.p['max_catch_up_steps']:
                 self.counts['overruns'] += 1
                 self.get_logger().warning(
