@@ -194,10 +194,15 @@ def test_runtime_watchdog_ramps_to_zero_and_reports_error():
     assert all(a >= b for a, b in zip(mags, mags[1:]))
     level, msg, vals = rt.status(t + 0.02)
     assert level == ERROR and 'stale' in msg and vals['watchdog'] == 'stale'
+    # zero reached at the first tick with the ramp over: trip at t + 11 ms (> 10 ms), ramp
+    # 5 ms -> t + 16 ms, 16 ms after the last measurement
+    i_zero = next(j for j, u in enumerate(outs) if np.all(u == 0.0))
+    assert vals['stale_to_zero_s'] == pytest.approx((i_zero + 1) * 1e-3) == 0.016
     # recovery: fresh sample -> running again, state reset
     rt.accept(np.ones(8), 100, t + 0.03)
     rt.update(t + 0.03)
     assert rt.state == WatchdogState.RUNNING
+    assert rt.status(t + 0.03)[2]['stale_to_zero_s'] == pytest.approx(0.016)  # the last trip's
 
 
 def test_runtime_dynamic_update_matches_state_space():
@@ -498,16 +503,16 @@ def test_measurement_stream_stops_controller_ramps_to_zero_and_reports_error(
     err = [d for d in diag if d[0] == ERROR][-1]
     assert 'stale' in err[1] and err[2]['watchdog'] == 'stale'
     assert int(err[2]['watchdog_trips']) >= 1
-    # the time to zero as the controller itself reports it (age of its newest measurement
-    # in the first report with zero force): stale 50 ms + ramp 20 ms + one report period
-    # 200 ms. What this probe observes can be later: after a participant is SIGKILLed,
-    # DDS reception in the surviving processes was seen to stall for up to ~1 s here.
-    assert spin_until(lambda: any(d[2].get('force_max_abs_n') == '0' for d in diag), 5)
-    zero = [d for d in diag if d[2].get('force_max_abs_n') == '0'][0][2]
-    age = float(zero['measurement_age_s'])
+    # the time to zero as the controller itself measured it (age of its newest measurement
+    # when the forces reached zero): stale 50 ms + ramp 20 ms + a watchdog period 10 ms.
+    # What this probe observes can be later: after a participant is SIGKILLed, DDS
+    # reception in the surviving processes was seen to stall for up to ~1 s here (so the
+    # first zero-force report it received once carried a measurement age of 1.1-1.2 s).
+    assert spin_until(lambda: any(d[2].get('stale_to_zero_s') for d in diag), 5), diag[-1:]
+    age = float([d for d in diag if d[2].get('stale_to_zero_s')][0][2]['stale_to_zero_s'])
     print(f'zero force {t_zero * 1e3:.0f} ms after the simulator was killed (observed), '
-          f'{age * 1e3:.0f} ms measurement age at the first zero-force report')
-    assert age < 0.5 and t_zero < 4.0
+          f'{age * 1e3:.0f} ms after the last measurement (the controller\'s report)')
+    assert 0.069 <= age < 0.5 and t_zero < 4.0        # never before stale + ramp
     for s in (*subs, s3):
         node.destroy_subscription(s)
 

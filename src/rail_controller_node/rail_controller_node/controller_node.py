@@ -21,7 +21,9 @@ Parameters
     the answer leaves within the compute time. 'timer' runs the update on the node's own
     wall timer at ``rate_hz`` with the newest measurement (free-running clocks: the
     latency then includes up to one period of phase between the two clocks).
-    ``stale_timeout_s`` (0.05), ``ramp_time_s`` (0.02): watchdog (ERROR when tripped).
+    ``stale_timeout_s`` (0.05), ``ramp_time_s`` (0.02): watchdog (ERROR when tripped;
+    ``stale_to_zero_s`` on ``/diagnostics``: how long after the last measurement the
+    forces were zero, measured by the controller itself).
     ``force_limit_n``, ``rate_limit_n_per_s`` (0 = the file's; may only tighten).
     ``diagnostics_period_s`` (0.5), ``timing_log`` ('' or .npz path for benchmarks).
 """

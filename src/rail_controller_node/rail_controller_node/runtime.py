@@ -111,6 +111,10 @@ class ControllerRuntime:
         self.last_reject_reason = ''
         self.saturations = 0          # updates where a force or rate limit was active
         self.watchdog_trips = 0
+        # age of the newest measurement when the forces reached zero after the last trip
+        # (the controller's own clock: what a report received late still tells right)
+        self.stale_to_zero_s: float | None = None
+        self._zero_pending = False
         self.deadline_misses = 0
         self.held_samples = 0         # updates on a held measurement (none new / lost)
         self._last_tick: float | None = None
@@ -174,6 +178,7 @@ class ControllerRuntime:
         if self.state == WatchdogState.RUNNING and self.is_stale(now_s):
             self.state = WatchdogState.STALE
             self.watchdog_trips += 1
+            self._zero_pending = True
             self._ramp_from = self.u.copy()
             self._ramp_t0 = now_s
             self.xc[:] = 0.0
@@ -191,6 +196,9 @@ class ControllerRuntime:
             else:
                 frac = max(0.0, 1.0 - (now_s - self._ramp_t0) / self.ramp_time_s)
             self.u = self._ramp_from * frac
+            if frac == 0.0 and self._zero_pending:
+                self._zero_pending = False
+                self.stale_to_zero_s = now_s - self.y_time_s
         else:
             if not self._new:
                 self.held_samples += 1
@@ -321,7 +329,7 @@ class ControllerRuntime:
                       last_reject_reason=self.last_reject_reason,
                       saturations_total=self.saturations, deadline_misses_total=
                       self.deadline_misses, watchdog_trips=self.watchdog_trips,
-                      held_samples=self.held_samples,
+                      held_samples=self.held_samples, stale_to_zero_s=self.stale_to_zero_s,
                       force_max_abs_n=float(np.max(np.abs(self.u))) if self.n_out else 0.0,
                       force_limit_n=self.force_limit_n,
                       rate_limit_n_per_s=self.rate_limit_n_per_s)
