@@ -329,8 +329,12 @@ def test_cdr_parser_layout_fast_path_reads_a_stream_and_notices_any_layout_chang
         m.position = rng.standard_normal(position).tolist()
         return m
 
+    def exact(m):                  # what the nodes publish: rclpy's bytes minus the padding
+        data = serialize_message(m)
+        return data[:convert.joint_state_cdr_size(data)]
+
     def check(m, data=None):
-        v = parse(serialize_message(m) if data is None else data)
+        v = parse(exact(m) if data is None else data)
         assert v.stamp_ns == m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
         assert (v.frame_id, v.name) == (m.header.frame_id, tuple(m.name))
         for field in ('position', 'velocity', 'effort'):
@@ -340,8 +344,9 @@ def test_cdr_parser_layout_fast_path_reads_a_stream_and_notices_any_layout_chang
     first = check(msg())
     assert parse._layout is not None                    # one non-empty array: remembered
     for _ in range(20):
+        layout = parse._layout
         v = check(msg())
-        assert v.name is first.name and v.frame_id is first.frame_id       # fast path
+        assert parse._layout is layout and v.frame_id is first.frame_id    # fast path
     renamed = list(channels.ACTUATOR_CHANNELS)
     renamed[2] = renamed[2][:-1] + 'X'                  # same length, one byte differs
     for m in (msg(frame='bash'), msg(names=renamed), msg(effort=3), msg(position=2),
@@ -349,19 +354,20 @@ def test_cdr_parser_layout_fast_path_reads_a_stream_and_notices_any_layout_chang
         check(m)
     m = msg()
     check(m)
-    check(m, serialize_message(m) + b'\x00' * 8)        # trailing bytes: general path
+    check(m, exact(m) + b'\x00' * 8)                    # trailing bytes: general path
+    bad = bytearray(exact(msg()))
+    check(msg())                                        # the layout is bad's own
+    bad[8:12] = (2 * 10 ** 9).to_bytes(4, 'little')
     with pytest.raises(MessageError, match='nanosec'):   # a bad stamp on the fast path
-        bad = bytearray(serialize_message(msg()))
-        check(msg())
-        bad[8:12] = (2 * 10 ** 9).to_bytes(4, 'little')
         parse(bytes(bad))
     # validation of a fast-path view is the general one's
     w = convert.JointStateWriter(channels.ACTUATOR_CHANNELS, 'effort')
-    cached = parse(w.fill_serialized(np.ones(4), 0))
+    parse(w.fill_serialized(np.ones(4), 0))
     m = JointState(name=list(channels.ACTUATOR_CHANNELS), effort=[1.0, np.nan, 3.0, np.inf])
     m.header.frame_id = w.msg.header.frame_id
-    v = parse(serialize_message(m))
-    assert v.name is cached.name and v.frame_id is cached.frame_id     # fast path
+    layout = parse._layout
+    v = parse(exact(m))
+    assert parse._layout is layout          # fast path (the general one makes a new layout)
     with pytest.raises(MessageError, match=r'non-finite value at index \[1, 3\]'):
         convert.stamped_to_forces(v)
     with pytest.raises(MessageError, match='name: expected channels'):

@@ -135,8 +135,9 @@ class ControllerNode(Node):
                                             q(tp.ACTUATOR_FORCES_STAMPED))
         self.pub_diag = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS,
                                               q(tp.DIAGNOSTICS))
-        # raw: the CDR bytes are read by JointStateParser (~5 us, rclpy's JointState
-        # deserialization ~47 us); a malformed message is rejected as 'malformed'
+        # raw: the CDR bytes are read by JointStateParser (a fraction of rclpy's
+        # deserialization: rail_msgs_py.convert, benchmarks/bench_cdr_read.py); a malformed
+        # message is rejected as 'malformed'
         self._parse = JointStateParser()
         self.create_subscription(JointState, tp.MEASUREMENTS, self._on_measurement,
                                  q(tp.MEASUREMENTS), raw=True)
@@ -183,12 +184,10 @@ class ControllerNode(Node):
         """(stamp_ns, y) of a measurement, or None after counting why it was rejected."""
         n = len(ch.MEASUREMENT_CHANNELS)
         y = msg.position
-        if msg.name is self._names_ok:      # the parser's tuple of the stream's names
-            pass
-        elif msg.name == self._channels:
+        # the parser hands out one name tuple per stream: compared once, then by identity
+        if msg.name is not self._names_ok and msg.name == self._channels:
             self._names_ok = msg.name
-        else:
-            self._names_ok = None
+        elif msg.name is not self._names_ok:
             if len(y) != n or len(msg.name) != n:
                 kind = 'wrong_length'
                 reason = (f'measurement has {len(y)} values for {len(msg.name)} names, '

@@ -24,8 +24,8 @@ last field, which the strict ``rosbags`` reader refuses in a bag. Reading works 
 way round: the nodes subscribe raw and :class:`JointStateParser` reads the CDR bytes
 (3.2 us for 8 channels through the remembered layout, 8.6 us with
 :func:`read_joint_state`'s validation, best of 5 x 50000) where rclpy's
-``deserialize_message(JointState)`` takes 27-55 us; paced at 1 kHz as in the loop, 30-33
-against 108-117 us (``benchmarks/bench_cdr_read.py``).
+``deserialize_message(JointState)`` takes 27-66 us; paced at 1 kHz as in the loop, 24-26
+against 106-113 us (``benchmarks/bench_cdr_read.py``).
 
 Time stamps are integer nanoseconds of *simulation* time (``t_k = k * dt``), carried in
 ``header.stamp`` (``builtin_interfaces/Time``: ``sec`` int32, ``nanosec`` uint32).

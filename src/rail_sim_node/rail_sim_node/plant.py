@@ -142,9 +142,9 @@ class Plant:
         self._k_step = compiled.get('plant_step', compiled_kernels)
         self._k_out = compiled.get('matvec2', compiled_kernels)
         self._k_finite = compiled.get('all_finite', compiled_kernels)
+        self._is_acc = np.array([nm.startswith('acc_') for nm in MEASURED])
         self.set_noise(acc_noise_std, defl_noise_std)
         self._rng = np.random.default_rng(seed)
-        self._is_acc = np.array([nm.startswith('acc_') for nm in MEASURED])
         self.x = np.zeros(dm.n_states)
         self.k = 0
         self.counters = {'force_limited': 0, 'rate_limited': 0, 'passive': 0}
@@ -155,6 +155,7 @@ class Plant:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f'{nm} must be a non-negative number, got {v!r}')
         self.acc_noise_std, self.defl_noise_std = float(acc_noise_std), float(defl_noise_std)
+        self._noise_std = np.where(self._is_acc, self.acc_noise_std, self.defl_noise_std)
 
     def set_limits(self, force_limit_n: float | None = None,
                    rate_limit_n_per_s: float | None = None) -> None:
@@ -198,8 +199,7 @@ class Plant:
         self._k_out(self._C_out, self.x, self._M_out, np.asarray(w, dtype=float), out)
         y, extra = out[:self._n_meas], out[self._n_meas:]
         if self.acc_noise_std or self.defl_noise_std:
-            std = np.where(self._is_acc, self.acc_noise_std, self.defl_noise_std)
-            y = y + std * self._rng.standard_normal(y.size)
+            y = y + self._noise_std * self._rng.standard_normal(y.size)
         return y, extra
 
     def step(self, u_cmd: np.ndarray | None, w: np.ndarray) -> PlantStep:

@@ -124,8 +124,8 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, tp.CLOCK, q(tp.CLOCK))
         self.pub_diag = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS,
                                               q(tp.DIAGNOSTICS))
-        # raw: the CDR bytes are read by JointStateParser (~5 us, rclpy's JointState
-        # deserialization ~47 us)
+        # raw: the CDR bytes are read by JointStateParser (a fraction of rclpy's
+        # deserialization: rail_msgs_py.convert, benchmarks/bench_cdr_read.py)
         self._parse = JointStateParser()
         self.create_subscription(JointState, tp.ACTUATOR_FORCES_STAMPED, self._on_command,
                                  q(tp.ACTUATOR_FORCES_STAMPED), raw=True)
@@ -346,11 +346,9 @@ class SimNode(Node):
                 self.get_logger().warning(
                     f'sample clock {n - 1} samples behind wall time: re-aligned',
                     throttle_duration_sec=1.0)
-                self._clock_t0 = now - (k_pub + 1) * dt
+                self._clock_t0 = offset
                 n = 1
-            if n <= 0:
-                return                                 # early tick: nothing due yet
-            self.counts['late_steps'] += n - 1
+            self.counts['late_steps'] += n - 1         # n >= 1: t0 <= offset
         for _ in range(n):
             if self._published_k == self.plant.k:
                 # sample k is out: step k -> k+1 with the newest command (the answer to
