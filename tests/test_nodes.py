@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -16,7 +17,8 @@ import pytest
 from rail_core.controller_file import load_controller, save_controller, static_gain_controller
 from rail_core.simulation import closed_loop, simulate
 from rail_core.statespace import NamedStateSpace
-from rail_controller_node.runtime import ERROR, OK, WARN, ControllerRuntime, WatchdogState
+from rail_controller_node.runtime import (ERROR, LOOP_STALL_S, OK, WARN, ControllerRuntime,
+                                         WatchdogState)
 from rail_sim_node.params import build_plant, defaults, validate, validate_all
 from rail_sim_node.plant import MEASURED, ActuatorConfig, Plant, augment_with_actuators
 
@@ -198,11 +200,29 @@ def test_runtime_watchdog_ramps_to_zero_and_reports_error():
     # 5 ms -> t + 16 ms, 16 ms after the last measurement
     i_zero = next(j for j, u in enumerate(outs) if np.all(u == 0.0))
     assert vals['stale_to_zero_s'] == pytest.approx((i_zero + 1) * 1e-3) == 0.016
+    assert rt.zero_reached == 1                          # once per trip, not per zero tick
     # recovery: fresh sample -> running again, state reset
     rt.accept(np.ones(8), 100, t + 0.03)
     rt.update(t + 0.03)
     assert rt.state == WatchdogState.RUNNING
     assert rt.status(t + 0.03)[2]['stale_to_zero_s'] == pytest.approx(0.016)  # the last trip's
+
+
+def test_runtime_counts_stalls_of_the_loop():
+    rt = ControllerRuntime(_gain_controller())
+    rt.accept(np.ones(8), 0, 0.0)
+    rt.update(0.0)
+    assert not any(rt.record_stall(s) for s in (2e-4, -1e-3, LOOP_STALL_S, float('nan')))
+    assert rt.status(0.001)[0] == OK
+    assert rt.record_stall(1.0) and rt.record_stall(0.2)
+    rt.accept(np.ones(8), 1, 0.001)
+    level, msg, vals = rt.status(0.001)
+    assert level == WARN and msg == 'the loop stalled (1.000 s at most)'
+    assert vals['loop_stalls'] == 2 == vals['window_loop_stalls']
+    assert vals['loop_stall_max_s'] == 1.0
+    assert vals['loop_stall_total_s'] == pytest.approx(1.2)
+    level, msg, vals = rt.status(0.001)                  # the next window: none new
+    assert level == OK and vals['window_loop_stalls'] == 0 and vals['loop_stalls'] == 2
 
 
 def test_runtime_dynamic_update_matches_state_space():
@@ -305,15 +325,16 @@ class Proc:
         return self.log.read()
 
 
-@pytest.fixture(scope='module')
-def ros_ctx():
+def _probe(name):
+    """The test's own rclpy context and node on this module's domain: ``(node,
+    spin_until, close)``."""
     os.environ['ROS_DOMAIN_ID'] = DOMAIN
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     import rclpy
     from rail_msgs_py.executor import make_executor
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
-    node = rclpy.create_node('rail_test_probe', context=ctx)
+    node = rclpy.create_node(name, context=ctx)
     ex = make_executor(context=ctx)      # the nodes' own executor: keeps up with 2 x 1 kHz
     ex.add_node(node)
 
@@ -324,9 +345,29 @@ def ros_ctx():
             if cond():
                 return True
         return cond()
+
+    def close():
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    return node, spin_until, close
+
+
+@pytest.fixture(scope='module')
+def ros_ctx():
+    node, spin_until, close = _probe('rail_test_probe')
     yield node, spin_until
-    node.destroy_node()
-    rclpy.try_shutdown(context=ctx)
+    close()
+
+
+@pytest.fixture
+def kill_probe():
+    """A probe of its own for a test that SIGKILLs a node: Fast DDS's shared-memory
+    transport can leave the survivors' reception stalled after a peer dies holding one
+    of its locks (seen here: > 5 s, then the next test's loop never heard), which must
+    not spill into the module's other tests."""
+    node, spin_until, close = _probe('rail_test_kill_probe')
+    yield node, spin_until
+    close()
 
 
 @pytest.fixture
@@ -489,37 +530,50 @@ def _start_realtime_loop(procs, tmp_path, node, spin_until, trigger='measurement
 @ros
 @pytest.mark.parametrize('trigger', ['measurement', 'timer'])
 def test_measurement_stream_stops_controller_ramps_to_zero_and_reports_error(
-        ros_ctx, procs, tmp_path, trigger):
-    node, spin_until = ros_ctx
+        kill_probe, procs, tmp_path, trigger):
+    node, spin_until = kill_probe
     ctl, sim, us, fs, subs = _start_realtime_loop(procs, tmp_path, node, spin_until, trigger)
     diag, s3 = _diag_collector(node, 'rail_controller')
     assert np.max(np.abs(us[-1][1])) > 0
     sim.stop(signal.SIGKILL)                             # simulator dies
     t_kill = time.monotonic()
     n0 = len(us)
-    assert spin_until(lambda: len(us) > n0 + 5 and np.all(us[-1][1] == 0.0), 5), us[-3:]
+    # The controller's own account first (its log: no DDS between it and this test): the
+    # age of its newest measurement when the forces reached zero, stale 50 ms + ramp 20 ms
+    # + up to a watchdog period of 10 ms. It can include stalls of its loop in the
+    # transport: Fast DDS's shared-memory transport waits 1 s (a compiled-in interprocess
+    # lock timeout) on a lock the killed process held, and the controller's loop stalled
+    # 1 s in CI and in ~1 run in 10 here (once 1 s + 2 s), mostly in its publish, its
+    # watchdog unable to run meanwhile. It counts its stalls; the bound allows for them.
+    line = re.compile(r'forces at zero ([0-9.]+) s after the newest measurement '
+                      r'\(loop stalls so far: (\d+), ([0-9.]+) s\)')
+    t_end = time.monotonic() + 10
+    while not line.search(ctl.output()) and time.monotonic() < t_end:
+        time.sleep(0.05)
+    assert line.search(ctl.output()), ctl.output()[-2000:]
+    age, n_stalls, stalled = line.search(ctl.output()).groups()
+    age, stalled = float(age), float(stalled)
+    print(f'forces at zero {age * 1e3:.0f} ms after the last measurement (the controller\'s '
+          f'log; {n_stalls} stalls of its loop, {stalled:.3f} s)')
+    assert 0.069 <= age < 0.5 + stalled                  # never before stale + ramp
+    # what the rest of the system sees over DDS: zero forces and the ERROR diagnostic
+    # (this probe's reception can stall too after the kill: seen up to ~1.2 s, once > 5 s)
+    assert spin_until(lambda: len(us) > n0 + 5 and np.all(us[-1][1] == 0.0), 10), us[-3:]
     t_zero = time.monotonic() - t_kill
-    assert spin_until(lambda: any(d[0] == ERROR for d in diag), 5), diag[-1:]
-    err = [d for d in diag if d[0] == ERROR][-1]
+    assert spin_until(lambda: any(d[0] == ERROR and d[2].get('stale_to_zero_s')
+                                  for d in diag), 10), diag[-1:]
+    err = [d for d in diag if d[0] == ERROR and d[2].get('stale_to_zero_s')][-1]
     assert 'stale' in err[1] and err[2]['watchdog'] == 'stale'
     assert int(err[2]['watchdog_trips']) >= 1
-    # the time to zero as the controller itself measured it (age of its newest measurement
-    # when the forces reached zero): stale 50 ms + ramp 20 ms + a watchdog period 10 ms.
-    # What this probe observes can be later: after a participant is SIGKILLed, DDS
-    # reception in the surviving processes was seen to stall for up to ~1 s here (so the
-    # first zero-force report it received once carried a measurement age of 1.1-1.2 s).
-    assert spin_until(lambda: any(d[2].get('stale_to_zero_s') for d in diag), 5), diag[-1:]
-    age = float([d for d in diag if d[2].get('stale_to_zero_s')][0][2]['stale_to_zero_s'])
-    print(f'zero force {t_zero * 1e3:.0f} ms after the simulator was killed (observed), '
-          f'{age * 1e3:.0f} ms after the last measurement (the controller\'s report)')
-    assert 0.069 <= age < 0.5 and t_zero < 4.0        # never before stale + ramp
+    assert float(err[2]['stale_to_zero_s']) == pytest.approx(age, abs=1e-3)
+    print(f'zero forces observed {t_zero * 1e3:.0f} ms after the simulator was killed')
     for s in (*subs, s3):
         node.destroy_subscription(s)
 
 
 @ros
-def test_controller_killed_actuators_go_passive(ros_ctx, procs, tmp_path):
-    node, spin_until = ros_ctx
+def test_controller_killed_actuators_go_passive(kill_probe, procs, tmp_path):
+    node, spin_until = kill_probe
     ctl, sim, us, fs, subs = _start_realtime_loop(procs, tmp_path, node, spin_until)
     diag, s3 = _diag_collector(node, 'rail_sim')
     ctl.stop(signal.SIGKILL)

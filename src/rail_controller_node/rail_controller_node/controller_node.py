@@ -54,7 +54,7 @@ from rail_msgs_py.convert import (CommandWriter, JointStateParser, JointStateWri
 from rail_msgs_py.executor import make_executor, set_realtime_priority, spin_until
 from rail_msgs_py.qos import qos_for
 
-from .runtime import ControllerRuntime, WatchdogState
+from .runtime import LOOP_STALL_S, ControllerRuntime, WatchdogState
 
 __all__ = ['ControllerNode', 'main']
 
@@ -154,10 +154,14 @@ class ControllerNode(Node):
         self._dt_ns = int(round(c.dt * _NS))
         self._channels = tuple(ch.MEASUREMENT_CHANNELS)
         self._names_ok: Optional[tuple] = None      # a name tuple known to be _channels
+        self._last_periodic: Optional[float] = None
+        self._zero_logged = 0
         if self.trigger == 'timer':
-            self.create_timer(c.dt, self._tick)
+            self._period = c.dt
+            self.create_timer(self._period, self._tick)
         else:
-            self.create_timer(0.01, self._watchdog)
+            self._period = 0.01
+            self.create_timer(self._period, self._watchdog)
         self.create_timer(g('diagnostics_period_s'), self._publish_diagnostics)
         self.get_logger().info(
             f"controller {path}: {c.n_states} states, {c.rate_hz:g} Hz, method "
@@ -210,6 +214,7 @@ class ControllerNode(Node):
         return stamp_ns, y
 
     def _publish(self, u: np.ndarray, stamp_ns: int) -> None:
+        t0 = time.perf_counter()
         try:
             self.pub_st.publish(self.w_st.fill_serialized(u, stamp_ns))
             # the unstamped forward command only when something subscribes to it (real
@@ -219,6 +224,31 @@ class ControllerNode(Node):
                 self.pub_cmd.publish(self.w_cmd.fill_serialized(u))
         except MessageError as exc:          # cannot happen with finite u; never publish junk
             self.get_logger().error(f'command not published: {exc}')
+        blocked = time.perf_counter() - t0
+        if blocked > LOOP_STALL_S:             # the cause of a stall _periodic will count
+            self.get_logger().warning(
+                f'publishing the command blocked the loop for {blocked:.3f} s (the DDS '
+                f'transport: Fast DDS shared memory waits 1 s on a lock a dead peer held)')
+
+    def _periodic(self, now: float, period: float) -> None:
+        """At the start of the loop's periodic callback: count a stall of the loop (the
+        callback later than LOOP_STALL_S: nothing ran, the watchdog included). The
+        actuator side's own command timeout is what keeps the actuators safe then."""
+        last, self._last_periodic = self._last_periodic, now
+        if last is not None and self.rt.record_stall(now - last - period):
+            self.get_logger().warning(
+                f'the loop stalled: its {period * 1e3:g} ms timer ran {now - last:.3f} s '
+                f'after the last run')
+
+    def _log_zero(self) -> None:
+        """Once per watchdog trip, when the ramp reached zero: the log line says how long
+        after the newest measurement (the controller's clock), with the loop's stalls."""
+        if self.rt.zero_reached != self._zero_logged:
+            self._zero_logged = self.rt.zero_reached
+            self.get_logger().error(
+                f'forces at zero {self.rt.stale_to_zero_s:.3f} s after the newest '
+                f'measurement (loop stalls so far: {self.rt.loop_stalls}, '
+                f'{self.rt.loop_stall_total_s:.3f} s)')
 
     # ------------------------------------------------------------------ loops
     def _on_measurement(self, data: bytes) -> None:
@@ -277,11 +307,14 @@ class ControllerNode(Node):
 
     def _tick(self) -> None:
         now = time.monotonic()
+        self._periodic(now, self._period)
         t0 = time.perf_counter()
         u = self.rt.update(now)
         t1 = time.perf_counter()
         self._publish(u, self.rt.y_stamp_ns or 0)
         t2 = time.perf_counter()
+        if self.rt.state == WatchdogState.STALE:
+            self._log_zero()
         self.rt.record_compute(t1 - t0)
         if self._timing_log:
             self._tick_log.append(now)
@@ -292,6 +325,7 @@ class ControllerNode(Node):
         """Measurement-triggered (lock-step or realtime): the stream may stop between
         updates; ramp to zero in wall time."""
         now = time.monotonic()
+        self._periodic(now, self._period)
         was = self.rt.state
         self.rt.check_watchdog(now)
         if self.rt.state == WatchdogState.STALE:
@@ -300,6 +334,7 @@ class ControllerNode(Node):
             u = self.rt.update(now)
             self.rt.reset_timing()
             self._publish(u, self.rt.y_stamp_ns or 0)
+            self._log_zero()
 
     def _publish_diagnostics(self) -> None:
         level, message, values = self.rt.status(time.monotonic())

@@ -24,7 +24,8 @@ zero (``WAITING``, WARN).
 Statistics (:meth:`ControllerRuntime.window_stats`, reset per diagnostics window, and
 cumulative counters): loop period, compute time, deadline misses (a period longer than
 1.5 nominal periods, or a compute time longer than one period), rejected inputs by
-reason, saturations, watchdog trips.
+reason, saturations, watchdog trips, stalls of the loop
+(:meth:`ControllerRuntime.record_stall`).
 """
 from __future__ import annotations
 
@@ -35,9 +36,10 @@ import numpy as np
 
 from rail_core import compiled
 
-__all__ = ['ControllerRuntime', 'WatchdogState', 'OK', 'WARN', 'ERROR']
+__all__ = ['ControllerRuntime', 'WatchdogState', 'OK', 'WARN', 'ERROR', 'LOOP_STALL_S']
 
 OK, WARN, ERROR = 0, 1, 2          # diagnostic_msgs/DiagnosticStatus levels
+LOOP_STALL_S = 0.05                # the loop's callback later than this: a stall (s)
 
 
 _F64 = np.dtype(np.float64)
@@ -114,9 +116,15 @@ class ControllerRuntime:
         # age of the newest measurement when the forces reached zero after the last trip
         # (the controller's own clock: what a report received late still tells right)
         self.stale_to_zero_s: float | None = None
+        self.zero_reached = 0         # times the ramp after a trip reached zero
         self._zero_pending = False
         self.deadline_misses = 0
         self.held_samples = 0         # updates on a held measurement (none new / lost)
+        # stalls of the loop longer than LOOP_STALL_S: its periodic callback came that much
+        # late, the watchdog could not run meanwhile (see record_stall)
+        self.loop_stalls = 0
+        self.loop_stall_max_s = 0.0
+        self.loop_stall_total_s = 0.0
         self._last_tick: float | None = None
         self._periods: list[float] = []
         self._computes: list[float] = []
@@ -199,6 +207,7 @@ class ControllerRuntime:
             if frac == 0.0 and self._zero_pending:
                 self._zero_pending = False
                 self.stale_to_zero_s = now_s - self.y_time_s
+                self.zero_reached += 1
         else:
             if not self._new:
                 self.held_samples += 1
@@ -280,6 +289,21 @@ class ControllerRuntime:
             self.deadline_misses += 1
             self._win['deadline_misses'] += 1
 
+    def record_stall(self, late_s: float) -> bool:
+        """How late the loop's periodic callback came (s, measured by the caller); True
+        and counted if the loop stalled (later than ``LOOP_STALL_S``). Fast DDS's
+        shared-memory transport waits 1 s (its compiled-in interprocess lock timeout) on a
+        lock left held by a peer that died: after a SIGKILLed simulator the controller's
+        loop stalled 1 s in ~1 run in 10 here (in its publish, or elsewhere in rclpy),
+        once 1 s and then 2 s."""
+        if not late_s > LOOP_STALL_S:
+            return False
+        self.loop_stalls += 1
+        self.loop_stall_total_s += late_s
+        self.loop_stall_max_s = max(self.loop_stall_max_s, late_s)
+        self._win['loop_stalls'] += 1
+        return True
+
     def reset_timing(self) -> None:
         """Forget the last tick time (e.g. after a pause), so no bogus period is counted."""
         self._last_tick = None
@@ -298,7 +322,8 @@ class ControllerRuntime:
              'compute_max_us': float(c.max()) * 1e6 if c.size else float('nan'),
              'window_rejected': self._win['rejected'],
              'window_saturations': self._win['saturations'],
-             'window_deadline_misses': self._win['deadline_misses']}
+             'window_deadline_misses': self._win['deadline_misses'],
+             'window_loop_stalls': self._win['loop_stalls']}
         if reset:
             self._periods, self._computes, self._win = [], [], Counter()
         return s
@@ -314,6 +339,8 @@ class ControllerRuntime:
                    f'forces {"ramping to" if np.any(self.u) else "at"} zero')
         elif self.state == WatchdogState.WAITING:
             level, msg = WARN, 'waiting for measurements (output zero)'
+        elif win['window_loop_stalls']:
+            level, msg = WARN, f'the loop stalled ({self.loop_stall_max_s:.3f} s at most)'
         elif win['window_rejected']:
             level, msg = WARN, f'rejected inputs: {self.last_reject_reason}'
         elif win['window_deadline_misses']:
@@ -330,6 +357,8 @@ class ControllerRuntime:
                       saturations_total=self.saturations, deadline_misses_total=
                       self.deadline_misses, watchdog_trips=self.watchdog_trips,
                       held_samples=self.held_samples, stale_to_zero_s=self.stale_to_zero_s,
+                      loop_stalls=self.loop_stalls, loop_stall_max_s=self.loop_stall_max_s,
+                      loop_stall_total_s=self.loop_stall_total_s,
                       force_max_abs_n=float(np.max(np.abs(self.u))) if self.n_out else 0.0,
                       force_limit_n=self.force_limit_n,
                       rate_limit_n_per_s=self.rate_limit_n_per_s)
