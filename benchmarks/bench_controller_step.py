@@ -4,7 +4,9 @@ The controller node's compute time per step is measured in the loop, where the p
 sleeps ~1 ms between samples. On a shared VM the same Python code then runs several times
 slower than back-to-back (cold caches and predictors after the sleep). This benchmark shows
 that in one process: the step of ``ControllerRuntime`` (accept + tick + update) with the
-compiled kernel (rail_core.compiled, the default) and with its numpy twin, and, as the
+compiled kernel (rail_core.compiled, the default; ``fused``: ``ControllerRuntime.step``,
+checks and law in one compiled call, as the measurement-triggered node runs it) and with
+its numpy twin, and, as the
 baseline, a fixed small numpy workload (8 ufunc calls on 4-vectors, what any Python step
 costs at least), each back-to-back and paced at 1 kHz with a sleep in between; it prints
 the times and the ratios to the baseline and compiled / numpy, which stay comparable
@@ -46,7 +48,7 @@ def main(argv=None) -> int:
     c = load_controller(args.controller)
     y = np.full(c.Bc.shape[1], 1e-3)
 
-    def make_step(compiled_kernels):
+    def make_step(compiled_kernels, fused=False):
         rt = ControllerRuntime(c, compiled_kernels=compiled_kernels)
 
         def step(k):
@@ -54,8 +56,18 @@ def main(argv=None) -> int:
             rt.accept(y, k * 1_000_000, now)
             rt.tick(now)
             return rt.update_once()
-        return step
-    steps = {'compiled': make_step(True), 'numpy': make_step(False)}
+
+        def step_fused(k):
+            now = time.monotonic()
+            u = rt.step(y, k * 1_000_000, now)
+            rt.tick(now)
+            return u
+        return step_fused if fused else step
+    # 'fused': ControllerRuntime.step, the checks and the law in one compiled call (the
+    # controller node's measurement-triggered path); 'compiled': accept + update_once,
+    # two compiled calls; 'numpy': the same with the numpy twins
+    steps = {'fused': make_step(True, fused=True), 'compiled': make_step(True),
+             'numpy': make_step(False)}
 
     a, b = np.ones(4), np.zeros(4)
 
@@ -71,12 +83,13 @@ def main(argv=None) -> int:
         res[label]['baseline'] = timed_median_us(baseline, args.n, p)
     print(f'controller step ({c.n_states} states, {c.Bc.shape[1]} in, {c.Cc.shape[0]} out), '
           f'median of {args.n}')
-    print(f"{'':16s}{'compiled us':>12s}{'numpy us':>10s}{'baseline us':>13s}"
-          f"{'compiled/base':>15s}{'numpy/base':>12s}{'compiled/numpy':>16s}")
+    print(f"{'':16s}{'fused us':>9s}{'compiled us':>12s}{'numpy us':>10s}{'baseline us':>13s}"
+          f"{'compiled/base':>15s}{'numpy/base':>12s}{'compiled/numpy':>16s}"
+          f"{'fused/compiled':>16s}")
     for label, r in res.items():
-        cm, npy, b0 = r['compiled'], r['numpy'], r['baseline']
-        print(f'{label:16s}{cm:12.1f}{npy:10.1f}{b0:13.1f}{cm / b0:15.2f}{npy / b0:12.2f}'
-              f'{cm / npy:16.2f}')
+        fu, cm, npy, b0 = r['fused'], r['compiled'], r['numpy'], r['baseline']
+        print(f'{label:16s}{fu:9.1f}{cm:12.1f}{npy:10.1f}{b0:13.1f}{cm / b0:15.2f}'
+              f'{npy / b0:12.2f}{cm / npy:16.2f}{fu / cm:16.2f}')
     hot, cold = res['back-to-back'], res['paced 1 kHz']
     print('paced / back-to-back: ' + ', '.join(f'{k} {cold[k] / hot[k]:.2f}' for k in cold))
     return 0

@@ -34,6 +34,35 @@ def test_lti_limits_matches_numpy_with_and_without_active_limits(nx):
     assert sat_seen[0] > 10 and sat_seen[1] > 10        # both branches exercised
 
 
+@pytest.mark.parametrize('name', ['compiled', 'numpy'])
+def test_checked_lti_limits_is_lti_limits_on_finite_input_and_writes_nothing_otherwise(name):
+    k = compiled.get('checked_lti_limits', compiled=name == 'compiled')
+    plain = compiled.REFERENCE['lti_limits']
+    rng = np.random.default_rng(3)
+    nx = 6
+    M = rng.standard_normal((4 + nx, nx + 8)) * 0.15
+    z1, z2 = np.zeros(nx + 8), np.zeros(nx + 8)
+    u_prev = np.zeros(4)
+    for step in range(60):
+        y = rng.standard_normal(8) * (20.0 if step % 5 == 0 else 0.5)
+        if step % 9 == 4:
+            y[step % 8] = (np.nan, np.inf, -np.inf)[step % 3]
+        y.flags.writeable = step % 2 == 0           # message views are read-only
+        u1, u2, y_keep = np.full(4, 7.0), np.empty(4), np.full(8, 7.0)
+        z_before = z1.copy()
+        s1 = k(M, z1, y, nx, u_prev, 1.5, 3.0, u1, y_keep)
+        if not np.isfinite(y).all():
+            assert s1 == -1
+            np.testing.assert_array_equal(z1, z_before)     # nothing written
+            assert np.all(u1 == 7.0) and np.all(y_keep == 7.0)
+            continue
+        s2 = plain(M, z2, y, nx, u_prev, 1.5, 3.0, u2)
+        assert s1 == s2 and np.array_equal(y_keep, y)
+        np.testing.assert_allclose(u1, u2, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(z1, z2, rtol=1e-12, atol=1e-12)
+        u_prev = u1
+
+
 def test_all_finite_finds_nan_and_inf_anywhere():
     fast, ref = _pair('all_finite')
     v = np.ones(8)

@@ -208,6 +208,46 @@ def test_runtime_watchdog_ramps_to_zero_and_reports_error():
     assert rt.status(t + 0.03)[2]['stale_to_zero_s'] == pytest.approx(0.016)  # the last trip's
 
 
+@pytest.mark.parametrize('kernels', [True, False])
+def test_runtime_step_equals_accept_then_update_and_rejects_like_accept(kernels):
+    """step() (one fused call) and accept() + update_once() give the same forces, state,
+    counters and rejections, through non-finite and out-of-order samples, a watchdog
+    trip and the fresh start after it."""
+    rng = np.random.default_rng(5)
+    nx = 3
+    Ac = np.diag([0.6, -0.4, 0.2])
+    Bc, Cc = rng.standard_normal((nx, 8)) * 0.1, rng.standard_normal((4, nx)) * 500.0
+    Dc = rng.standard_normal((4, 8)) * 300.0
+    from rail_core.controller_file import Controller
+    c = Controller(Ac, Bc, Cc, Dc, 1000.0, force_limit_n=2000.0, rate_limit_n_per_s=1e6)
+    a, b = (ControllerRuntime(c, stale_timeout_s=0.01, ramp_time_s=0.005,
+                              compiled_kernels=kernels) for _ in range(2))
+    t = 0.0
+    for k in range(120):
+        t = k * 1e-3 + (0.05 if k >= 60 else 0.0)        # a 50 ms gap: trip, fresh start
+        y = rng.standard_normal(8)
+        if k % 13 == 5:
+            y[k % 8] = np.nan
+        stamp = k - 3 if k % 17 == 9 else k              # now and then out of order
+        if k == 60:
+            a.update(t - 1e-3)                           # the watchdog sees the gap
+            b.update(t - 1e-3)
+        ua = a.step(y, stamp, t)
+        rb = b.accept(y, stamp, t)
+        ub = None if rb is not None else b.update_once()
+        assert (ua is None) == (ub is None)
+        if ua is not None:
+            np.testing.assert_allclose(ua, ub, rtol=1e-12, atol=1e-9)
+        assert a.last_reject_reason == b.last_reject_reason
+        np.testing.assert_allclose(a.xc, b.xc, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(a.y, b.y)
+        assert a.y is not y and (a.state, a.y_stamp_ns) == (b.state, b.y_stamp_ns)
+    assert a.rejected == b.rejected and a.rejected['non_finite'] >= 5
+    assert a.rejected['out_of_order'] >= 3
+    assert (a.updates, a.saturations, a.watchdog_trips) == \
+        (b.updates, b.saturations, b.watchdog_trips) and a.watchdog_trips == 1
+
+
 def test_runtime_counts_stalls_of_the_loop():
     rt = ControllerRuntime(_gain_controller())
     rt.accept(np.ones(8), 0, 0.0)

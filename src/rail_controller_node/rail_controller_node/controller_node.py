@@ -184,8 +184,9 @@ class ControllerNode(Node):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ io
-    def _read(self, msg, now: float, stamp_ns: int):
-        """(stamp_ns, y) of a measurement, or None after counting why it was rejected."""
+    def _values(self, msg):
+        """The measurement's values in channel order, or None after counting why the
+        message was rejected (the runtime checks the values themselves)."""
         n = len(ch.MEASUREMENT_CHANNELS)
         y = msg.position
         # the parser hands out one name tuple per stream: compared once, then by identity
@@ -202,16 +203,12 @@ class ControllerNode(Node):
             else:
                 kind, reason = 'wrong_channels', f'measurement channels {list(msg.name)}'
             if kind:
-                self.rt.reject(kind, reason)
-                self.get_logger().warning(f'measurement rejected: {reason}',
-                                          throttle_duration_sec=1.0)
+                self._rejected(self.rt.reject(kind, reason))
                 return None
-        reason = self.rt.accept(y, stamp_ns, now)
-        if reason is not None:
-            self.get_logger().warning(f'measurement rejected: {reason}',
-                                      throttle_duration_sec=1.0)
-            return None
-        return stamp_ns, y
+        return y
+
+    def _rejected(self, reason: str) -> None:
+        self.get_logger().warning(f'measurement rejected: {reason}', throttle_duration_sec=1.0)
 
     def _publish(self, u: np.ndarray, stamp_ns: int) -> None:
         t0 = time.perf_counter()
@@ -258,41 +255,53 @@ class ControllerNode(Node):
             msg = self._parse(data)
             t_read = time.perf_counter()
         except MessageError as exc:
-            self.rt.reject('malformed', str(exc))
-            self.get_logger().warning(f'measurement rejected: {exc}',
-                                      throttle_duration_sec=1.0)
+            self._rejected(self.rt.reject('malformed', str(exc)))
             return
         stamp_ns = msg.stamp_ns
         if self.trigger == 'timer':
-            self._read(msg, now, stamp_ns)
+            y = self._values(msg)
+            if y is not None:
+                reason = self.rt.accept(y, stamp_ns, now)
+                if reason is not None:
+                    self._rejected(reason)
             return
         if self._last_answer is not None and stamp_ns == self._last_answer[0]:
             self._publish(self._last_answer[1], stamp_ns)      # sample k again: same answer
             return
-        prev = self.rt.y_stamp_ns
-        was_running = self.rt.state == WatchdogState.RUNNING
-        y_prev = self.rt.y                  # accept() binds a new array: this one stays
-        if self._read(msg, now, stamp_ns) is None:
+        y = self._values(msg)
+        if y is None:
             return
+        prev = self.rt.y_stamp_ns
         gap = 1
         if prev is not None and stamp_ns - prev != self._dt_ns:     # not the next sample
             gap = (stamp_ns - prev) / self._dt_ns
-            if abs(gap - round(gap)) > 1e-3 and not self._stamp_warned:
+            if abs(gap - round(gap)) > 1e-3 and not self._stamp_warned and gap > 0:
                 self._stamp_warned = True
                 self.get_logger().warning(
                     f'measurement period {(stamp_ns - prev) / 1e9:g} s is not a multiple '
                     f'of the controller period {self.controller.dt:g} s')
             gap = int(round(gap))
-        if self.mode == 'lockstep':
-            u = self.rt.update_once()
-        else:
-            self.rt.tick(now)
+        if self.mode == 'realtime' and 1 < gap <= self.rt.max_bridge and \
+                self.rt.state == WatchdogState.RUNNING:
             # lost samples (best-effort transport): bridge the gap on the held sample, so
             # the controller's discrete time stays that of the plant; a long gap is a
             # watchdog matter (the fresh start after it has no gap to bridge)
-            if was_running and 1 < gap <= self.rt.max_bridge:
-                u = self.rt.bridge(y_prev, gap - 1)
+            y_prev = self.rt.y              # accept() binds a new array: this one stays
+            reason = self.rt.accept(y, stamp_ns, now)
+            if reason is not None:
+                self._rejected(reason)
+                return
+            self.rt.tick(now)
+            self.rt.bridge(y_prev, gap - 1)
             u = self.rt.update_once()
+        else:
+            # the usual case: checks, copy and update in one compiled call
+            u = self.rt.step(y, stamp_ns, now)
+            if u is None:
+                self._rejected(self.rt.last_reject_reason)
+                return
+            if self.mode == 'realtime':
+                self.rt.tick(now)           # a loop period: between accepted samples
         t1 = time.perf_counter()
         self._publish(u, stamp_ns)          # u: a new array each update, safe to keep
         self._last_answer = (stamp_ns, u)

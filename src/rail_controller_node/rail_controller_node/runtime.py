@@ -97,6 +97,7 @@ class ControllerRuntime:
         # first sample
         self._k_lti = compiled.get('lti_limits', compiled_kernels)
         self._k_finite = compiled.get('all_finite', compiled_kernels)
+        self._k_step = compiled.get('checked_lti_limits', compiled_kernels)
         self._du = self.rate_limit_n_per_s * self.dt   # largest force change per update (N)
         self.u = np.zeros(self.n_out)          # last output (after limits)
         self.y = np.zeros(self.n_in)           # newest accepted measurement
@@ -144,32 +145,41 @@ class ControllerRuntime:
     # ------------------------------------------------------------------ inputs
     def accept(self, y, stamp_ns: int | None, now_s: float) -> str | None:
         """Take a measurement; returns None, or the reason it was rejected (counted)."""
-        reason = None
+        v, reason = self._check(y, stamp_ns)
+        if reason is None and not self._k_finite(v):
+            reason = self._reject_non_finite(v)
+        if reason is not None:
+            return reason
+        if self.state != WatchdogState.RUNNING:
+            self.xc[:] = 0.0                    # fresh start
+        self._take(v.copy(), stamp_ns, now_s)
+        self._new = True
+        return None
+
+    def _check(self, y, stamp_ns: int | None):
+        """``(array, None)``, or ``(None, reason)`` counted: all checks but finiteness."""
         try:
             v = y if type(y) is np.ndarray and y.dtype is _F64 else np.asarray(y, dtype=float)
         except (TypeError, ValueError):
-            reason, kind = f'measurement is not numeric ({type(y).__name__})', 'not_numeric'
-        else:
-            if v.shape != self._y_shape:
-                reason, kind = (f'measurement has {v.size} values, expected {self.n_in}',
-                                'wrong_length')
-            elif not self._k_finite(v):
-                bad = [int(i) for i in np.flatnonzero(~np.isfinite(v))]
-                reason, kind = f'measurement has non-finite values at {bad}', 'non_finite'
-        if reason is None and stamp_ns is not None and self.y_stamp_ns is not None \
-                and stamp_ns < self.y_stamp_ns:
-            reason, kind = (f'measurement stamp {stamp_ns} ns is older than the last '
-                            f'{self.y_stamp_ns} ns', 'out_of_order')
-        if reason is not None:
-            return self.reject(kind, reason)
-        self.y = v.copy()
+            return None, self.reject('not_numeric',
+                                     f'measurement is not numeric ({type(y).__name__})')
+        if v.shape != self._y_shape:
+            return None, self.reject('wrong_length',
+                                     f'measurement has {v.size} values, expected {self.n_in}')
+        if stamp_ns is not None and self.y_stamp_ns is not None and stamp_ns < self.y_stamp_ns:
+            return None, self.reject('out_of_order', f'measurement stamp {stamp_ns} ns is '
+                                     f'older than the last {self.y_stamp_ns} ns')
+        return v, None
+
+    def _reject_non_finite(self, v) -> str:
+        bad = [int(i) for i in np.flatnonzero(~np.isfinite(v))]
+        return self.reject('non_finite', f'measurement has non-finite values at {bad}')
+
+    def _take(self, y_own: np.ndarray, stamp_ns: int | None, now_s: float) -> None:
+        self.y = y_own                          # an array of its own, never a caller's
         self.y_stamp_ns = stamp_ns
         self.y_time_s = now_s
-        self._new = True
-        if self.state != WatchdogState.RUNNING:
-            self.state = WatchdogState.RUNNING
-            self.xc[:] = 0.0                    # fresh start
-        return None
+        self.state = WatchdogState.RUNNING
 
     def reject(self, kind: str, reason: str) -> str:
         """Count a rejected input of ``kind`` (message-layer errors come here too)."""
@@ -217,13 +227,34 @@ class ControllerRuntime:
         return self.u
 
     def step(self, y, stamp_ns: int | None, now_s: float) -> np.ndarray | None:
-        """Lock-step: accept one measurement and run exactly one update with it.
+        """Accept one measurement and run exactly one update with it (lock-step, and the
+        measurement-triggered loop): :meth:`accept` then :meth:`update_once`, with the
+        finiteness check, the copy and the update in one compiled call.
 
-        Returns the forces, or None when the measurement was rejected (nothing to answer).
+        Returns the forces, or None when the measurement was rejected (nothing to answer;
+        the reason is counted and in ``last_reject_reason``).
         """
-        if self.accept(y, stamp_ns, now_s) is not None:
+        v, reason = self._check(y, stamp_ns)
+        if reason is not None:
             return None
-        return self.update_once()
+        if self.state != WatchdogState.RUNNING:
+            # fresh start; harmless if y is then rejected: the state is already zero while
+            # waiting (no update ran) and after a trip (zeroed by check_watchdog)
+            self.xc[:] = 0.0
+        y_own, u = np.empty(self.n_in), np.empty(self.n_out)
+        sat = self._k_step(self._M, self._z, v, self._nx, self.u, self._du,
+                           self.force_limit_n, u, y_own)
+        if sat < 0:
+            self._reject_non_finite(v)
+            return None
+        self._take(y_own, stamp_ns, now_s)
+        self._new = False
+        if sat:
+            self.saturations += 1
+            self._win['saturations'] += 1
+        self.u = u
+        self.updates += 1
+        return u
 
     #: longest run of lost samples :meth:`bridge` fills in (longer gaps: watchdog / restart)
     max_bridge = 20

@@ -23,6 +23,10 @@ Kernels
     ``z[nx:]``), then the limits ``u = clip(u_raw, max(u_prev - du, -f),
     min(u_prev + du, f))`` written to ``u_out``. Returns 1 when a limit was active
     (``u != u_raw``), else 0. ``y`` must be finite (checked by the caller).
+``checked_lti_limits(M, z, y, nx, u_prev, du, f, u_out, y_keep) -> int``
+    ``lti_limits`` on a measurement ``y`` not yet checked: -1 with nothing written when
+    an element of ``y`` is not finite, else ``y`` copied to ``y_keep`` and ``lti_limits``'s
+    result. The measurement-triggered update in one call.
 ``all_finite(v) -> bool``
     True when every element of the 1-D float array ``v`` is finite.
 ``plant_step(ABN, z, x, u, w, nu, f, du) -> int``
@@ -59,6 +63,13 @@ def _all_finite_np(v):
     return bool(np.isfinite(v).all())
 
 
+def _checked_lti_limits_np(M, z, y, nx, u_prev, du, f, u_out, y_keep):
+    if not np.isfinite(y).all():
+        return -1                        # nothing written
+    y_keep[:] = y
+    return _lti_limits_np(M, z, y, nx, u_prev, du, f, u_out)
+
+
 def _plant_step_np(ABN, z, x, u, w, nu, f, du):
     uf = np.minimum(np.maximum(u, -f), f)
     F = x[x.shape[0] - nu:]
@@ -79,6 +90,7 @@ def _matvec2_np(A, x, B, w, out):
 
 #: the numpy reference of every kernel, by name
 REFERENCE = {'lti_limits': _lti_limits_np, 'all_finite': _all_finite_np,
+             'checked_lti_limits': _checked_lti_limits_np,
              'plant_step': _plant_step_np, 'matvec2': _matvec2_np}
 
 
@@ -86,10 +98,10 @@ REFERENCE = {'lti_limits': _lti_limits_np, 'all_finite': _all_finite_np,
 def _compile():
     import numba
 
-    # nogil=False: with the GIL released inside the kernels, a SIGKILLed simulator left the
-    # other processes' DDS reception stalled for 1-3 s (test_nodes stale-stream test failed
-    # 2 of 2; with the GIL held it passed 4 of 4, stalls of up to ~1 s still seen now and
-    # then); the kernels are microseconds long, nothing gains from other threads meanwhile
+    # nogil=False: the kernels are microseconds long, nothing gains from other threads
+    # meanwhile. (It was chosen when a SIGKILLed simulator stalled the others' DDS for
+    # 1-3 s with nogil=True, 2 runs of 2; those stalls turned out to be Fast DDS's 1 s
+    # shared-memory lock timeout, seen with either setting: runtime.record_stall.)
     jit = numba.njit(cache=True, nogil=False, fastmath=False, boundscheck=False)
 
     @jit
@@ -126,6 +138,17 @@ def _compile():
             if not np.isfinite(v[i]):
                 return False
         return True
+
+    @jit
+    def checked_lti_limits(M, z, y, nx, u_prev, du, f, u_out, y_keep):
+        # the measurement's finiteness check, its copy and the update in one call (one
+        # call after the loop's ~1 ms sleep costs ~10 us paced, whatever it does)
+        for i in range(y.shape[0]):
+            if not np.isfinite(y[i]):
+                return -1                # nothing written
+        for i in range(y.shape[0]):
+            y_keep[i] = y[i]
+        return lti_limits(M, z, y, nx, u_prev, du, f, u_out)
 
     @jit
     def plant_step(ABN, z, x, u, w, nu, f, du):
@@ -168,7 +191,7 @@ def _compile():
             out[r] = s
 
     return {'lti_limits': lti_limits, 'all_finite': all_finite, 'plant_step': plant_step,
-            'matvec2': matvec2}
+            'matvec2': matvec2, 'checked_lti_limits': checked_lti_limits}
 
 
 _compiled = None
@@ -222,8 +245,10 @@ def warm_up() -> None:
     M, z, y = np.zeros((3, 3)), np.zeros(3), np.zeros(2)
     k['lti_limits'](M, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2))
     k['all_finite'](y)
+    k['checked_lti_limits'](M, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2), np.zeros(2))
     y.flags.writeable = False                 # a view of message bytes is read-only: its
     k['all_finite'](y)                        # own specialisation, compiled here too
+    k['checked_lti_limits'](M, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2), np.zeros(2))
     k['plant_step'](np.zeros((2, 4)), np.zeros(4), np.zeros(2), np.zeros(1), np.zeros(1),
                     1, 1.0, 1.0)
     k['matvec2'](M, z, M, z, z.copy())
