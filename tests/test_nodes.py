@@ -22,6 +22,9 @@ from rail_controller_node.runtime import (ERROR, LOOP_STALL_S, OK, WARN, Control
 from rail_sim_node.params import build_plant, defaults, validate, validate_all
 from rail_sim_node.plant import MEASURED, ActuatorConfig, Plant, augment_with_actuators
 
+sys.path.insert(0, str(Path(__file__).parent))
+from ros_helpers import wait_for  # noqa: E402
+
 ACTS = ('act_front_right', 'act_front_left', 'act_rear_right', 'act_rear_left')
 
 
@@ -587,10 +590,7 @@ def test_measurement_stream_stops_controller_ramps_to_zero_and_reports_error(
     # watchdog unable to run meanwhile. It counts its stalls; the bound allows for them.
     line = re.compile(r'forces at zero ([0-9.]+) s after the newest measurement '
                       r'\(loop stalls so far: (\d+), ([0-9.]+) s\)')
-    t_end = time.monotonic() + 10
-    while not line.search(ctl.output()) and time.monotonic() < t_end:
-        time.sleep(0.05)
-    assert line.search(ctl.output()), ctl.output()[-2000:]
+    assert wait_for(lambda: line.search(ctl.output()), 10), ctl.output()[-2000:]
     age, n_stalls, stalled = line.search(ctl.output()).groups()
     age, stalled = float(age), float(stalled)
     print(f'forces at zero {age * 1e3:.0f} ms after the last measurement (the controller\'s '
@@ -606,7 +606,8 @@ def test_measurement_stream_stops_controller_ramps_to_zero_and_reports_error(
     assert 'stale' in err[1] and err[2]['watchdog'] == 'stale'
     assert int(err[2]['watchdog_trips']) >= 1
     assert float(err[2]['stale_to_zero_s']) == pytest.approx(age, abs=1e-3)
-    print(f'zero forces observed {t_zero * 1e3:.0f} ms after the simulator was killed')
+    print(f'zero forces observed by {t_zero * 1e3:.0f} ms after the simulator was killed '
+          f'(the probe spun only once the log line was there)')
     for s in (*subs, s3):
         node.destroy_subscription(s)
 

@@ -224,18 +224,19 @@ class ControllerNode(Node):
         blocked = time.perf_counter() - t0
         if blocked > LOOP_STALL_S:             # the cause of a stall _periodic will count
             self.get_logger().warning(
-                f'publishing the command blocked the loop for {blocked:.3f} s (the DDS '
-                f'transport: Fast DDS shared memory waits 1 s on a lock a dead peer held)')
+                f'publishing the command blocked the loop for {blocked:.3f} s in the DDS '
+                f'transport (Fast DDS shared memory waits 1 s on a lock left by a process '
+                f'that died: look for a crashed or killed node)')
 
-    def _periodic(self, now: float, period: float) -> None:
+    def _periodic(self, now: float) -> None:
         """At the start of the loop's periodic callback: count a stall of the loop (the
         callback later than LOOP_STALL_S: nothing ran, the watchdog included). The
         actuator side's own command timeout is what keeps the actuators safe then."""
         last, self._last_periodic = self._last_periodic, now
-        if last is not None and self.rt.record_stall(now - last - period):
+        if last is not None and self.rt.record_stall(now - last - self._period):
             self.get_logger().warning(
-                f'the loop stalled: its {period * 1e3:g} ms timer ran {now - last:.3f} s '
-                f'after the last run')
+                f'the loop stalled: its {self._period * 1e3:g} ms timer ran '
+                f'{now - last:.3f} s after the last run')
 
     def _log_zero(self) -> None:
         """Once per watchdog trip, when the ramp reached zero: the log line says how long
@@ -316,7 +317,7 @@ class ControllerNode(Node):
 
     def _tick(self) -> None:
         now = time.monotonic()
-        self._periodic(now, self._period)
+        self._periodic(now)
         t0 = time.perf_counter()
         u = self.rt.update(now)
         t1 = time.perf_counter()
@@ -334,7 +335,7 @@ class ControllerNode(Node):
         """Measurement-triggered (lock-step or realtime): the stream may stop between
         updates; ramp to zero in wall time."""
         now = time.monotonic()
-        self._periodic(now, self._period)
+        self._periodic(now)
         was = self.rt.state
         self.rt.check_watchdog(now)
         if self.rt.state == WatchdogState.STALE:
