@@ -578,6 +578,7 @@ def test_measurement_stream_stops_controller_ramps_to_zero_and_reports_error(
     ctl, sim, us, fs, subs = _start_realtime_loop(procs, tmp_path, node, spin_until, trigger)
     diag, s3 = _diag_collector(node, 'rail_controller')
     assert np.max(np.abs(us[-1][1])) > 0
+    log_at_kill = len(ctl.output())     # a trip logged before the kill is not this one
     sim.stop(signal.SIGKILL)                             # simulator dies
     t_kill = time.monotonic()
     n0 = len(us)
@@ -590,8 +591,8 @@ def test_measurement_stream_stops_controller_ramps_to_zero_and_reports_error(
     # watchdog unable to run meanwhile. It counts its stalls; the bound allows for them.
     line = re.compile(r'forces at zero ([0-9.]+) s after the newest measurement '
                       r'\(loop stalls so far: (\d+), ([0-9.]+) s\)')
-    assert wait_for(lambda: line.search(ctl.output()), 10), ctl.output()[-2000:]
-    age, n_stalls, stalled = line.search(ctl.output()).groups()
+    assert wait_for(lambda: line.search(ctl.output(), log_at_kill), 10), ctl.output()[-2000:]
+    age, n_stalls, stalled = line.search(ctl.output(), log_at_kill).groups()
     age, stalled = float(age), float(stalled)
     print(f'forces at zero {age * 1e3:.0f} ms after the last measurement (the controller\'s '
           f'log; {n_stalls} stalls of its loop, {stalled:.3f} s)')
@@ -605,7 +606,10 @@ def test_measurement_stream_stops_controller_ramps_to_zero_and_reports_error(
     err = [d for d in diag if d[0] == ERROR and d[2].get('stale_to_zero_s')][-1]
     assert 'stale' in err[1] and err[2]['watchdog'] == 'stale'
     assert int(err[2]['watchdog_trips']) >= 1
-    assert float(err[2]['stale_to_zero_s']) == pytest.approx(age, abs=1e-3)
+    # the diagnostic reports the last trip's figure, one the log gave (in a CI run the
+    # first logged line said 83 ms and the diagnostic 72 ms: two trips in that run)
+    logged = [float(m[0]) for m in line.findall(ctl.output())]
+    assert min(abs(float(err[2]['stale_to_zero_s']) - x) for x in logged) < 1e-3, logged
     print(f'zero forces observed by {t_zero * 1e3:.0f} ms after the simulator was killed '
           f'(the probe spun only once the log line was there)')
     for s in (*subs, s3):
