@@ -3,10 +3,11 @@
 The controller node's compute time per step is measured in the loop, where the process
 sleeps ~1 ms between samples. On a shared VM the same Python code then runs several times
 slower than back-to-back (cold caches and predictors after the sleep). This benchmark shows
-that in one process: the step of ``ControllerRuntime`` (accept + tick + update) with the
-compiled kernel (rail_core.compiled, the default; ``fused``: ``ControllerRuntime.step``,
-checks and law in one compiled call, as the measurement-triggered node runs it) and with
-its numpy twin, and, as the
+that in one process: the step of ``ControllerRuntime`` from the message bytes as the
+measurement-triggered node runs it (``frame``: ``step_frame``, read, checks and law in one
+compiled call; ``read+fused``: the CDR parser, then ``step``), and without the read
+(``fused``: ``step``; ``compiled``: accept + tick + update, two compiled calls; ``numpy``:
+the same with the numpy twins), and, as the
 baseline, a fixed small numpy workload (8 ufunc calls on 4-vectors, what any Python step
 costs at least), each back-to-back and paced at 1 kHz with a sleep in between; it prints
 the times and the ratios to the baseline and compiled / numpy, which stay comparable
@@ -48,8 +49,14 @@ def main(argv=None) -> int:
     c = load_controller(args.controller)
     y = np.full(c.Bc.shape[1], 1e-3)
 
-    def make_step(compiled_kernels, fused=False):
-        rt = ControllerRuntime(c, compiled_kernels=compiled_kernels)
+    from rail_msgs_py.channels import MEASUREMENT_CHANNELS
+    from rail_msgs_py.convert import JointStateParser, JointStateWriter
+    w = JointStateWriter(MEASUREMENT_CHANNELS)
+    wire = [w.fill_serialized(y, k * 1_000_000) for k in range(args.n)]   # as published
+
+    def make_step(kind):
+        rt = ControllerRuntime(c, compiled_kernels=kind != 'numpy')
+        parser = JointStateParser()
 
         def step(k):
             now = time.monotonic()
@@ -62,12 +69,31 @@ def main(argv=None) -> int:
             u = rt.step(y, k * 1_000_000, now)
             rt.tick(now)
             return u
-        return step_fused if fused else step
-    # 'fused': ControllerRuntime.step, the checks and the law in one compiled call (the
-    # controller node's measurement-triggered path); 'compiled': accept + update_once,
-    # two compiled calls; 'numpy': the same with the numpy twins
-    steps = {'fused': make_step(True, fused=True), 'compiled': make_step(True),
-             'numpy': make_step(False)}
+
+        def read_fused(k):
+            now = time.monotonic()
+            v = parser(wire[k])
+            u = rt.step(v.position, v.stamp_ns, now)
+            rt.tick(now)
+            return u
+
+        def frame(k):
+            now = time.monotonic()
+            fr = parser.frame
+            u = rt.step_frame(wire[k], fr.template, fr.at, now) if fr is not None else None
+            if u is None:
+                v = parser(wire[k])
+                u = rt.step(v.position, v.stamp_ns, now)
+            rt.tick(now)
+            return u
+        return {'fused': step_fused, 'read+fused': read_fused, 'frame': frame}.get(kind, step)
+    # with the read of the CDR bytes, as the measurement-triggered node runs: 'frame'
+    # ControllerRuntime.step_frame (read, checks and law in one compiled call), 'read+fused'
+    # the parser then ControllerRuntime.step; without the read: 'fused' step (checks and law
+    # in one compiled call), 'compiled' accept + update_once (two compiled calls), 'numpy'
+    # the same with the numpy twins
+    kinds = ('frame', 'read+fused', 'fused', 'compiled', 'numpy')
+    steps = {k: make_step(k) for k in kinds}
 
     a, b = np.ones(4), np.zeros(4)
 
@@ -83,13 +109,15 @@ def main(argv=None) -> int:
         res[label]['baseline'] = timed_median_us(baseline, args.n, p)
     print(f'controller step ({c.n_states} states, {c.Bc.shape[1]} in, {c.Cc.shape[0]} out), '
           f'median of {args.n}')
-    print(f"{'':16s}{'fused us':>9s}{'compiled us':>12s}{'numpy us':>10s}{'baseline us':>13s}"
-          f"{'compiled/base':>15s}{'numpy/base':>12s}{'compiled/numpy':>16s}"
-          f"{'fused/compiled':>16s}")
+    cols = (*kinds, 'baseline')
+    print(f"{'us':16s}" + ''.join(f'{k:>12s}' for k in cols))
     for label, r in res.items():
-        fu, cm, npy, b0 = r['fused'], r['compiled'], r['numpy'], r['baseline']
-        print(f'{label:16s}{fu:9.1f}{cm:12.1f}{npy:10.1f}{b0:13.1f}{cm / b0:15.2f}'
-              f'{npy / b0:12.2f}{cm / npy:16.2f}{fu / cm:16.2f}')
+        print(f'{label:16s}' + ''.join(f'{r[k]:12.1f}' for k in cols))
+    print('ratios           frame/(read+fused)  fused/compiled  compiled/numpy  compiled/base')
+    for label, r in res.items():
+        print(f"{label:16s}{r['frame'] / r['read+fused']:19.2f}"
+              f"{r['fused'] / r['compiled']:16.2f}{r['compiled'] / r['numpy']:16.2f}"
+              f"{r['compiled'] / r['baseline']:15.2f}")
     hot, cold = res['back-to-back'], res['paced 1 kHz']
     print('paced / back-to-back: ' + ', '.join(f'{k} {cold[k] / hot[k]:.2f}' for k in cold))
     return 0

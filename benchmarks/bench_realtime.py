@@ -155,6 +155,18 @@ def _pct(a, scale=1e6):
             'p99_us': float(np.percentile(a, 99) * scale), 'max_us': float(a.max() * scale)}
 
 
+def _read_split(c) -> dict:
+    """Compute split into the read of the CDR bytes and the rest, over the updates that
+    read the message on their own (read time NaN: read inside the compiled update,
+    ``frame_lti_limits``; their share is ``controller_frame_share``)."""
+    if 'read_s' not in c or len(c['read_s']) != len(c['compute_s']):
+        return {'controller_read': None, 'controller_law': None}
+    read, comp = c['read_s'][1000:], c['compute_s'][1000:]
+    own = np.isfinite(read)
+    return {'controller_read': _pct(read[own]), 'controller_law': _pct((comp - read)[own]),
+            'controller_frame_share': float(1.0 - own.mean()) if own.size else None}
+
+
 def _latency_legs(sim, c, rate: float) -> dict:
     """The latency split by stamp (both logs use CLOCK_MONOTONIC, one clock per host)."""
     if 'pub_log' not in sim or 'answer_log' not in c or not len(c['answer_log']):
@@ -203,9 +215,7 @@ def realtime_phase(tmp: Path, duration: float, ctl: str, rate: float,
             'sim_period': _period_stats(sim['tick_s'], T),
             'controller_compute': _pct(c['compute_s'][1000:]),
             'controller_publish': _pct(c['publish_s'][1000:]),
-            'controller_read': _pct(c['read_s'][1000:]) if 'read_s' in c else None,
-            'controller_law': _pct((c['compute_s'] - c['read_s'])[1000:])
-            if 'read_s' in c and len(c['read_s']) == len(c['compute_s']) else None,
+            **_read_split(c),
             'empty_timer_compute': _pct(e['compute_s'][1000:]),
             'latency': _pct(sim['latency_s'][1000:]),
             **_latency_legs(sim, c, rate),
@@ -314,8 +324,8 @@ def main(argv=None) -> int:
                 print(f"{lbl:28s}{s['p50_us']:10.0f}{s['p99_us']:10.0f}{s['max_us']:10.0f}"
                       f"{s['misses']:8d}{s['achieved_hz']:8.0f}{s['p99_error_us']:9.0f}")
         for lbl, key in (('controller compute/step', 'controller_compute'),
-                         ('  reading the CDR bytes', 'controller_read'),
-                         ('  the rest (check, law)', 'controller_law'),
+                         ('  read apart: the read', 'controller_read'),
+                         ('  read apart: the rest', 'controller_law'),
                          ('controller publish/step', 'controller_publish'),
                          ('empty timer callback', 'empty_timer_compute'),
                          ('meas -> command latency', 'latency'),
@@ -325,6 +335,9 @@ def main(argv=None) -> int:
             s = r.get(key)
             if s:
                 print(f"{lbl:28s}{s['p50_us']:10.1f}{s['p99_us']:10.1f}{s['max_us']:10.1f}")
+        if r.get('controller_frame_share') is not None:
+            print(f"updates reading the bytes in the compiled call (frame_lti_limits) "
+                  f"{100 * r['controller_frame_share']:.1f} %")
         ce, ee = r['controller_period'], r['empty_timer_period']
         if ce and ee:
             print(f"p99 period error ratio controller/empty timer "

@@ -1,4 +1,6 @@
 """The compiled hot-path kernels against their numpy twins (rail_core.compiled)."""
+import struct
+
 import numpy as np
 import pytest
 
@@ -61,6 +63,65 @@ def test_checked_lti_limits_is_lti_limits_on_finite_input_and_writes_nothing_oth
         np.testing.assert_allclose(u1, u2, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(z1, z2, rtol=1e-12, atol=1e-12)
         u_prev = u1
+
+
+def _frame(stamp_ns, y, at=44, size=None):
+    """A message as frame_lti_limits reads it: a 4-byte header, the stamp (int32 sec,
+    uint32 nanosec, little-endian), filler bytes, the float64 values at byte ``at``
+    (4 mod 8, as in CDR) and a tail."""
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    head = bytes([0, 1, 0, 0]) + struct.pack('<iI', sec, nsec)
+    body = bytes(range(100, 100 + at - 12))
+    return head + body + np.asarray(y, '<f8').tobytes() + b'tail\x00\x07'
+
+
+@pytest.mark.parametrize('name', ['compiled', 'numpy'])
+def test_frame_lti_limits_reads_the_bytes_like_checked_lti_limits_and_refuses_other_frames(
+        name):
+    k = compiled.get('frame_lti_limits', compiled=name == 'compiled')
+    plain = compiled.REFERENCE['checked_lti_limits']
+    rng = np.random.default_rng(11)
+    nx, at = 5, 44
+    M = rng.standard_normal((4 + nx, nx + 8)) * 0.15
+    tmpl = np.frombuffer(_frame(0, np.zeros(8)), np.uint8).copy()
+    z1, z2 = np.zeros(nx + 8), np.zeros(nx + 8)
+    u_prev = np.zeros(4)
+    dt = 1_000_000
+    for step in range(40):
+        stamp = -2_500_000_000 + step * 123_456_789        # through sec < 0 to > 0
+        y = rng.standard_normal(8) * (20.0 if step % 5 == 0 else 0.5)
+        if step % 7 == 3:
+            y[step % 8] = (np.nan, np.inf, -np.inf)[step % 3]
+        data = _frame(stamp, y)
+        u1, u2, y1, y2 = np.full(4, 7.0), np.empty(4), np.full(8, 7.0), np.empty(8)
+        z_before = z1.copy()
+        # not the expected stamp, or a byte changed outside the stamp and the values, or
+        # another length: -2 and nothing written
+        bad = [(data, stamp + 1), (data, stamp - dt), (data[:-1], stamp),
+               (data + b'\x00', stamp)]
+        for i in [*range(4), *range(12, at), *range(at + 64, len(data))]:
+            b = bytearray(data)
+            b[i] ^= 0x5A
+            bad.append((bytes(b), stamp))
+        sec, nsec = divmod(stamp, 1_000_000_000)            # the same time, nanosec >= 1e9
+        bad.append((data[:4] + struct.pack('<iI', sec - 1, nsec + 1_000_000_000) + data[12:],
+                    stamp))
+        for d, st in bad:
+            assert k(d, tmpl, at, st, M, z1, nx, u_prev, 1.5, 3.0, u1, y1) == -2
+            assert np.all(u1 == 7.0) and np.all(y1 == 7.0)
+            np.testing.assert_array_equal(z1, z_before)
+        s1 = k(data, tmpl, at, stamp, M, z1, nx, u_prev, 1.5, 3.0, u1, y1)
+        s2 = plain(M, z2, y, nx, u_prev, 1.5, 3.0, u2, y2)
+        assert s1 == s2
+        if s1 == -1:                                         # not finite: no update
+            np.testing.assert_array_equal(z1, z_before)
+            assert np.all(u1 == 7.0)
+            continue
+        np.testing.assert_array_equal(y1, y)                  # bit for bit
+        np.testing.assert_allclose(u1, u2, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(z1, z2, rtol=1e-12, atol=1e-12)
+        u_prev = u1
+    assert stamp > 0
 
 
 def test_all_finite_finds_nan_and_inf_anywhere():

@@ -225,7 +225,14 @@ def test_serialized_writers_give_exactly_rclpys_bytes(names, field):
         raw = w.fill_serialized(v, stamp)
         full = serialize_message(w.fill(v, stamp))
         assert raw == w.last_serialized and len(raw) == convert.joint_state_cdr_size(full)
-        assert full[:len(raw)] == raw and 0 < len(full) - len(raw) <= 8   # not even zeros
+        assert 0 < len(full) - len(raw) <= 8                # trailing padding, not zeros
+        pads = convert.joint_state_padding(raw)
+        assert pads == convert.joint_state_padding(full)
+        masked = bytearray(full[:len(raw)])
+        for a, b in pads:                # rclpy's alignment padding: whatever was there
+            assert raw[a:b] == bytes(b - a)
+            masked[a:b] = bytes(b - a)
+        assert masked == raw
         back = deserialize_message(raw, JointState)
         assert list(back.name) == list(names) and back.header.frame_id == 'car_body'
         np.testing.assert_array_equal(getattr(back, field), v)
@@ -330,8 +337,10 @@ def test_cdr_parser_layout_fast_path_reads_a_stream_and_notices_any_layout_chang
         return m
 
     def exact(m):                  # what the nodes publish: rclpy's bytes minus the padding
-        data = serialize_message(m)
-        return data[:convert.joint_state_cdr_size(data)]
+        data = bytearray(serialize_message(m))      # at the end, and with zeros as padding
+        for a, b in convert.joint_state_padding(data):      # inside (rclpy leaves garbage)
+            data[a:b] = bytes(b - a)
+        return bytes(data[:convert.joint_state_cdr_size(data)])
 
     def check(m, data=None):
         v = parse(exact(m) if data is None else data)

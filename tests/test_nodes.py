@@ -251,6 +251,74 @@ def test_runtime_step_equals_accept_then_update_and_rejects_like_accept(kernels)
         (b.updates, b.saturations, b.watchdog_trips) and a.watchdog_trips == 1
 
 
+@pytest.mark.parametrize('kernels', [True, False])
+def test_runtime_step_frame_reads_cdr_like_step_and_leaves_the_rest_to_it(kernels):
+    """step_frame() on the CDR bytes the simulator publishes, with step() where it declines
+    (as the node does), gives the same forces, state and counters as step() alone on the
+    parsed values, through non-finite, lost, repeated and out-of-order samples, a
+    watchdog trip, a restart and another frame id; it takes every steady sample (the next
+    stamp, the layout of the last accepted message, finite) and no other."""
+    from rail_controller_node.runtime import ControllerRuntime as RT
+    from rail_msgs_py.channels import MEASUREMENT_CHANNELS
+    from rail_msgs_py.convert import JointStateParser, JointStateWriter
+    rng = np.random.default_rng(8)
+    nx = 3
+    from rail_core.controller_file import Controller
+    c = Controller(np.diag([0.6, -0.4, 0.2]), rng.standard_normal((nx, 8)) * 0.1,
+                   rng.standard_normal((4, nx)) * 500.0, rng.standard_normal((4, 8)) * 300.0,
+                   1000.0, force_limit_n=2000.0, rate_limit_n_per_s=1e6)
+    a, b = (RT(c, stale_timeout_s=0.01, ramp_time_s=0.005, compiled_kernels=kernels)
+            for _ in range(2))
+    w, w_other = (JointStateWriter(MEASUREMENT_CHANNELS, frame_id=f)
+                  for f in ('', 'car_body'))
+    parser = JointStateParser()
+    frame, taken, t, w_last = None, 0, 0.0, None
+    for k in range(150):
+        t = k * 1e-3 + (0.05 if k >= 80 else 0.0)         # a 50 ms gap: trip, fresh start
+        y = rng.standard_normal(8)
+        if k % 13 == 5:
+            y[k % 8] = np.nan
+        stamp = k * 1_000_000
+        if k % 17 == 9:
+            stamp -= 3_000_000                           # out of order
+        elif k % 19 == 7:
+            stamp += 2_000_000                           # samples lost
+        elif k % 23 == 11:
+            stamp -= 1_000_000                           # the last one again
+        wk = w_other if 100 <= k < 110 else w
+        data = wk.fill_serialized(np.nan_to_num(y), stamp)
+        if not np.isfinite(y).all():                    # the writer refuses NaN: patch it
+            p0 = JointStateParser()
+            p0(data)
+            at = p0.frame.at + 8 * (k % 8)
+            data = data[:at] + np.float64(np.nan).tobytes() + data[at + 8:]
+        if k == 80:
+            a.update(t - 1e-3)                           # the watchdog sees the gap
+            b.update(t - 1e-3)
+        steady = (b.state == WatchdogState.RUNNING and stamp == b.y_stamp_ns + 1_000_000
+                  and wk is w_last and np.isfinite(y).all())
+        ua = None if frame is None else a.step_frame(data, frame.template, frame.at, t)
+        assert (ua is not None) == steady, k
+        if ua is not None:
+            taken += 1
+        else:
+            v = parser(data)
+            ua = a.step(v.position, v.stamp_ns, t)
+            frame = parser.frame if ua is not None else frame
+        ub = b.step(parser(data).position, stamp, t)
+        w_last = wk if ub is not None else w_last
+        assert (ua is None) == (ub is None), k
+        if ua is not None:
+            np.testing.assert_array_equal(ua, ub)
+        np.testing.assert_array_equal(a.xc, b.xc)
+        np.testing.assert_array_equal(a.y, b.y)
+        assert (a.state, a.y_stamp_ns, a.y_time_s) == (b.state, b.y_stamp_ns, b.y_time_s)
+    assert a.rejected == b.rejected and a.rejected['non_finite'] >= 5
+    assert (a.updates, a.saturations, a.watchdog_trips) == \
+        (b.updates, b.saturations, b.watchdog_trips) and a.watchdog_trips == 1
+    assert a.frame_steps == taken > 75 and b.frame_steps == 0
+
+
 def test_runtime_counts_stalls_of_the_loop():
     rt = ControllerRuntime(_gain_controller())
     rt.accept(np.ones(8), 0, 0.0)
@@ -552,6 +620,66 @@ def test_controller_rejects_nan_wrong_length_and_malformed_bytes_and_counts_them
     assert spin_until(lambda: len(plain) >= 2, 5)
     np.testing.assert_array_equal(np.array(plain), np.array([u for _, u in us]))
     for s in (s1, s2, s4):
+        node.destroy_subscription(s)
+    node.destroy_publisher(pub)
+
+
+@ros
+def test_controller_reads_the_steady_stream_in_one_call_and_checks_everything_else(
+        ros_ctx, procs, tmp_path):
+    """The controller takes the steady stream (the simulator's exact CDR: the next stamp,
+    the layout of the last accepted message) through the compiled read (frame_steps on
+    /diagnostics), and a message of another layout still goes through every check: wrong
+    channel names are rejected, reordered ones taken in order, and the stream after them
+    is read in one call again."""
+    from sensor_msgs.msg import JointState
+    from rail_msgs_py import topics as tp
+    from rail_msgs_py.channels import MEASUREMENT_CHANNELS as CH
+    from rail_msgs_py.convert import JointStateWriter
+    from rail_msgs_py.qos import qos_for
+    node, spin_until = ros_ctx
+    ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')
+    us, s1 = _collector(node, tp.ACTUATOR_FORCES_STAMPED, 'lockstep', 'effort')
+    diag, s2 = _diag_collector(node, 'rail_controller')
+    pub = node.create_publisher(JointState, tp.MEASUREMENTS, qos_for(tp.MEASUREMENTS,
+                                                                     'lockstep'))
+    procs(CTL + _args(controller_file=ctl_file, mode='lockstep',
+                      diagnostics_period_s=0.2), 'ctl')
+    assert spin_until(lambda: pub.get_subscription_count() >= 1 and
+                      node.count_publishers(tp.ACTUATOR_FORCES_STAMPED) >= 1, 20)
+    spin_until(lambda: False, 0.5)
+    renamed = ('acc_front_righ2',) + CH[1:]              # same length, one name wrong
+    swapped = (CH[1], CH[0]) + CH[2:]
+    writers = {n: JointStateWriter(n) for n in (CH, renamed, swapped)}
+    rng = np.random.default_rng(4)
+    want = []
+
+    def send(k, names=CH, answered=True):
+        y = 0.2 * rng.standard_normal(8)                # within the force limit
+        v = y[[1, 0, 2, 3, 4, 5, 6, 7]] if names is swapped else y
+        pub.publish(writers[names].fill_serialized(v, k * 10 ** 6))
+        if answered:
+            want.append((k * 10 ** 6, TEST_GAIN * y[[0, 1, 4, 5]]))
+            assert spin_until(lambda: len(us) >= len(want), 10), (k, us[-1:])
+        else:
+            spin_until(lambda: False, 0.1)
+    for k in range(1, 11):
+        send(k)
+    send(11, renamed, answered=False)
+    send(11)
+    send(12, swapped)
+    send(13, swapped)                                   # taken in order again, not as is
+    for k in range(14, 22):
+        send(k)
+    assert spin_until(lambda: any(d[2].get('updates') == '21' for d in diag), 10), diag[-1:]
+    assert [s for s, _ in us] == [s for s, _ in want]
+    for (_, got), (_, exp) in zip(us, want):
+        np.testing.assert_allclose(got, exp, rtol=1e-12)
+    last = [d for d in diag if d[2].get('updates') == '21'][-1][2]
+    assert last['rejected_wrong_channels'] == '1' and last['rejected_total'] == '1'
+    # read in one call: 2-10, 11, 15-21 (1, 12, 13 and 14 follow another layout)
+    assert last['frame_steps'] == '17', last
+    for s in (s1, s2):
         node.destroy_subscription(s)
     node.destroy_publisher(pub)
 

@@ -29,6 +29,7 @@ Parameters
 """
 from __future__ import annotations
 
+import math
 import signal
 import sys
 import time
@@ -154,6 +155,9 @@ class ControllerNode(Node):
         self._dt_ns = int(round(c.dt * _NS))
         self._channels = tuple(ch.MEASUREMENT_CHANNELS)
         self._names_ok: Optional[tuple] = None      # a name tuple known to be _channels
+        # the layout of the stream's last accepted message, its names exactly _channels in
+        # position (measurement trigger): the next sample in it takes rt.step_frame
+        self._frame = None
         self._last_periodic: Optional[float] = None
         self._zero_logged = 0
         if self.trigger == 'timer':
@@ -252,6 +256,17 @@ class ControllerNode(Node):
     def _on_measurement(self, data: bytes) -> None:
         now = time.monotonic()
         t0 = time.perf_counter()
+        fr = self._frame
+        if fr is not None:
+            # the steady stream (the next sample, the same layout, finite values): the
+            # read, the checks and the update in one compiled call; anything else (or
+            # nothing while not running) None, and the general way below
+            u = self.rt.step_frame(data, fr.template, fr.at, now)
+            if u is not None:
+                if self.mode == 'realtime':
+                    self.rt.tick(now)
+                self._answer(u, self.rt.y_stamp_ns, now, t0, math.nan)
+                return
         try:
             msg = self._parse(data)
             t_read = time.perf_counter()
@@ -296,13 +311,24 @@ class ControllerNode(Node):
             self.rt.bridge(y_prev, gap - 1)
             u = self.rt.update_once()
         else:
-            # the usual case: checks, copy and update in one compiled call
+            # checks, copy and update in one compiled call
             u = self.rt.step(y, stamp_ns, now)
             if u is None:
                 self._rejected(self.rt.last_reject_reason)
                 return
             if self.mode == 'realtime':
                 self.rt.tick(now)           # a loop period: between accepted samples
+        # the layout for the next samples: only one whose names were taken as they are
+        fr = self._parse.frame
+        self._frame = fr if (fr is not None and msg.name is self._names_ok
+                             and fr.names is msg.name and fr.field == 'position'
+                             and fr.n == self.rt.n_in) else None
+        self._answer(u, stamp_ns, now, t0, t_read)
+
+    def _answer(self, u: np.ndarray, stamp_ns: int, now: float, t0: float,
+                t_read: float) -> None:
+        """Publish the forces computed for sample ``stamp_ns`` and account for the time
+        (``t_read``: when the read ended, NaN when it was part of the compiled call)."""
         t1 = time.perf_counter()
         self._publish(u, stamp_ns)          # u: a new array each update, safe to keep
         self._last_answer = (stamp_ns, u)

@@ -30,6 +30,7 @@ reason, saturations, watchdog trips, stalls of the loop
 from __future__ import annotations
 
 import math
+import sys
 from collections import Counter
 
 import numpy as np
@@ -98,6 +99,9 @@ class ControllerRuntime:
         self._k_lti = compiled.get('lti_limits', compiled_kernels)
         self._k_finite = compiled.get('all_finite', compiled_kernels)
         self._k_step = compiled.get('checked_lti_limits', compiled_kernels)
+        self._k_frame = compiled.get('frame_lti_limits', compiled_kernels)
+        self._frames = sys.byteorder == 'little'       # step_frame copies the bytes as is
+        self._dt_ns = int(round(self.dt * 1e9))
         self._du = self.rate_limit_n_per_s * self.dt   # largest force change per update (N)
         self.u = np.zeros(self.n_out)          # last output (after limits)
         self.y = np.zeros(self.n_in)           # newest accepted measurement
@@ -121,6 +125,7 @@ class ControllerRuntime:
         self._zero_pending = False
         self.deadline_misses = 0
         self.held_samples = 0         # updates on a held measurement (none new / lost)
+        self.frame_steps = 0          # updates by step_frame (read from the bytes in one call)
         # stalls of the loop longer than LOOP_STALL_S: its periodic callback came that much
         # late, the watchdog could not run meanwhile (see record_stall)
         self.loop_stalls = 0
@@ -256,6 +261,34 @@ class ControllerRuntime:
         self.updates += 1
         return u
 
+    def step_frame(self, data, template: np.ndarray, at: int, now_s: float
+                   ) -> np.ndarray | None:
+        """:meth:`step` for the steady stream, its measurement still in the message bytes:
+        when ``data`` is ``template`` (uint8) but for the stamp (bytes 4-12, ROS time) and
+        ``n_in`` float64 values at byte ``at``, its stamp is the next sample's (the newest
+        accepted + ``dt``), the values are finite and the controller is running, the read,
+        the checks and the update are one compiled call and the forces are returned.
+        Otherwise None with nothing changed or counted: the caller reads the message the
+        general way and calls :meth:`step` (which then tells why it is rejected, if it is).
+        """
+        if self.state != WatchdogState.RUNNING or self.y_stamp_ns is None or not self._frames:
+            return None
+        stamp_ns = self.y_stamp_ns + self._dt_ns
+        y_own, u = np.empty(self.n_in), np.empty(self.n_out)
+        sat = self._k_frame(data, template, at, stamp_ns, self._M, self._z, self._nx, self.u,
+                            self._du, self.force_limit_n, u, y_own)
+        if sat < 0:
+            return None
+        self._take(y_own, stamp_ns, now_s)
+        self._new = False
+        if sat:
+            self.saturations += 1
+            self._win['saturations'] += 1
+        self.u = u
+        self.updates += 1
+        self.frame_steps += 1
+        return u
+
     #: longest run of lost samples :meth:`bridge` fills in (longer gaps: watchdog / restart)
     max_bridge = 20
 
@@ -387,7 +420,8 @@ class ControllerRuntime:
                       last_reject_reason=self.last_reject_reason,
                       saturations_total=self.saturations, deadline_misses_total=
                       self.deadline_misses, watchdog_trips=self.watchdog_trips,
-                      held_samples=self.held_samples, stale_to_zero_s=self.stale_to_zero_s,
+                      held_samples=self.held_samples, frame_steps=self.frame_steps,
+                      stale_to_zero_s=self.stale_to_zero_s,
                       loop_stalls=self.loop_stalls, loop_stall_max_s=self.loop_stall_max_s,
                       loop_stall_total_s=self.loop_stall_total_s,
                       force_max_abs_n=float(np.max(np.abs(self.u))) if self.n_out else 0.0,

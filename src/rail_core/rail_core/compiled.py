@@ -29,6 +29,15 @@ Kernels
     ``lti_limits`` on a measurement ``y`` not yet checked: -1 with nothing written when
     an element of ``y`` is not finite, else ``y`` copied to ``y_keep`` and ``lti_limits``'s
     result. The measurement-triggered update in one call.
+``frame_lti_limits(data, tmpl, at, stamp_ns, M, z, nx, u_prev, du, f, u_out, y_keep) -> int``
+    ``checked_lti_limits`` on a measurement still in its message bytes ``data`` (a
+    serialized, little-endian CDR ``sensor_msgs/msg/JointState``): -2 with nothing written
+    unless ``data`` is the template ``tmpl`` (uint8) in every byte but the stamp (bytes
+    4-12: ``int32`` sec, ``uint32`` nanosec) and the ``len(y_keep)`` float64 values at byte
+    ``at``, and its stamp is ``stamp_ns``; the values are then copied to ``y_keep`` and the
+    result is ``checked_lti_limits``'s (-1 when one is not finite: ``y_keep`` written, the
+    controller state and ``u_out`` not). The steady stream's read, checks and update in
+    one call.
 ``all_finite(v) -> bool``
     True when every element of the 1-D float array ``v`` is finite.
 ``plant_step(ABN, z, x, u, w, nu, f, du) -> int``
@@ -72,6 +81,22 @@ def _checked_lti_limits_np(M, z, y, nx, u_prev, du, f, u_out, y_keep):
     return _lti_limits_np(M, z, y, nx, u_prev, du, f, u_out)
 
 
+def _frame_lti_limits_np(data, tmpl, at, stamp_ns, M, z, nx, u_prev, du, f, u_out, y_keep):
+    b = np.frombuffer(data, np.uint8)
+    n8 = 8 * y_keep.shape[0]
+    if b.shape[0] != tmpl.shape[0] or at < 12 or at + n8 > b.shape[0] or \
+            not (np.array_equal(b[:4], tmpl[:4]) and np.array_equal(b[12:at], tmpl[12:at])
+                 and np.array_equal(b[at + n8:], tmpl[at + n8:])):
+        return -2
+    sec, nanosec = int(b[4:8].view('<i4')[0]), int(b[8:12].view('<u4')[0])
+    if nanosec >= 1_000_000_000 or sec * 1_000_000_000 + nanosec != stamp_ns:
+        return -2
+    y_keep[:] = b[at:at + n8].view('<f8')
+    if not np.isfinite(y_keep).all():
+        return -1
+    return _lti_limits_np(M, z, y_keep, nx, u_prev, du, f, u_out)
+
+
 def _plant_step_np(ABN, z, x, u, w, nu, f, du):
     uf = np.minimum(np.maximum(u, -f), f)
     F = x[x.shape[0] - nu:]
@@ -93,6 +118,7 @@ def _matvec2_np(A, x, B, w, out):
 #: the numpy reference of every kernel, by name
 REFERENCE = {'lti_limits': _lti_limits_np, 'all_finite': _all_finite_np,
              'checked_lti_limits': _checked_lti_limits_np,
+             'frame_lti_limits': _frame_lti_limits_np,
              'plant_step': _plant_step_np, 'matvec2': _matvec2_np}
 
 
@@ -153,6 +179,41 @@ def _compile():
         return lti_limits(M, z, y, nx, u_prev, du, f, u_out)
 
     @jit
+    def frame_lti_limits(data, tmpl, at, stamp_ns, M, z, nx, u_prev, du, f, u_out, y_keep):
+        # one call instead of the parser's ~20 us paced and checked_lti_limits (little-
+        # endian host: the values are copied byte for byte into y_keep's float64)
+        nb = len(data)
+        n8 = 8 * y_keep.shape[0]
+        if nb != tmpl.shape[0] or at < 12 or at + n8 > nb:
+            return -2
+        for i in range(4):
+            if data[i] != tmpl[i]:
+                return -2
+        for i in range(12, at):
+            if data[i] != tmpl[i]:
+                return -2
+        for i in range(at + n8, nb):
+            if data[i] != tmpl[i]:
+                return -2
+        sec = np.int64(0)
+        nanosec = np.int64(0)
+        for i in range(4):
+            sec |= np.int64(data[4 + i]) << np.int64(8 * i)
+            nanosec |= np.int64(data[8 + i]) << np.int64(8 * i)
+        if sec >= np.int64(2147483648):
+            sec -= np.int64(4294967296)
+        if nanosec >= np.int64(1000000000) or \
+                sec * np.int64(1000000000) + nanosec != stamp_ns:
+            return -2
+        yb = y_keep.view(np.uint8)
+        for i in range(n8):
+            yb[i] = data[at + i]
+        for i in range(y_keep.shape[0]):
+            if not np.isfinite(y_keep[i]):
+                return -1
+        return lti_limits(M, z, y_keep, nx, u_prev, du, f, u_out)
+
+    @jit
     def plant_step(ABN, z, x, u, w, nu, f, du):
         nx = x.shape[0]
         flags_f = 0
@@ -193,7 +254,8 @@ def _compile():
             out[r] = s
 
     return {'lti_limits': lti_limits, 'all_finite': all_finite, 'plant_step': plant_step,
-            'matvec2': matvec2, 'checked_lti_limits': checked_lti_limits}
+            'matvec2': matvec2, 'checked_lti_limits': checked_lti_limits,
+            'frame_lti_limits': frame_lti_limits}
 
 
 _compiled = None
@@ -251,6 +313,9 @@ def warm_up() -> None:
     y.flags.writeable = False                 # a view of message bytes is read-only: its
     k['all_finite'](y)                        # own specialisation, compiled here too
     k['checked_lti_limits'](M, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2), np.zeros(2))
+    frame = bytes(12) + np.zeros(2).tobytes()
+    k['frame_lti_limits'](frame, np.frombuffer(frame, np.uint8).copy(), 12, 0, M, z, 1,
+                          np.zeros(2), 1.0, 1.0, np.zeros(2), np.zeros(2))
     k['plant_step'](np.zeros((2, 4)), np.zeros(4), np.zeros(2), np.zeros(1), np.zeros(1),
                     1, 1.0, 1.0)
     k['matvec2'](M, z, M, z, z.copy())

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import array
 import struct
-from typing import Optional, Sequence, Tuple
+from typing import NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -49,7 +49,8 @@ __all__ = [
     'stamp_from_seconds', 'as_vector', 'joint_state', 'read_joint_state',
     'measurements_to_msg', 'msg_to_measurements', 'forces_to_command', 'command_to_forces',
     'forces_to_stamped', 'stamped_to_forces', 'JointStateWriter', 'CommandWriter',
-    'clock_serialized', 'JointStateView', 'JointStateParser', 'joint_state_cdr_size',
+    'clock_serialized', 'JointStateView', 'JointStateParser', 'CdrFrame',
+    'joint_state_cdr_size', 'joint_state_padding',
 ]
 
 #: ``layout.dim[0].label`` of the command array (ros2_control forward-command convention).
@@ -305,6 +306,10 @@ class JointStateWriter:
         # CDR readers (rosbags) refuse in a bag: the template is the exact message
         self._cdr, self._cdr_view = _cdr_template(self.msg, self._view, stamped=True,
                                                   size_of=joint_state_cdr_size)
+        # and its alignment padding is whatever was in rclpy's buffer (it varies from one
+        # serialization to the next): zeros, so that equal samples give equal bytes
+        for a, b in joint_state_padding(self._cdr):
+            self._cdr[a:b] = bytes(b - a)
         self.last_serialized: bytes = b''
 
     def _check(self, values) -> np.ndarray:
@@ -433,6 +438,20 @@ class JointStateView:
                 f'position={self.position}, velocity={self.velocity}, effort={self.effort})')
 
 
+class CdrFrame(NamedTuple):
+    """The byte layout of a JointState stream whose messages differ only in the stamp and
+    the values (:attr:`JointStateParser.frame`): a message of the stream is ``template``
+    in every byte but 4-12 (the stamp) and the ``n`` float64 of ``field`` at byte ``at``;
+    ``names`` are the stream's channel names. The controller reads such messages in the
+    same compiled call as its update (:mod:`rail_core.compiled`, ``frame_lti_limits``)."""
+
+    template: np.ndarray      # uint8, a whole message of the stream
+    at: int
+    n: int
+    field: str
+    names: tuple
+
+
 class JointStateParser:
     """Parse serialized JointState messages (a raw subscription's bytes), fast.
 
@@ -457,6 +476,9 @@ class JointStateParser:
         self._names: tuple = ()
         # fast path: (size, value offset, value count, field, head, tail, frame id)
         self._layout: Optional[tuple] = None
+        #: the :class:`CdrFrame` of the message just read, when it has exactly one
+        #: non-empty array, else None
+        self.frame: Optional[CdrFrame] = None
 
     def __call__(self, data) -> JointStateView:
         lay = self._layout
@@ -482,7 +504,7 @@ class JointStateParser:
                                f'{exc}') from None
 
     def _parse(self, data) -> JointStateView:
-        self._layout = None
+        self._layout = self.frame = None
         if data[:4] != _CDR_LE:
             raise MessageError(f'JointState: encapsulation {bytes(data[:4])!r} is not '
                                'little-endian CDR')
@@ -539,11 +561,42 @@ class JointStateParser:
             at, n, field = filled[0]
             self._layout = (end, at, n, field, bytes(data[12:at]), bytes(data[at + 8 * n:]),
                             v.frame_id)
+            self.frame = CdrFrame(np.frombuffer(data, np.uint8, end).copy(), at, n, field,
+                                  v.name)
         return v
 
 
 _EMPTY = np.zeros(0)
 _EMPTY.flags.writeable = False
+
+
+def joint_state_padding(data) -> list:
+    """The alignment padding of the JointState CDR message in ``data`` as ``(start, end)``
+    byte ranges (the bytes CDR skips to align a field; the trailing padding after the last
+    field is not included: :func:`joint_state_cdr_size`)."""
+    parser = JointStateParser()
+    v = parser(data)
+    out = []
+
+    def align(o, k):
+        pad = -(o - 4) % k
+        if pad:
+            out.append((o, o + pad))
+        return o + pad
+    o = align(16 + len(v.frame_id.encode()) + 1, 4)
+    (count,) = _U32.unpack_from(data, o)
+    o += 4
+    for _ in range(count):
+        o = align(o, 4)
+        (n,) = _U32.unpack_from(data, o)
+        o += 4 + n
+    for field in _FIELDS:
+        o = align(o, 4)
+        (n,) = _U32.unpack_from(data, o)
+        o += 4
+        if n:
+            o = align(o, 8) + 8 * n
+    return out
 
 
 def joint_state_cdr_size(data) -> int:

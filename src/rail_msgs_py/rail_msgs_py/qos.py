@@ -12,10 +12,14 @@ Choices
     Reliable, keep last 10, volatile. Commands are small and rare enough to retransmit, and
     a lost command must not silently leave the actuator at an old value.
 ``LOCKSTEP_QOS`` (every data topic in ``lockstep`` mode)
-    Reliable, keep last 100, volatile. In lock-step the simulator advances one step only
+    Reliable, keep last 1000, volatile. In lock-step the simulator advances one step only
     when the command answering measurement k arrives; a measurement lost by a best-effort
     transport would stall the loop (the controller never answers k), so measurements must
-    be reliable too, and the depth covers a burst while a subscriber is briefly descheduled.
+    be reliable too. The loop waits for the controller only: another subscriber (the
+    recorder at niceness 10, a Python monitor) may fall behind, and a reliable keep-last
+    writer drops the oldest sample a reader has not yet acknowledged once it is ``depth``
+    samples behind. The depth covers 1 s of lock-step at 1 kHz (at depth 100 a test's
+    Python subscriber lost 100 samples on a host loaded with three busy processes).
     Note: a reliable subscriber does NOT match a best-effort publisher (the reverse works),
     so both sides of a topic must use the profile of the same mode.
 ``CLOCK_QOS``
@@ -42,7 +46,7 @@ SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-LOCKSTEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+LOCKSTEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
