@@ -86,14 +86,23 @@ def main(argv=None) -> int:
                 u = rt.step(v.position, v.stamp_ns, now)
             rt.tick(now)
             return u
-        return {'fused': step_fused, 'read+fused': read_fused, 'frame': frame}.get(kind, step)
+        fn = {'fused': step_fused, 'read+fused': read_fused, 'frame': frame}.get(kind, step)
+        fn.rt = rt
+        return fn
+
+    def timed(kind, pace):
+        fn = make_step(kind)
+        us = timed_median_us(fn, args.n, pace)
+        # what was timed is the update, not a rejection, and 'frame' took the one call
+        assert not fn.rt.rejected and fn.rt.updates == args.n, (kind, fn.rt.rejected)
+        assert kind != 'frame' or fn.rt.frame_steps == args.n - 1, fn.rt.frame_steps
+        return us
     # with the read of the CDR bytes, as the measurement-triggered node runs: 'frame'
     # ControllerRuntime.step_frame (read, checks and law in one compiled call), 'read+fused'
     # the parser then ControllerRuntime.step; without the read: 'fused' step (checks and law
     # in one compiled call), 'compiled' accept + update_once (two compiled calls), 'numpy'
     # the same with the numpy twins
     kinds = ('frame', 'read+fused', 'fused', 'compiled', 'numpy')
-    steps = {k: make_step(k) for k in kinds}
 
     a, b = np.ones(4), np.zeros(4)
 
@@ -105,7 +114,9 @@ def main(argv=None) -> int:
     pace = 0.0008
     res = {}
     for label, p in (('back-to-back', 0.0), ('paced 1 kHz', pace)):
-        res[label] = {k: timed_median_us(f, args.n, p) for k, f in steps.items()}
+        # a fresh runtime per round: its stamps start again at 0 (a runtime of the last
+        # round would reject them as out of order, and time the rejection)
+        res[label] = {k: timed(k, p) for k in kinds}
         res[label]['baseline'] = timed_median_us(baseline, args.n, p)
     print(f'controller step ({c.n_states} states, {c.Bc.shape[1]} in, {c.Cc.shape[0]} out), '
           f'median of {args.n}')

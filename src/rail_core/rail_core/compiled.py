@@ -5,10 +5,12 @@ numpy each is a separate call (about 1 us warm, 3-5 us when the process has just
 from sleeping between samples, as a 1 kHz loop does: cold caches and predictors), so a
 numpy controller step costs ~110 us in the loop although it is 20-45 us back-to-back. One
 compiled call does the same arithmetic in a few microseconds, but each call still costs
-~10 us paced, whatever it does: the whole step with its Python around it took 10-16 us
-back-to-back, and paced 45-47 us with two calls (``all_finite`` + ``lti_limits``) against
-28 us with one (``checked_lti_limits``); ``benchmarks/bench_controller_step.py`` and
-``bench_plant_step.py`` print these, compiled against numpy.
+~10 us paced, whatever it does. The whole step with its Python around it, paced at 1 kHz:
+47-49 us with two calls (``all_finite`` + ``lti_limits``), 35-45 us with one
+(``checked_lti_limits``); from the message bytes 65-70 us with the CDR parser before that
+call, 44-45 us with the read in the call (``frame_lti_limits``; back-to-back 8-12 us
+each). ``benchmarks/bench_controller_step.py`` and ``bench_plant_step.py`` print these,
+compiled against numpy.
 
 Every kernel has a numpy twin with the same contract; :func:`get` returns the compiled one
 when numba is importable and ``RAIL_NUMBA`` is not ``0`` (and the caller does not ask for

@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# The test suite on a deliberately noisy host: N busy processes (default 3, on this
+# 2-core machine) and one that bursts 200 ms of every 500, beside the tests, to find
+# timing assumptions before a shared CI machine does (stop 12: a playback bound, a
+# lock-step history depth and rclpy's padding garbage showed up this way).
+#   scripts/test_under_load.sh [N_BUSY] [pytest args...]
+# Exit code: the test command's. The load processes are stopped on exit.
+set -uo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+N="${1:-3}"
+shift || true
+pids=()
+trap 'kill "${pids[@]}" 2>/dev/null' EXIT
+for _ in $(seq "$N"); do
+  python3 -c 'while True: pass' &
+  pids+=($!)
+done
+python3 -c '
+import time
+while True:
+    t = time.monotonic()
+    while time.monotonic() - t < 0.2:
+        pass
+    time.sleep(0.3)' &
+pids+=($!)
+echo "[load] $N busy processes and one bursting (pids ${pids[*]})" >&2
+"$ROOT/ros2_ws/test.sh" "$@"
