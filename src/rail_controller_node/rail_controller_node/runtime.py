@@ -252,6 +252,10 @@ class ControllerRuntime:
         if sat < 0:
             self._reject_non_finite(v)
             return None
+        return self._stepped(y_own, stamp_ns, now_s, u, sat)
+
+    def _stepped(self, y_own, stamp_ns, now_s, u, sat: int) -> np.ndarray:
+        """The bookkeeping after a compiled step took ``y_own`` and gave ``u``."""
         self._take(y_own, stamp_ns, now_s)
         self._new = False
         if sat:
@@ -279,15 +283,8 @@ class ControllerRuntime:
                             self._du, self.force_limit_n, u, y_own)
         if sat < 0:
             return None
-        self._take(y_own, stamp_ns, now_s)
-        self._new = False
-        if sat:
-            self.saturations += 1
-            self._win['saturations'] += 1
-        self.u = u
-        self.updates += 1
         self.frame_steps += 1
-        return u
+        return self._stepped(y_own, stamp_ns, now_s, u, sat)
 
     #: longest run of lost samples :meth:`bridge` fills in (longer gaps: watchdog / restart)
     max_bridge = 20
