@@ -520,15 +520,17 @@ def test_compare_commands(tmp_path, bags, capsys):
 # ----------------------------------------------------------------------------- playback
 PLAY_RATE = 2.0
 N_PLAY = 200          # 1 s at 200 Hz, played in 0.5 s
-#: Stated tolerance of playback timing, from the receive times at a subscriber on loopback
-#: DDS: the schedule's rate kept to 1 % (robust line fit of receive time against the
-#: schedule, Theil-Sen: a wrong rate or a drift fails it), median distance from that line
-#: 5 ms, the player's own median lateness 2 ms. Single late samples are not bounded: a
-#: stall of the shared host (of the player, DDS or this subscriber) delays them, and the
-#: player then catches up with its absolute schedule. CI of stop 11 failed on a bound on
-#: the maximum (47 ms against 25 ms, median 0.7 ms); a check against the median offset
-#: failed on a host loaded with three busy processes (the median itself 1.7 ms late).
-PLAY_RATE_TOL, PLAY_TOL_S = 0.01, 0.005
+#: Stated tolerance of playback timing: the rate of the receive times at a subscriber on
+#: loopback DDS against the schedule within 1 % (robust line fit, Theil-Sen: a wrong rate
+#: or a drift fails it), their median distance from that line 20 ms, and the player's own
+#: median lateness (publish time against its deadline) 2 ms. Checked to fail with the
+#: player's rate off by 1.5 % or 3 % and with a player sending in batches of 0.1 s.
+#: Single receive times are not bounded: their spread is the host's (a stall of the player,
+#: DDS or this subscriber delays samples, and the player then catches up with its absolute
+#: schedule). CI of stop 11 failed on a bound on the maximum (47 ms against 25 ms, median
+#: 0.7 ms); beside three busy processes a 5 ms bound on the median distance failed
+#: (5.9 ms, with the player's own median lateness at 0.65 ms).
+PLAY_RATE_TOL, PLAY_SPREAD_S, PLAY_LATE_MS = 0.01, 0.02, 2.0
 
 
 def test_play_republishes_with_original_timing(tmp_path, ros_env, ros_node):
@@ -573,8 +575,8 @@ def test_play_republishes_with_original_timing(tmp_path, ros_env, ros_node):
     resid = (arrival - arrival[0]) - (offset + slope * expected)
     why = (slope, np.percentile(np.abs(resid), [50, 99, 100]), stats['lateness_ms'])
     assert abs(slope - 1.0) < PLAY_RATE_TOL, why                     # rate, no drift
-    assert np.median(np.abs(resid)) < PLAY_TOL_S, why
-    assert stats['lateness_ms']['median'] < 2.0, why                 # the player's own
+    assert np.median(np.abs(resid)) < PLAY_SPREAD_S, why             # no batches
+    assert 0.0 <= stats['lateness_ms']['median'] < PLAY_LATE_MS, why  # the player's own
 
 
 def test_play_rejects_bad_arguments(bags, capsys):
