@@ -59,8 +59,6 @@ from .runtime import LOOP_STALL_S, ControllerRuntime, WatchdogState
 
 __all__ = ['ControllerNode', 'main']
 
-_NS = 1_000_000_000
-
 
 def _fr(lo, hi):
     return [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
@@ -152,7 +150,6 @@ class ControllerNode(Node):
         self._publish_log: List[float] = []
         self._answer_log: List[tuple] = []     # (stamp, arrival, answer sent) monotonic
         self._stamp_warned = False
-        self._dt_ns = int(round(c.dt * _NS))
         self._channels = tuple(ch.MEASUREMENT_CHANNELS)
         self._names_ok: Optional[tuple] = None      # a name tuple known to be _channels
         # the layout of the stream's last accepted message, its names exactly _channels in
@@ -289,8 +286,8 @@ class ControllerNode(Node):
             return
         prev = self.rt.y_stamp_ns
         gap = 1
-        if prev is not None and stamp_ns - prev != self._dt_ns:     # not the next sample
-            gap = (stamp_ns - prev) / self._dt_ns
+        if prev is not None and stamp_ns - prev != self.rt.dt_ns:   # not the next sample
+            gap = (stamp_ns - prev) / self.rt.dt_ns
             if abs(gap - round(gap)) > 1e-3 and not self._stamp_warned and gap > 0:
                 self._stamp_warned = True
                 self.get_logger().warning(
@@ -318,11 +315,10 @@ class ControllerNode(Node):
                 return
             if self.mode == 'realtime':
                 self.rt.tick(now)           # a loop period: between accepted samples
-        # the layout for the next samples: only one whose names were taken as they are
-        fr = self._parse.frame
-        self._frame = fr if (fr is not None and msg.name is self._names_ok
-                             and fr.names is msg.name and fr.field == 'position'
-                             and fr.n == self.rt.n_in) else None
+        # the layout for the next samples: only one whose names were taken as they are (a
+        # reordered stream is read through the reordering); the message was accepted, so
+        # its position holds n_in values, and a frame (one non-empty array) is that array
+        self._frame = self._parse.frame if msg.name is self._names_ok else None
         self._answer(u, stamp_ns, now, t0, t_read)
 
     def _answer(self, u: np.ndarray, stamp_ns: int, now: float, t0: float,

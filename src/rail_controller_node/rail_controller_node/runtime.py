@@ -44,6 +44,7 @@ LOOP_STALL_S = 0.05                # the loop's callback later than this: a stal
 
 
 _F64 = np.dtype(np.float64)
+_LITTLE_ENDIAN = sys.byteorder == 'little'     # step_frame copies the value bytes as they are
 
 
 class WatchdogState:
@@ -100,8 +101,7 @@ class ControllerRuntime:
         self._k_finite = compiled.get('all_finite', compiled_kernels)
         self._k_step = compiled.get('checked_lti_limits', compiled_kernels)
         self._k_frame = compiled.get('frame_lti_limits', compiled_kernels)
-        self._frames = sys.byteorder == 'little'       # step_frame copies the bytes as is
-        self._dt_ns = int(round(self.dt * 1e9))
+        self.dt_ns = int(round(self.dt * 1e9))          # the sample period of the stamps
         self._du = self.rate_limit_n_per_s * self.dt   # largest force change per update (N)
         self.u = np.zeros(self.n_out)          # last output (after limits)
         self.y = np.zeros(self.n_in)           # newest accepted measurement
@@ -275,9 +275,9 @@ class ControllerRuntime:
         Otherwise None with nothing changed or counted: the caller reads the message the
         general way and calls :meth:`step` (which then tells why it is rejected, if it is).
         """
-        if self.state != WatchdogState.RUNNING or self.y_stamp_ns is None or not self._frames:
+        if self.state != WatchdogState.RUNNING or self.y_stamp_ns is None or not _LITTLE_ENDIAN:
             return None
-        stamp_ns = self.y_stamp_ns + self._dt_ns
+        stamp_ns = self.y_stamp_ns + self.dt_ns
         y_own, u = np.empty(self.n_in), np.empty(self.n_out)
         sat = self._k_frame(data, template, at, stamp_ns, self._M, self._z, self._nx, self.u,
                             self._du, self.force_limit_n, u, y_own)

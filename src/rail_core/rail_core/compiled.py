@@ -94,9 +94,7 @@ def _frame_lti_limits_np(data, tmpl, at, stamp_ns, M, z, nx, u_prev, du, f, u_ou
     if nanosec >= 1_000_000_000 or sec * 1_000_000_000 + nanosec != stamp_ns:
         return -2
     y_keep[:] = b[at:at + n8].view('<f8')
-    if not np.isfinite(y_keep).all():
-        return -1
-    return _lti_limits_np(M, z, y_keep, nx, u_prev, du, f, u_out)
+    return _checked_lti_limits_np(M, z, y_keep, nx, u_prev, du, f, u_out, y_keep)
 
 
 def _plant_step_np(ABN, z, x, u, w, nu, f, du):
@@ -210,10 +208,7 @@ def _compile():
         yb = y_keep.view(np.uint8)
         for i in range(n8):
             yb[i] = data[at + i]
-        for i in range(y_keep.shape[0]):
-            if not np.isfinite(y_keep[i]):
-                return -1
-        return lti_limits(M, z, y_keep, nx, u_prev, du, f, u_out)
+        return checked_lti_limits(M, z, y_keep, nx, u_prev, du, f, u_out, y_keep)
 
     @jit
     def plant_step(ABN, z, x, u, w, nu, f, du):

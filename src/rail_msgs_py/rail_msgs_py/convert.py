@@ -441,15 +441,14 @@ class JointStateView:
 class CdrFrame(NamedTuple):
     """The byte layout of a JointState stream whose messages differ only in the stamp and
     the values (:attr:`JointStateParser.frame`): a message of the stream is ``template``
-    in every byte but 4-12 (the stamp) and the ``n`` float64 of ``field`` at byte ``at``;
-    ``names`` are the stream's channel names. The controller reads such messages in the
-    same compiled call as its update (:mod:`rail_core.compiled`, ``frame_lti_limits``)."""
+    in every byte but 4-12 (the stamp) and the ``n`` float64 of ``field`` at byte ``at``.
+    The controller reads such messages in the same compiled call as its update
+    (:mod:`rail_core.compiled`, ``frame_lti_limits``)."""
 
     template: np.ndarray      # uint8, a whole message of the stream
     at: int
     n: int
     field: str
-    names: tuple
 
 
 class JointStateParser:
@@ -561,8 +560,7 @@ class JointStateParser:
             at, n, field = filled[0]
             self._layout = (end, at, n, field, bytes(data[12:at]), bytes(data[at + 8 * n:]),
                             v.frame_id)
-            self.frame = CdrFrame(np.frombuffer(data, np.uint8, end).copy(), at, n, field,
-                                  v.name)
+            self.frame = CdrFrame(np.frombuffer(data, np.uint8, end).copy(), at, n, field)
         return v
 
 
