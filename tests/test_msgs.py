@@ -11,7 +11,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from rail_msgs_py import channels, convert, qos, schemas, topics
+from rail_msgs_py import cdr, channels, convert, qos, schemas, topics
 from rail_msgs_py.convert import MessageError
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -205,6 +205,67 @@ def test_preallocated_writers_reuse_one_message_and_keep_it_on_rejection():
     np.testing.assert_array_equal(convert.command_to_forces(m), np.ones(4))
 
 
+def _assert_rclpys_bytes_padding_zeroed(raw, full, msg_type):
+    """``raw`` (a writer's bytes) is rclpy's ``full`` serialization cut at the end of the
+    last field, with zeros where rclpy leaves its alignment padding uninitialised."""
+    extent = cdr.cdr_extent(full, msg_type)
+    assert len(raw) == extent.end and cdr.cdr_extent(raw, msg_type) == extent
+    masked = bytearray(full[:extent.end])
+    for a, b in extent.padding:          # rclpy's alignment padding: whatever was there
+        assert raw[a:b] == bytes(b - a)
+        masked[a:b] = bytes(b - a)
+    assert masked == raw
+
+
+def _random_joint_state(rng):
+    m = JointState()
+    m.header.stamp.sec = int(rng.integers(0, 2 ** 31 - 1))
+    m.header.frame_id = 'f' * int(rng.integers(0, 9))
+    m.name = ['n' * int(rng.integers(0, 7)) for _ in range(int(rng.integers(0, 5)))]
+    for field in ('position', 'velocity', 'effort'):
+        setattr(m, field, rng.standard_normal(int(rng.integers(0, 4))).tolist())
+    return m
+
+
+def test_cdr_extent_walks_any_message_type():
+    """The generic walk (by the type's SLOT_TYPES) against an independent one (the
+    JointState parser's), against the strict rosbags reader (which takes exactly the
+    bytes up to the extent's end, and no more), and on nested sequences of messages."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rosbags.serde import SerdeError
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    rng = np.random.default_rng(11)
+    parser = convert.JointStateParser()
+    for _ in range(100):
+        m = _random_joint_state(rng)
+        full = serialize_message(m)
+        ext = cdr.cdr_extent(full, JointState)
+        parser(full)
+        assert ext.end == parser._end
+        # every gap aligns the next field: its end is a multiple of 4 or 8 past the header
+        assert all(b > a and (b - 4) % 4 == 0 and b - a < 8 for a, b in ext.padding)
+        back = store.deserialize_cdr(bytes(full[:ext.end]), 'sensor_msgs/msg/JointState')
+        assert list(back.name) == list(m.name)
+    arr = DiagnosticArray(status=[DiagnosticStatus(
+        level=b'\x01', name='n' * k, message='m' * (k + 1),
+        values=[KeyValue(key='k' * j, value='v' * (k + j)) for j in range(k)])
+        for k in range(4)])
+    full = serialize_message(arr)
+    ext = cdr.cdr_extent(full, DiagnosticArray)
+    back = store.deserialize_cdr(bytes(full[:ext.end]), 'diagnostic_msgs/msg/DiagnosticArray')
+    assert [s.values[-1].value for s in back.status[1:]] == ['v', 'vvv', 'vvvvv']
+    if ext.end < len(full):
+        with pytest.raises(SerdeError):
+            store.deserialize_cdr(full, 'diagnostic_msgs/msg/DiagnosticArray')
+    with pytest.raises(cdr.CdrError, match='end inside a field'):
+        cdr.cdr_extent(full[:ext.end - 1], DiagnosticArray)
+    with pytest.raises(cdr.CdrError, match='end inside a field'):
+        cdr.cdr_extent(full, JointState)       # counts read as another type's run past
+    with pytest.raises(cdr.CdrError, match='little-endian'):
+        cdr.cdr_extent(b'\x00\x00\x00\x00' + bytes(full[4:]), DiagnosticArray)
+
+
 @pytest.mark.parametrize('names,field', [(channels.MEASUREMENT_CHANNELS, 'position'),
                                          (channels.ACTUATOR_CHANNELS, 'effort'),
                                          (channels.COMFORT_CHANNELS, 'position'),
@@ -224,15 +285,9 @@ def test_serialized_writers_give_exactly_rclpys_bytes(names, field):
         v = rng.standard_normal(len(names)) * 10.0 ** rng.integers(-8, 8)
         raw = w.fill_serialized(v, stamp)
         full = serialize_message(w.fill(v, stamp))
-        assert raw == w.last_serialized and len(raw) == convert.joint_state_cdr_size(full)
+        assert raw == w.last_serialized and len(raw) == cdr.cdr_extent(full, JointState).end
         assert 0 < len(full) - len(raw) <= 8                # trailing padding, not zeros
-        pads = convert.joint_state_padding(raw)
-        assert pads == convert.joint_state_padding(full)
-        masked = bytearray(full[:len(raw)])
-        for a, b in pads:                # rclpy's alignment padding: whatever was there
-            assert raw[a:b] == bytes(b - a)
-            masked[a:b] = bytes(b - a)
-        assert masked == raw
+        _assert_rclpys_bytes_padding_zeroed(raw, full, JointState)
         back = deserialize_message(raw, JointState)
         assert list(back.name) == list(names) and back.header.frame_id == 'car_body'
         np.testing.assert_array_equal(getattr(back, field), v)
@@ -246,7 +301,12 @@ def test_serialized_writers_give_exactly_rclpys_bytes(names, field):
     assert w.last_serialized == raw                 # a rejected sample changes nothing
     c = convert.CommandWriter()
     for u in (np.zeros(4), np.array([1.5, -2.0, 3e4, -37e3])):
-        assert c.fill_serialized(u) == serialize_message(c.fill(u))
+        raw = c.fill_serialized(u)
+        _assert_rclpys_bytes_padding_zeroed(raw, serialize_message(c.fill(u)),
+                                            Float64MultiArray)
+        strict = store.deserialize_cdr(raw, 'std_msgs/msg/Float64MultiArray')
+        np.testing.assert_array_equal(strict.data, u)
+        assert strict.layout.dim[0].label == convert.ACTUATOR_DIM_LABEL
     with pytest.raises(MessageError):
         c.fill_serialized([1.0, 2.0, 3.0])
     for t in (0, 5, 7 * 10 ** 9 + 3):
@@ -338,9 +398,10 @@ def test_cdr_parser_layout_fast_path_reads_a_stream_and_notices_any_layout_chang
 
     def exact(m):                  # what the nodes publish: rclpy's bytes minus the padding
         data = bytearray(serialize_message(m))      # at the end, and with zeros as padding
-        for a, b in convert.joint_state_padding(data):      # inside (rclpy leaves garbage)
+        ext = cdr.cdr_extent(data, JointState)      # inside (rclpy leaves garbage)
+        for a, b in ext.padding:
             data[a:b] = bytes(b - a)
-        return bytes(data[:convert.joint_state_cdr_size(data)])
+        return bytes(data[:ext.end])
 
     def check(m, data=None):
         v = parse(exact(m) if data is None else data)

@@ -4,6 +4,7 @@
 - :mod:`rail_msgs_py.channels`: channel names, order and units.
 - :mod:`rail_msgs_py.qos`: QoS profiles per topic and clock mode.
 - :mod:`rail_msgs_py.convert`: validated, fast numpy <-> message conversions.
+- :mod:`rail_msgs_py.cdr`: where a serialized message ends and which bytes are padding.
 - :mod:`rail_msgs_py.schemas`: ros2msg schema text and RIHS01 type hashes for MCAP.
 
 No physics here: nodes read a message into arrays, call the core, write arrays back.

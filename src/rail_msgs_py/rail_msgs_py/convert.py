@@ -18,9 +18,10 @@ readers in other processes went from ~104 to ~89 us median here). Measured on th
 development machine (shared, best of 5 x 20000; 8 channels): ``JointStateWriter.fill`` 3 us,
 ``CommandWriter.fill`` 2 us, ``msg_to_measurements`` 4 us, ``command_to_forces`` 2.4 us,
 ``measurements_to_msg`` (new message each time) 9 us; rclpy's own
-``serialize_message(JointState)`` 5 us for comparison. The JointState template is cut to
-the exact message: rclpy's buffer carries 4-8 bytes of uninitialised padding after the
-last field, which the strict ``rosbags`` reader refuses in a bag. Reading works the other
+``serialize_message(JointState)`` 5 us for comparison. The templates are the exact
+message with zeroed padding (:mod:`.cdr`): rclpy's buffer carries 4-8 bytes after the last
+field, which the strict ``rosbags`` reader refuses in a bag, and leaves the alignment
+padding uninitialised. Reading works the other
 way round: the nodes subscribe raw and :class:`JointStateParser` reads the CDR bytes
 (3.2 us for 8 channels through the remembered layout, 8.6 us with
 :func:`read_joint_state`'s validation, best of 5 x 50000) where rclpy's
@@ -42,6 +43,7 @@ from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from .cdr import cdr_extent
 from .channels import ACTUATOR_CHANNELS, MEASUREMENT_CHANNELS
 
 __all__ = [
@@ -50,7 +52,6 @@ __all__ = [
     'measurements_to_msg', 'msg_to_measurements', 'forces_to_command', 'command_to_forces',
     'forces_to_stamped', 'stamped_to_forces', 'JointStateWriter', 'CommandWriter',
     'clock_serialized', 'JointStateView', 'JointStateParser', 'CdrFrame',
-    'joint_state_cdr_size', 'joint_state_padding',
 ]
 
 #: ``layout.dim[0].label`` of the command array (ros2_control forward-command convention).
@@ -302,14 +303,7 @@ class JointStateWriter:
         buf = array.array('d', bytes(8 * self._n))
         setattr(self.msg, field, buf)
         self._view = np.frombuffer(getattr(self.msg, field), dtype=np.float64)
-        # rclpy's buffer ends with 4-8 bytes of padding after the last field, which strict
-        # CDR readers (rosbags) refuse in a bag: the template is the exact message
-        self._cdr, self._cdr_view = _cdr_template(self.msg, self._view, stamped=True,
-                                                  size_of=joint_state_cdr_size)
-        # and its alignment padding is whatever was in rclpy's buffer (it varies from one
-        # serialization to the next): zeros, so that equal samples give equal bytes
-        for a, b in joint_state_padding(self._cdr):
-            self._cdr[a:b] = bytes(b - a)
+        self._cdr, self._cdr_view = _cdr_template(self.msg, self._view, stamped=True)
         self.last_serialized: bytes = b''
 
     def _check(self, values) -> np.ndarray:
@@ -330,8 +324,8 @@ class JointStateWriter:
 
     def fill_serialized(self, values, stamp_ns: int) -> bytes:
         """The same message as :meth:`fill` would give, already serialized (CDR bytes
-        for ``Publisher.publish``; rclpy then skips its per-message conversion), without
-        the padding rclpy's ``serialize_message`` leaves at the end. Only the stamp and
+        for ``Publisher.publish``; rclpy then skips its per-message conversion), cut at
+        the end of the last field and with zeroed padding (:mod:`.cdr`). Only the stamp and
         the values change; :attr:`msg` is not touched. Also kept as
         :attr:`last_serialized` (to re-send)."""
         vec = self._check(values)
@@ -377,11 +371,14 @@ _STAMP = struct.Struct('<iI')          # builtin_interfaces/Time in little-endia
 _CDR_LE = b'\x00\x01\x00\x00'         # encapsulation header: plain CDR, little endian
 
 
-def _cdr_template(msg, view: np.ndarray, stamped: bool, size_of=None):
+def _cdr_template(msg, view: np.ndarray, stamped: bool):
     """A serialized copy of ``msg`` and a float64 view onto the bytes of the array that
     ``view`` shows, found by serializing a sentinel pattern (so the layout is rclpy's own,
     not re-derived here); for a ``stamped`` message the stamp must be the first field.
-    ``size_of(raw)``, if given, is the message's exact size: trailing padding is cut."""
+    The copy is the exact message with zeros as alignment padding (:mod:`.cdr`): rclpy's
+    buffer ends with 4-8 bytes after the last field, which strict CDR readers (rosbags)
+    refuse in a bag, and its padding is whatever was in memory, which would make equal
+    samples give different bytes."""
     from rclpy.serialization import serialize_message
     saved = view.copy()
     sentinel = (np.arange(1, view.size + 1) * np.pi * 1e-300).astype(np.float64)
@@ -401,8 +398,10 @@ def _cdr_template(msg, view: np.ndarray, stamped: bool, size_of=None):
                            f'{bytes(raw[:4])!r}, expected little-endian CDR')
     if stamped and _STAMP.unpack_from(raw, 4) != (0x12345678, 0x1ABCDEF0):
         raise RuntimeError(f'{type(msg).__name__}: the stamp is not the first field')
-    if size_of is not None:
-        del raw[size_of(raw):]
+    extent = cdr_extent(raw, type(msg))
+    del raw[extent.end:]
+    for a, b in extent.padding:
+        raw[a:b] = bytes(b - a)
     if not view.size:
         return raw, np.zeros(0)
     pattern = sentinel.tobytes()
@@ -566,42 +565,3 @@ class JointStateParser:
 
 _EMPTY = np.zeros(0)
 _EMPTY.flags.writeable = False
-
-
-def joint_state_padding(data) -> list:
-    """The alignment padding of the JointState CDR message in ``data`` as ``(start, end)``
-    byte ranges (the bytes CDR skips to align a field; the trailing padding after the last
-    field is not included: :func:`joint_state_cdr_size`)."""
-    parser = JointStateParser()
-    v = parser(data)
-    out = []
-
-    def align(o, k):
-        pad = -(o - 4) % k
-        if pad:
-            out.append((o, o + pad))
-        return o + pad
-    o = align(16 + len(v.frame_id.encode()) + 1, 4)
-    (count,) = _U32.unpack_from(data, o)
-    o += 4
-    for _ in range(count):
-        o = align(o, 4)
-        (n,) = _U32.unpack_from(data, o)
-        o += 4 + n
-    for field in _FIELDS:
-        o = align(o, 4)
-        (n,) = _U32.unpack_from(data, o)
-        o += 4
-        if n:
-            o = align(o, 8) + 8 * n
-    return out
-
-
-def joint_state_cdr_size(data) -> int:
-    """Bytes of the JointState CDR message in ``data`` (encapsulation header included) up
-    to the end of its last field; what follows is padding (rclpy's ``serialize_message``
-    leaves 4-8 uninitialised bytes there, which ``rosbags`` refuses). Raises
-    :class:`MessageError` if ``data`` is not a JointState."""
-    parser = JointStateParser()
-    parser(data)
-    return parser._end
