@@ -260,8 +260,12 @@ def test_cdr_extent_walks_any_message_type():
             store.deserialize_cdr(full, 'diagnostic_msgs/msg/DiagnosticArray')
     with pytest.raises(cdr.CdrError, match='end inside a field'):
         cdr.cdr_extent(full[:ext.end - 1], DiagnosticArray)
+    js = bytearray(serialize_message(_random_joint_state(rng)))
+    at = 16 + js[12]               # header: stamp (8), frame_id length and bytes, aligned
+    at += -(at - 4) % 4
+    js[at:at + 4] = (10 ** 6).to_bytes(4, 'little')      # a million names in a few bytes
     with pytest.raises(cdr.CdrError, match='end inside a field'):
-        cdr.cdr_extent(full, JointState)       # counts read as another type's run past
+        cdr.cdr_extent(js, JointState)
     with pytest.raises(cdr.CdrError, match='little-endian'):
         cdr.cdr_extent(b'\x00\x00\x00\x00' + bytes(full[4:]), DiagnosticArray)
 

@@ -804,6 +804,34 @@ def test_bad_trigger_parameter_exits_nonzero_with_reason(tmp_path):
         r.stderr
 
 @ros
+@pytest.mark.parametrize('who, sig', [('sim', signal.SIGTERM), ('sim', signal.SIGINT),
+                                      ('controller', signal.SIGINT),
+                                      ('controller', signal.SIGTERM)])
+def test_a_stop_during_start_up_is_a_clean_stop(ros_ctx, tmp_path, who, sig):
+    """SIGINT/SIGTERM while a node still starts (the simulator builds its plant, the
+    controller loads and compiles its law: seconds, after the node is already in the
+    graph) is a stop like any other: exit 0, a one-line notice, no traceback. With rclpy's
+    signal handlers the signal shut the context down under the constructor: an RCLError
+    traceback and exit 1 (or numba's 'no compiled object yet' for a cut compilation)."""
+    node, spin_until = ros_ctx
+    ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')
+    prog, cmd = {'sim': ('sim_node', SIM + _args(mode='lockstep')),
+                 'controller': ('controller_node', CTL + _args(controller_file=ctl_file))}[who]
+    # a name of its own: the graph still lists the nodes of earlier tests for a while
+    name = f'start_up_{who}_{os.getpid()}_{int(sig)}'
+    p = Proc(cmd + ['-r', f'__node:={name}'], tmp_path, who)
+    try:
+        assert spin_until(lambda: name in node.get_node_names(), 60), p.output()
+        p.p.send_signal(sig)
+        rc = p.p.wait(60)
+    finally:
+        p.stop()
+    out = p.output()
+    assert rc == 0 and 'Traceback' not in out, out
+    assert f'{prog}: stopped during start-up' in out, out
+
+
+@ros
 def test_launcher_lockstep_run_records_every_sample(tmp_path):
     from mcap.reader import make_reader
     ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')

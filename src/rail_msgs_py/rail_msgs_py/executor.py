@@ -17,13 +17,14 @@ from __future__ import annotations
 
 import gc
 import os
+import signal
 from typing import Callable, Optional
 
 import rclpy
 from rclpy.executors import Executor, SingleThreadedExecutor
 
 __all__ = ['EXECUTORS', 'executor_kind', 'make_executor', 'freeze_heap',
-           'set_niceness', 'set_realtime_priority', 'spin_until']
+           'set_niceness', 'set_realtime_priority', 'spin_until', 'StopRequests']
 
 EXECUTORS = ('events', 'single')
 ENV_VAR = 'RAIL_EXECUTOR'
@@ -111,3 +112,42 @@ def spin_until(executor: Executor, stop: Callable[[], bool] = lambda: False,
         freeze_heap()
     while rclpy.ok(context=context) and not stop():
         executor.spin_once(timeout_sec=timeout_s)
+
+
+class StopRequests:
+    """Our nodes' SIGINT/SIGTERM handler (``rclpy.init(...,
+    signal_handler_options=SignalHandlerOptions.NO)``): it counts the requests and the
+    loop polls :attr:`count`, so a stop is never an exception inside library code.
+
+    rclpy's own handlers shut the context down from the signal: a stop during start-up
+    then broke whatever the constructor was creating (an ``RCLError`` traceback and exit
+    code 1, numba's "no compiled object yet" when a compilation was cut, "rcl_shutdown
+    already called" at clean-up). With this one the node finishes starting, sees the
+    request and stops cleanly. ``raise_on`` (e.g. 2): that request raises
+    ``KeyboardInterrupt`` instead, so an impatient second Ctrl-C still breaks off a long
+    start-up; None: only counted (the recorder's second request ends its draining).
+    """
+
+    def __init__(self, raise_on: Optional[int] = None):
+        self.count = 0
+        self.raise_on = raise_on
+
+    def __call__(self, signum, frame) -> None:
+        self.count += 1
+        if self.raise_on is not None and self.count >= self.raise_on:
+            raise KeyboardInterrupt
+
+    def __bool__(self) -> bool:
+        return self.count > 0
+
+    @classmethod
+    def install(cls, raise_on: Optional[int] = None) -> 'StopRequests':
+        """A new handler, installed for SIGINT and SIGTERM."""
+        stops = cls(raise_on)
+        signal.signal(signal.SIGINT, stops)
+        signal.signal(signal.SIGTERM, stops)
+        return stops
+
+    def ignore_further(self) -> None:
+        """From now on (clean-up) further requests are counted, never raised."""
+        self.raise_on = None

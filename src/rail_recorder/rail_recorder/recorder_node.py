@@ -45,7 +45,6 @@ another process here and ignored signals, see :mod:`rail_msgs_py.executor`).
 from __future__ import annotations
 
 import os
-import signal
 import sys
 import time
 from pathlib import Path
@@ -60,7 +59,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from rail_msgs_py import schemas as _schemas
-from rail_msgs_py.executor import make_executor, set_niceness, spin_until
+from rail_msgs_py.executor import StopRequests, make_executor, set_niceness, spin_until
 from rail_msgs_py.qos import adapt_request_to_offers
 from rail_msgs_py.topics import RECORDED_TOPICS
 
@@ -256,25 +255,12 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
-class _StopRequests:
-    """SIGINT/SIGTERM handler that only counts: the first ends the recording loop (then
-    the queues are drained), a second one ends the draining."""
-
-    def __init__(self):
-        self.count = 0
-
-    def __call__(self, signum, frame) -> None:
-        self.count += 1
-
-
 def main(args: Optional[List[str]] = None) -> int:
     """Console entry point ``recorder``; returns 0 on a clean stop, 2 on bad parameters."""
     # our own signal handlers: rclpy's would raise KeyboardInterrupt anywhere (inside a
     # write) and shut the context down before the queues are drained
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stops = _StopRequests()
-    signal.signal(signal.SIGINT, stops)
-    signal.signal(signal.SIGTERM, stops)
+    stops = StopRequests.install()   # the first ends recording, a second the draining
     node = None
     rc = 0
     try:
