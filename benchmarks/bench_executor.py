@@ -1,11 +1,16 @@
 """Events executor against the classic SingleThreadedExecutor, both driven by spin_once().
 
-Two measurements per executor, in the same run (ratios events / single are what to read):
+Three measurements per executor, in the same run (ratios events / single are what to read):
 
 - a 1 kHz timer with an empty callback for ``--seconds`` s in one process: CPU share of a
   core and the period p99;
 - a two-process ping-pong of a Float64MultiArray(8) over real DDS on loopback:
-  round trips per second over ``--round-trips``.
+  round trips per second over ``--round-trips``;
+- the same round trip paced by a 1 kHz timer for ``--seconds`` s, as the online loop runs
+  it (the simulator's timer publishes a sample, the controller answers at once, the
+  simulator takes the answer), with pre-serialized bytes and raw subscriptions as our
+  nodes use: the round-trip time p50 / p99, i.e. the floor under the loop's
+  measurement -> command latency that no controller code can go below on this host.
 
     .venv/bin/python benchmarks/bench_executor.py [--seconds 5] [--round-trips 5000]
 """
@@ -37,13 +42,48 @@ if role == 'timer':
     p = np.diff(ticks[200:]) * 1e6
     out = {'cpu_share': (time.process_time() - c0) / arg, 'ticks': len(ticks),
            'period_p99_us': float(np.percentile(p, 99))}
-elif role == 'pong':
+elif role in ('pong', 'pong_raw'):
+    raw = role == 'pong_raw'
     pub = node.create_publisher(Float64MultiArray, '/bench_pong', 10)
-    node.create_subscription(Float64MultiArray, '/bench_ping', lambda m: pub.publish(m), 10)
+    node.create_subscription(Float64MultiArray, '/bench_ping', lambda m: pub.publish(m), 10,
+                             raw=raw)
     ex.add_node(node)
     t_end = time.monotonic() + arg
     while time.monotonic() < t_end:
         ex.spin_once(timeout_sec=0.05)
+elif role == 'ping_paced':
+    from rclpy.serialization import serialize_message
+    pub = node.create_publisher(Float64MultiArray, '/bench_ping', 10)
+    data = serialize_message(Float64MultiArray(data=[0.0] * 8))
+    st = {'sent': None, 'rtt': [], 'skipped': 0, 'on': False}
+    def tick():
+        if not st['on']:
+            return
+        if st['sent'] is not None:       # the last answer not back: a lost period
+            st['skipped'] += 1
+            return
+        st['sent'] = time.perf_counter()
+        pub.publish(data)
+    def back(m):
+        if st['sent'] is not None:
+            st['rtt'].append(time.perf_counter() - st['sent'])
+            st['sent'] = None
+    node.create_subscription(Float64MultiArray, '/bench_pong', back, 10, raw=True)
+    node.create_timer(0.001, tick)
+    ex.add_node(node)
+    t_wait = time.monotonic() + 30
+    while time.monotonic() < t_wait and not (node.count_subscribers('/bench_ping')
+                                             and node.count_publishers('/bench_pong')):
+        ex.spin_once(timeout_sec=0.01)
+    st['on'] = True
+    t_end = time.monotonic() + arg
+    while time.monotonic() < t_end:
+        ex.spin_once(timeout_sec=0.05)
+    r = np.asarray(st['rtt'][200:]) * 1e6
+    out = {'paced_rtt_p50_us': float(np.percentile(r, 50)) if r.size else None,
+           'paced_rtt_p99_us': float(np.percentile(r, 99)) if r.size else None,
+           'paced_rtt_max_us': float(r.max()) if r.size else None,
+           'paced_round_trips': int(r.size), 'paced_late_periods': st['skipped']}
 else:
     n_target = int(arg)
     pub = node.create_publisher(Float64MultiArray, '/bench_ping', 10)
@@ -98,12 +138,24 @@ def main(argv=None) -> int:
         finally:
             pong.kill()
             pong.wait()
-        res[kind] = {**t, **pp}
+        pong = subprocess.Popen([sys.executable, '-c', CHILD, 'pong_raw', kind,
+                                 str(args.seconds + 60)], env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            paced = _run('ping_paced', kind, args.seconds, env, args.seconds + 90)
+        finally:
+            pong.kill()
+            pong.wait()
+        res[kind] = {**t, **pp, **paced}
     s, e = res['single'], res['events']
     print(f"{'':34s}{'single':>12s}{'events':>12s}{'events/single':>15s}")
     for key, lbl, fmt in (('cpu_share', '1 kHz empty timer: CPU share', '{:12.3f}'),
                           ('period_p99_us', '1 kHz empty timer: period p99 us', '{:12.0f}'),
-                          ('round_trips_per_s', 'ping-pong round trips / s', '{:12.0f}')):
+                          ('round_trips_per_s', 'ping-pong round trips / s', '{:12.0f}'),
+                          ('paced_rtt_p50_us', '1 kHz paced round trip p50 us', '{:12.0f}'),
+                          ('paced_rtt_p99_us', '1 kHz paced round trip p99 us', '{:12.0f}'),
+                          ('paced_rtt_max_us', '1 kHz paced round trip max us', '{:12.0f}'),
+                          ('paced_late_periods', '  periods still waiting (lost)', '{:12.0f}')):
         a, b = s.get(key), e.get(key)
         ratio = f'{b / a:15.2f}' if a and b else f"{'-':>15s}"
         print(f'{lbl:34s}' + fmt.format(a or float('nan')) + fmt.format(b or float('nan'))
