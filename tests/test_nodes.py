@@ -859,6 +859,53 @@ def test_launcher_lockstep_run_records_every_sample(tmp_path):
     assert '/clock' not in counts and '/rail/actuator_forces' not in counts
 
 
+def test_launcher_sees_when_a_process_takes_stop_requests():
+    from rail_sim_node.launcher import catches_stop_requests
+    code = ('import signal, sys, time; sys.stdout.write("up\\n"); sys.stdout.flush(); '
+            'time.sleep(0.5); signal.signal(signal.SIGTERM, lambda *a: None); '
+            'sys.stdout.write("handler\\n"); sys.stdout.flush(); time.sleep(30)')
+    p = subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline() == 'up\n'
+        assert not catches_stop_requests(p.pid)       # Python's default: SIGTERM uncaught
+        assert p.stdout.readline() == 'handler\n'
+        assert catches_stop_requests(p.pid)
+    finally:
+        p.kill()
+        p.wait()
+
+
+@ros
+def test_launcher_interrupted_during_start_up_stops_every_node_cleanly(tmp_path):
+    """Ctrl-C on the launcher while its nodes still start: each is asked once (SIGINT),
+    finishes starting and stops with exit code 0; the launcher exits 130 and the bag is
+    closed. (It waited 5 s before escalating to SIGTERM, less than the plant's build takes
+    here, so the simulator was broken off or killed: exit code -15.)"""
+    bag = tmp_path / 'run.mcap'
+    log = open(tmp_path / 'launch.log', 'w+')
+    p = subprocess.Popen([sys.executable, '-m', 'rail_sim_node.launcher', '--mode',
+                          'lockstep', '--duration', '2', '--bag', str(bag)], env=ENV,
+                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+    def output():
+        log.flush()
+        log.seek(0)
+        return log.read()
+    try:
+        assert wait_for(lambda: 'started sim' in output(), 60), output()
+        os.killpg(p.pid, signal.SIGINT)                # what a terminal's Ctrl-C does
+        rc = p.wait(120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    out = output()
+    assert rc == 130, out
+    assert 'exit codes: sim 0, controller 0, recorder 0' in out, out
+    assert 'Traceback' not in out and 'did not stop' not in out, out
+    assert 'sim_node: stopped during start-up' in out, out
+    assert bag.is_file() and f'bag: {bag}' in out
+
+
 @ros
 def test_simulator_rejects_malformed_and_non_finite_commands_and_counts_them(ros_ctx, procs):
     """Lock-step simulator fed by this test: a truncated command (unreadable: no step) and a

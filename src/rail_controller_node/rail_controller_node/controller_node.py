@@ -414,7 +414,8 @@ def main(args: Optional[List[str]] = None) -> int:
         set_realtime_priority(node.get_parameter('rt_priority').value, node.get_logger())
         spin_until(executor, lambda: bool(stops))
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        if node is None:
+            print('controller_node: start-up broken off', file=sys.stderr)
     finally:
         stops.ignore_further()           # a further request must not cut clean-up
         if node is not None:

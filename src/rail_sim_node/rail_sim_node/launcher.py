@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ['main', 'build_commands', 'stop_process']
+__all__ = ['main', 'build_commands', 'stop_process', 'catches_stop_requests']
 
 ROOT = Path(os.environ.get('RAIL_ROOT', Path(__file__).resolve().parents[3]))
 PARAMS_DIR = ROOT / 'ros2_ws' / 'params'
@@ -34,9 +34,35 @@ def _log(msg: str) -> None:
     print(f'[launch] {msg}', flush=True)
 
 
-def stop_process(proc: subprocess.Popen, name: str, timeout_s: float = 5.0) -> int:
-    """SIGINT, then SIGTERM, then SIGKILL (each after ``timeout_s``); returns the exit code."""
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+def catches_stop_requests(pid: int) -> bool:
+    """Whether process ``pid`` has its stop handler installed, i.e. catches SIGTERM
+    (Python's default leaves SIGTERM uncaught; the nodes' ``StopRequests`` catch it from
+    the start of ``main``), by the ``SigCgt`` mask of ``/proc/PID/status``. Before that,
+    a SIGINT meets Python still importing (a ``KeyboardInterrupt`` traceback, even "Fatal
+    Python error: init_import_site"). True where there is no ``/proc`` to tell."""
+    try:
+        with open(f'/proc/{pid}/status') as f:
+            for line in f:
+                if line.startswith('SigCgt:'):
+                    return bool(int(line.split()[1], 16) >> (signal.SIGTERM - 1) & 1)
+    except (OSError, ValueError, IndexError):
+        pass
+    return True
+
+
+def stop_process(proc: subprocess.Popen, name: str, timeout_s: float = 5.0,
+                 first_timeout_s: float = 20.0) -> int:
+    """SIGINT, then SIGTERM, then SIGKILL; returns the exit code. SIGINT waits until the
+    process takes stop requests (:func:`catches_stop_requests`), and then gets
+    ``first_timeout_s``: a node stopped while it still starts finishes its start-up first
+    (building the full plant takes 5-7 s here), and a SIGTERM then would only break it
+    off; the others ``timeout_s`` each."""
+    t_end = time.monotonic() + first_timeout_s
+    while proc.poll() is None and not catches_stop_requests(proc.pid) and \
+            time.monotonic() < t_end:
+        time.sleep(0.05)
+    for sig, wait_s in ((signal.SIGINT, max(t_end - time.monotonic(), timeout_s)),
+                        (signal.SIGTERM, timeout_s), (signal.SIGKILL, timeout_s)):
         if proc.poll() is not None:
             break
         try:
@@ -44,7 +70,7 @@ def stop_process(proc: subprocess.Popen, name: str, timeout_s: float = 5.0) -> i
         except ProcessLookupError:
             break
         try:
-            proc.wait(timeout_s)
+            proc.wait(wait_s)
         except subprocess.TimeoutExpired:
             _log(f'{name} did not stop on {signal.Signals(sig).name}')
     return proc.wait()
@@ -163,7 +189,7 @@ def main(argv=None) -> int:
     finally:
         for name, p in procs.items():
             if p.poll() is None:
-                stop_process(p, name, 2.0)
+                stop_process(p, name, 2.0, 2.0)
         signal.signal(signal.SIGINT, old)
         tmp.cleanup()
     if bag:

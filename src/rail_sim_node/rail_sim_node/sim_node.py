@@ -475,7 +475,8 @@ def main(args: Optional[List[str]] = None) -> int:
             while time.monotonic() < t_end:
                 executor.spin_once(timeout_sec=0.02)
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        if node is None:
+            print('sim_node: start-up broken off', file=sys.stderr)
     finally:
         stops.ignore_further()           # a further request must not cut clean-up
         if node is not None:
