@@ -803,6 +803,7 @@ def test_bad_trigger_parameter_exits_nonzero_with_reason(tmp_path):
     assert 'controller_node: error:' in r.stderr and "'measurement' or 'timer'" in r.stderr, \
         r.stderr
 
+
 @ros
 @pytest.mark.parametrize('who, sig', [('sim', signal.SIGTERM), ('sim', signal.SIGINT),
                                       ('controller', signal.SIGINT),
@@ -879,8 +880,9 @@ def test_launcher_sees_when_a_process_takes_stop_requests():
 def test_launcher_interrupted_during_start_up_stops_every_node_cleanly(tmp_path):
     """Ctrl-C on the launcher while its nodes still start: each is asked once (SIGINT),
     finishes starting and stops with exit code 0; the launcher exits 130 and the bag is
-    closed. (It waited 5 s before escalating to SIGTERM, less than the plant's build takes
-    here, so the simulator was broken off or killed: exit code -15.)"""
+    closed. (It signalled at once, so a node still importing died with a KeyboardInterrupt
+    traceback, and escalated to SIGTERM after 5 s, less than the plant's build takes here,
+    so the simulator ended with -15.)"""
     bag = tmp_path / 'run.mcap'
     log = open(tmp_path / 'launch.log', 'w+')
     p = subprocess.Popen([sys.executable, '-m', 'rail_sim_node.launcher', '--mode',
@@ -899,6 +901,7 @@ def test_launcher_interrupted_during_start_up_stops_every_node_cleanly(tmp_path)
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
     out = output()
+    log.close()
     assert rc == 130, out
     assert 'exit codes: sim 0, controller 0, recorder 0' in out, out
     assert 'Traceback' not in out and 'did not stop' not in out, out
