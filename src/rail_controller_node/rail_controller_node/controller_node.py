@@ -35,14 +35,11 @@ import time
 from typing import List, Optional
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -52,8 +49,7 @@ from rail_msgs_py import channels as ch
 from rail_msgs_py import topics as tp
 from rail_msgs_py.convert import (CommandWriter, JointStateParser, JointStateWriter,
                                   MessageError)
-from rail_msgs_py.executor import (StopRequests, make_executor, set_realtime_priority,
-                                   spin_until)
+from rail_msgs_py.executor import run_loop_node
 from rail_msgs_py.qos import qos_for
 
 from .runtime import LOOP_STALL_S, ControllerRuntime, WatchdogState
@@ -397,32 +393,8 @@ class ControllerNode(Node):
 def main(args: Optional[List[str]] = None) -> int:
     """Console entry point; 0 after a stop (SIGINT/SIGTERM, also during start-up), 2 on a
     bad controller file or parameters."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stops = StopRequests.install(raise_on=2)    # a second one breaks off a long start-up
-    node = None
-    try:
-        try:
-            node = ControllerNode()
-        except (ControllerFileError, ValueError, OSError, ParameterException) as exc:
-            print(f'controller_node: error: {exc}', file=sys.stderr)
-            return 2
-        if stops:
-            print('controller_node: stopped during start-up', file=sys.stderr)
-            return 0
-        executor = make_executor()
-        executor.add_node(node)
-        set_realtime_priority(node.get_parameter('rt_priority').value, node.get_logger())
-        spin_until(executor, lambda: bool(stops))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        if node is None:
-            print('controller_node: start-up broken off', file=sys.stderr)
-    finally:
-        stops.ignore_further()           # a further request must not cut clean-up
-        if node is not None:
-            node.write_timing_log()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_loop_node('controller_node', ControllerNode,
+                         (ControllerFileError, ValueError, OSError, ParameterException), args)
 
 
 if __name__ == '__main__':

@@ -18,13 +18,17 @@ from __future__ import annotations
 import gc
 import os
 import signal
-from typing import Callable, Optional
+import sys
+import time
+from typing import Callable, Optional, Sequence, Tuple, Type
 
 import rclpy
-from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
 __all__ = ['EXECUTORS', 'executor_kind', 'make_executor', 'freeze_heap',
-           'set_niceness', 'set_realtime_priority', 'spin_until', 'StopRequests']
+           'set_niceness', 'set_realtime_priority', 'spin_until', 'StopRequests',
+           'run_loop_node']
 
 EXECUTORS = ('events', 'single')
 ENV_VAR = 'RAIL_EXECUTOR'
@@ -151,3 +155,50 @@ class StopRequests:
     def ignore_further(self) -> None:
         """From now on (clean-up) further requests are counted, never raised."""
         self.raise_on = None
+
+
+def run_loop_node(prog: str, make_node: Callable[[], object],
+                  bad_input: Tuple[Type[BaseException], ...],
+                  args: Optional[Sequence[str]] = None) -> int:
+    """The ``main`` of a loop node (simulator, controller): start, spin, stop cleanly.
+
+    ``make_node()`` builds the node; it has an ``rt_priority`` parameter, a
+    ``write_timing_log()`` method, and may have ``done`` (the run ended by itself: spinning
+    stops, and the last messages get 0.2 s to leave) and ``exit_code``. Returns 2 after
+    printing ``<prog>: error: ...`` when ``make_node`` raises one of ``bad_input`` (a bad
+    parameter or file), 0 after a stop (SIGINT/SIGTERM through :class:`StopRequests`, also
+    during start-up: ``<prog>: stopped during start-up``; a second request breaks a long
+    start-up off), else the node's ``exit_code`` (0 if it has none).
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stops = StopRequests.install(raise_on=2)
+    node = None
+    code = 0
+    try:
+        try:
+            node = make_node()
+        except bad_input as exc:
+            print(f'{prog}: error: {exc}', file=sys.stderr)
+            return 2
+        if stops:
+            print(f'{prog}: stopped during start-up', file=sys.stderr)
+            return 0
+        executor = make_executor()
+        executor.add_node(node)
+        set_realtime_priority(node.get_parameter('rt_priority').value, node.get_logger())
+        spin_until(executor, lambda: getattr(node, 'done', False) or bool(stops))
+        code = getattr(node, 'exit_code', 0)
+        if getattr(node, 'done', False) and not stops:      # let the last messages leave
+            t_end = time.monotonic() + 0.2
+            while time.monotonic() < t_end:
+                executor.spin_once(timeout_sec=0.02)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        if node is None:
+            print(f'{prog}: start-up broken off', file=sys.stderr)
+    finally:
+        stops.ignore_further()           # a further request must not cut clean-up
+        if node is not None:
+            node.write_timing_log()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -55,7 +55,7 @@ def stop_process(proc: subprocess.Popen, name: str, timeout_s: float = 5.0,
     """SIGINT, then SIGTERM, then SIGKILL; returns the exit code. SIGINT waits until the
     process takes stop requests (:func:`catches_stop_requests`), and then gets
     ``first_timeout_s``: a node stopped while it still starts finishes its start-up first
-    (building the full plant takes 5-7 s here), and a SIGTERM then would only break it
+    (building the full plant took 5.2-6.3 s here), and a SIGTERM then would only break it
     off; the others ``timeout_s`` each."""
     t_end = time.monotonic() + first_timeout_s
     while proc.poll() is None and not catches_stop_requests(proc.pid) and \

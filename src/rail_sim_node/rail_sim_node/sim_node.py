@@ -42,14 +42,11 @@ import time
 from typing import List, Optional
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
@@ -58,8 +55,7 @@ from rail_msgs_py import channels as ch
 from rail_msgs_py import topics as tp
 from rail_msgs_py.convert import (JointStateParser, JointStateWriter, MessageError,
                                   clock_serialized, stamped_to_forces)
-from rail_msgs_py.executor import (StopRequests, make_executor, set_realtime_priority,
-                                   spin_until)
+from rail_msgs_py.executor import run_loop_node
 from rail_msgs_py.qos import qos_for
 
 from . import params as P
@@ -452,38 +448,7 @@ class SimNode(Node):
 def main(args: Optional[List[str]] = None) -> int:
     """Console entry point; 0 after the run or a stop (SIGINT/SIGTERM, also during
     start-up), 2 on bad parameters, the node's ``exit_code`` otherwise."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stops = StopRequests.install(raise_on=2)    # a second one breaks off a long start-up
-    node = None
-    code = 0
-    try:
-        try:
-            node = SimNode()
-        except (ValueError, KeyError, OSError, ParameterException) as exc:
-            print(f'sim_node: error: {exc}', file=sys.stderr)
-            return 2
-        if stops:
-            print('sim_node: stopped during start-up', file=sys.stderr)
-            return 0
-        executor = make_executor()
-        executor.add_node(node)
-        set_realtime_priority(node.p['rt_priority'], node.get_logger())
-        spin_until(executor, lambda: node.done or bool(stops))
-        code = getattr(node, 'exit_code', 0)
-        if node.done and not stops:      # let the last messages leave
-            t_end = time.monotonic() + 0.2
-            while time.monotonic() < t_end:
-                executor.spin_once(timeout_sec=0.02)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        if node is None:
-            print('sim_node: start-up broken off', file=sys.stderr)
-    finally:
-        stops.ignore_further()           # a further request must not cut clean-up
-        if node is not None:
-            node.write_timing_log()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_loop_node('sim_node', SimNode, (ValueError, KeyError, OSError, ParameterException), args)
 
 
 if __name__ == '__main__':
