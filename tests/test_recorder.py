@@ -350,6 +350,93 @@ def test_recorder_drain_takes_everything_queued(tmp_path, ros_node):
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize('kind', ['events', 'single'])
+def test_recorder_takes_in_batches_in_time_order_with_the_receive_time(
+        tmp_path, ros_node, kind):
+    """The recording subscriptions are out of the executor's reach (no message reaches a
+    callback, with either executor), the take timer writes every message, the file is in
+    log-time order across topics, and ``log_time`` is DDS's receive time: after the
+    publish, and well before the take (the timer's period is 0.1 s here; stamped at
+    the take, the median delay would be about half of that)."""
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from rail_msgs_py.executor import make_executor
+    from rail_recorder.recorder_node import RecorderNode
+    names, n = ['/rail_test/take_a_' + kind, '/rail_test/take_b_' + kind], 300
+    pubs = [ros_node.node.create_publisher(JointState, t, _reliable(n)) for t in names]
+    out = tmp_path / 'take.mcap'
+    rec = RecorderNode('rec_take_' + kind, context=ros_node.context, parameter_overrides=[
+        Parameter('output', value=str(out)), Parameter('topics', value=names),
+        Parameter('take_period_s', value=0.1), Parameter('nice', value=0)])
+    ex = make_executor(kind, context=ros_node.context)
+    ex.add_node(rec)
+    sent = {}
+    try:
+        deadline = time.monotonic() + 20
+        while min(p.get_subscription_count() for p in pubs) < 1 and \
+                time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        assert min(p.get_subscription_count() for p in pubs) == 1
+        meas = convert.JointStateWriter(channels.MEASUREMENT_CHANNELS)
+        for k in range(n):
+            for i, p in enumerate(pubs):
+                sent[(i, k)] = time.time_ns()
+                p.publish(meas.fill_serialized(np.full(8, float(k)), k * 1_000_000))
+            ex.spin_once(timeout_sec=0.001)         # the take timer runs in between
+        assert rec.drain(ex, timeout_s=30.0, quiet_s=0.25) >= 0
+        assert rec.dispatched == 0                  # no executor callback wrote any
+        rec.close()
+    finally:
+        ex.shutdown(timeout_sec=1.0)
+        rec.destroy_node()
+        for p in pubs:
+            ros_node.node.destroy_publisher(p)
+    with open(out, 'rb') as f:
+        reader = make_reader(f)
+        rows = [(ch.topic, msg.log_time, header_stamp_ns(msg.data))
+                for _, ch, msg in reader.iter_messages(log_time_order=False)]
+    assert len(rows) == 2 * n
+    log = np.array([r[1] for r in rows])
+    assert np.all(np.diff(log) >= 0), 'the file is not in log-time order'
+    delay = np.array([t - sent[(names.index(topic), stamp // 1_000_000)]
+                      for topic, t, stamp in rows])
+    assert delay.min() >= 0, 'logged before it was published'
+    assert np.median(delay) < 20e6, f'median delay {np.median(delay) / 1e6:.1f} ms'
+
+
+@pytest.mark.ros
+def test_recorder_holds_what_came_after_the_take_began(tmp_path, ros_node):
+    """A message received after a take's cut-off waits for the next take, so one topic's
+    late message cannot precede, in the file, an earlier one of another topic."""
+    from rclpy.parameter import Parameter
+    from rail_recorder.recorder_node import RecorderNode
+    out = tmp_path / 'held.mcap'
+    rec = RecorderNode('rec_held', context=ros_node.context, parameter_overrides=[
+        Parameter('output', value=str(out)), Parameter('topics', value=['/rail_test/held']),
+        Parameter('types', value=['sensor_msgs/msg/JointState'])])
+    try:
+        rec._writer.add_topic('/rail_test/a', 'sensor_msgs/msg/JointState')
+        rec._writer.add_topic('/rail_test/b', 'sensor_msgs/msg/JointState')
+        # one take: b's message came after the cut-off (25), a's before it
+        assert rec._write_batch([(30, '/rail_test/b', _joint_state_cdr(30)),
+                                 (10, '/rail_test/a', _joint_state_cdr(10)),
+                                 (20, '/rail_test/b', _joint_state_cdr(20))], 25) == 2
+        # the next take brings a message of a received at 27, before b's held one
+        assert rec._write_batch(rec._held + [(27, '/rail_test/a', _joint_state_cdr(27))],
+                                None) == 2
+        assert rec._held == []
+        rec._held = [(40, '/rail_test/a', _joint_state_cdr(40))]
+        assert rec.take_held() == 1
+    finally:
+        rec.destroy_node()
+    with open(out, 'rb') as f:
+        got = [(ch.topic, m.log_time) for _, ch, m in
+               make_reader(f).iter_messages(log_time_order=False)]
+    assert got == [('/rail_test/a', 10), ('/rail_test/b', 20), ('/rail_test/a', 27),
+                   ('/rail_test/b', 30), ('/rail_test/a', 40)]
+
+
+@pytest.mark.ros
 def test_recorder_sigterm_also_finishes_the_bag(tmp_path, ros_env, ros_node, publishers):
     pubs, diag = publishers
     out, proc = _recorder(tmp_path, ros_env, 'sigterm')
@@ -399,6 +486,7 @@ def test_recorder_refuses_bad_parameters_with_a_reason(tmp_path, ros_env):
     for params, reason in ((['-p', 'flush_period_s:=0.0'], 'flush_period_s'),
                            (['-p', 'compression:=gzip'], 'compression'),
                            (['-p', 'nice:=25'], 'nice: must be an integer 0..19'),
+                           (['-p', 'take_period_s:=2.0'], 'take_period_s: must be in (0, 1]'),
                            (['-p', 'topics:=[rail/x]'], "topics: 'rail/x' is not a fully"),
                            (['-p', "types:=['std_msgs/msg/String']"], 'types')):
         out = tmp_path / 'bad.mcap'

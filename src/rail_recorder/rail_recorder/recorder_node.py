@@ -18,6 +18,8 @@ Parameters (all read-only after start; a bad value stops the node with a reason)
     ``chunk_size`` (1048576)        bytes
     ``compression`` ('zstd')        'zstd', 'lz4' or 'none'
     ``queue_depth`` (1000)          subscription history depth
+    ``take_period_s`` (0.01)        how often the recorder takes what has arrived (see
+                                    below); ``queue_depth`` must hold that long's messages
     ``discovery_period_s`` (0.2)    graph poll period while topics wait for a publisher
     ``drain_timeout_s`` (3.0)       at a stop, the longest time spent writing what is
                                     still queued (see below)
@@ -37,6 +39,16 @@ come for 0.25 s, at most ``drain_timeout_s``; a second signal cuts this short), 
 bag is closed cleanly (metadata, summary, footer) and its path printed. SIGKILL: every
 chunk flushed so far stays readable (see :mod:`rail_recorder.recover`).
 
+Taking messages: in batches, not one callback per message. The subscriptions are kept out
+of the executor (:func:`_detach`); a timer takes everything each holds every
+``take_period_s`` and writes it in receive order, with DDS's receive time stamp as the
+message's ``log_time`` (what a callback would have read from the clock, less the wait).
+A message costs the recorder process about two thirds of what a callback per message
+costs (``benchmarks/bench_recorder_take.py``: 0.66, 82 against 124 us of CPU, written
+into the bag included); at 1 kHz the recorder takes 4-5 messages per sample, on the two
+cores the loop runs on. Messages received after a take began wait for the next one, so
+the file stays in time order.
+
 Executor: :func:`rail_msgs_py.executor.make_executor` (the EventsExecutor driven by
 ``spin_once()`` in a loop; its ``spin()`` delivered none of 100 reliable messages from
 another process here and ignored signals, see :mod:`rail_msgs_py.executor`).
@@ -44,16 +56,19 @@ another process here and ignored signals, see :mod:`rail_msgs_py.executor`).
 
 from __future__ import annotations
 
+import bisect
 import os
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, List, Optional, Tuple
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rclpy.exceptions import (InvalidHandle, ParameterException,
+                              ParameterUninitializedException)
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
@@ -66,6 +81,20 @@ from rail_msgs_py.topics import RECORDED_TOPICS
 from .mcap_bag import COMPRESSIONS, Ros2McapWriter, default_bag_path, qos_to_dict
 
 __all__ = ['RecorderNode', 'main']
+
+
+def _receive_time(item) -> int:
+    return item[0]
+
+
+def _detach(node: Node, subscription):
+    """Keep ``subscription`` (created by ``node.create_subscription``) out of every
+    executor: executors dispatch what ``node.subscriptions`` lists, so it is taken off that
+    list (rclpy has no public call for it; checked with rclpy 7.1.6's EventsExecutor and
+    SingleThreadedExecutor, see the recorder tests). It stays the node's in the ROS graph,
+    and :meth:`RecorderNode.destroy_node` destroys it."""
+    node._subscriptions.remove(subscription)
+    return subscription
 
 
 def _import_message(type_name: str):
@@ -98,12 +127,14 @@ class RecorderNode(Node):
         self.declare_parameter('chunk_size', 1024 * 1024, ParameterDescriptor(**ro))
         self.declare_parameter('compression', 'zstd', ParameterDescriptor(**ro))
         self.declare_parameter('queue_depth', 1000, ParameterDescriptor(**ro))
+        self.declare_parameter('take_period_s', 0.01, ParameterDescriptor(**ro))
         self.declare_parameter('discovery_period_s', 0.2, ParameterDescriptor(**ro))
         self.declare_parameter('nice', 10, ParameterDescriptor(**ro))
         self.declare_parameter('drain_timeout_s', 3.0, ParameterDescriptor(**ro))
         p = {name: self._value(name) for name in (
             'output', 'bag_directory', 'run_name', 'topics', 'types', 'flush_period_s',
-            'chunk_size', 'compression', 'queue_depth', 'discovery_period_s', 'nice',
+            'chunk_size', 'compression', 'queue_depth', 'take_period_s',
+            'discovery_period_s', 'nice',
             'drain_timeout_s')}
 
         topics = list(p['topics'] or [])
@@ -125,6 +156,9 @@ class RecorderNode(Node):
                 _schemas.schema_for(t)          # its .msg files must be installed
         if not p['flush_period_s'] > 0:
             raise ValueError(f"flush_period_s: must be > 0, got {p['flush_period_s']}")
+        if isinstance(p['take_period_s'], bool) or not (
+                isinstance(p['take_period_s'], (int, float)) and 0 < p['take_period_s'] <= 1):
+            raise ValueError(f"take_period_s: must be in (0, 1] s, got {p['take_period_s']!r}")
         if not p['discovery_period_s'] > 0:
             raise ValueError(f"discovery_period_s: must be > 0, got {p['discovery_period_s']}")
         if p['compression'] not in COMPRESSIONS:
@@ -156,9 +190,14 @@ class RecorderNode(Node):
             set_niceness(int(p['nice']), self.get_logger())
         self._pending: Dict[str, Optional[str]] = dict(zip(topics, types))
         self._recording_subs: Dict[str, object] = {}
+        self._held: List[Tuple[int, str, bytes]] = []   # received after a take began
+        #: messages a callback wrote (the executor dispatched a subscription: 0 unless
+        #: :func:`_detach` stopped working with an rclpy version)
+        self.dispatched = 0
         self._started = time.monotonic()
         self._warned_waiting = False
         self._discovery_timer = self.create_timer(p['discovery_period_s'], self._discover)
+        self._take_timer = self.create_timer(p['take_period_s'], self.take)
         self._flush_timer = self.create_timer(p['flush_period_s'], self._writer.flush)
         self.get_logger().info(f'recording {len(topics)} topics to {self.bag_path}')
         self._discover()
@@ -203,16 +242,51 @@ class RecorderNode(Node):
                                       f'from the installed {local_hash}')
         type_hash = graph_hash if graph_hash.startswith('RIHS') else local_hash
         self._writer.add_topic(topic, msg_type, [qos_to_dict(q) for q in offered], type_hash)
-        writer = self._writer
-
-        def on_message(data: bytes, _topic=topic, _write=writer.write) -> None:
-            _write(_topic, data, time.time_ns())
+        def on_message(data: bytes, _topic=topic) -> None:
+            # only if an executor dispatches the subscription after all (see _detach)
+            self.dispatched += 1
+            self._writer.write(_topic, data, time.time_ns())
 
         qos = adapt_request_to_offers(offered, depth=self._queue_depth)
-        self._recording_subs[topic] = self.create_subscription(
-            _import_message(msg_type), topic, on_message, qos, raw=True)
+        self._recording_subs[topic] = _detach(self, self.create_subscription(
+            _import_message(msg_type), topic, on_message, qos, raw=True))
         self.get_logger().info(f'{topic} [{msg_type}] subscribed '
                                f'({qos.reliability.name.lower()}, {len(infos)} publisher(s))')
+
+    # ------------------------------------------------------------------ taking
+    def take(self, final: bool = False) -> int:
+        """Take everything the subscriptions hold and write it in receive order; returns
+        how many messages were written.
+
+        A message received after this take began waits for the next one (``final``: none
+        waits), so a message taken from one topic late in a take cannot precede, in the
+        file, one taken from another topic at the next."""
+        cutoff = time.time_ns()
+        batch = self._held
+        for topic, sub in self._recording_subs.items():
+            handle, msg_type = sub.handle, sub.msg_type
+            with handle:
+                while (got := handle.take_message(msg_type, True)) is not None:
+                    data, info = got
+                    batch.append((info.get('received_timestamp') or time.time_ns(),
+                                  topic, data))
+        return self._write_batch(batch, None if final else cutoff)
+
+    def take_held(self) -> int:
+        """Write what an earlier take held back (nothing new is taken)."""
+        return self._write_batch(self._held, None)
+
+    def _write_batch(self, batch: list, cutoff_ns: Optional[int]) -> int:
+        if not batch:
+            return 0
+        batch.sort(key=_receive_time)
+        n = len(batch) if cutoff_ns is None or batch[-1][0] <= cutoff_ns else \
+            bisect.bisect_right(batch, cutoff_ns, key=_receive_time)
+        write = self._writer.write
+        for t_ns, topic, data in batch[:n]:
+            write(topic, data, t_ns)
+        self._held = batch[n:]
+        return n
 
     # ------------------------------------------------------------------ stopping
     def drain(self, executor, timeout_s: float, quiet_s: float = 0.25,
@@ -228,12 +302,14 @@ class RecorderNode(Node):
         t0 = t_last = time.monotonic()
         while not give_up() and time.monotonic() - t0 < timeout_s:
             executor.spin_once(timeout_sec=quiet_s / 5)
+            self.take()
             n = self._writer.message_count
             if n != last:
                 last, t_last = n, time.monotonic()
             elif time.monotonic() - t_last >= quiet_s:
                 break
-        return last - n0
+        self.take(final=True)
+        return self._writer.message_count - n0
 
     # ------------------------------------------------------------------ results
     def counts(self) -> Dict[str, int]:
@@ -243,6 +319,10 @@ class RecorderNode(Node):
     def close(self) -> Path:
         """Finish the bag (idempotent); topics never seen but typed get an empty channel."""
         if not self._writer.closed:
+            try:
+                self.take(final=True)
+            except (InvalidHandle, _rclpy.RCLError):   # subscriptions gone: what is held
+                self.take_held()
             for topic, msg_type in self._pending.items():
                 if msg_type is not None:
                     self._writer.add_topic(topic, msg_type)
@@ -252,6 +332,9 @@ class RecorderNode(Node):
 
     def destroy_node(self) -> None:
         self.close()
+        for sub in self._recording_subs.values():
+            sub.destroy()
+        self._recording_subs = {}
         super().destroy_node()
 
 
