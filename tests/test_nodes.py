@@ -164,6 +164,21 @@ def test_runtime_rejects_nan_and_wrong_length_and_never_uses_them():
     assert level == WARN and vals['rejected_total'] == 3
 
 
+def test_runtime_counts_deadline_misses_only_where_deadlines_apply():
+    """Realtime: a compute longer than one period, or a period over 1.5 nominal ones, is a
+    deadline miss (WARN). Lock-step has no wall-clock deadline (the plant waits for the
+    answer): the same long compute is no miss, and the window stays OK."""
+    for deadlines, misses in ((True, 1), (False, 0)):
+        rt = ControllerRuntime(_gain_controller(), deadlines=deadlines)
+        assert rt.step(np.ones(8), 0, 0.0) is not None
+        rt.record_compute(0.5e-3)                       # inside the period
+        rt.record_compute(1.5e-3)                       # longer than the period
+        level, msg, vals = rt.status(0.001)
+        assert vals['window_deadline_misses'] == misses and rt.deadline_misses == misses
+        assert (level, msg) == ((WARN, '1 deadline misses') if misses else (OK, 'running'))
+        assert vals['compute_p50_us'] == pytest.approx(1000.0)     # still measured
+
+
 def test_runtime_force_and_rate_limits():
     c = _gain_controller(-1e5, force_limit_n=5000.0, rate_limit_n_per_s=1e6)
     rt = ControllerRuntime(c)

@@ -123,7 +123,8 @@ class ControllerNode(Node):
         self.rt = ControllerRuntime(c, stale_timeout_s=stale,
                                     ramp_time_s=g('ramp_time_s'),
                                     force_limit_n=g('force_limit_n'),
-                                    rate_limit_n_per_s=g('rate_limit_n_per_s'))
+                                    rate_limit_n_per_s=g('rate_limit_n_per_s'),
+                                    deadlines=self.mode == 'realtime')
         q = lambda t: qos_for(t, self.mode)  # noqa: E731
         self.pub_cmd = self.create_publisher(Float64MultiArray, tp.ACTUATOR_FORCES,
                                              q(tp.ACTUATOR_FORCES))

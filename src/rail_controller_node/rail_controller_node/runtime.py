@@ -23,7 +23,8 @@ zero (``WAITING``, WARN).
 
 Statistics (:meth:`ControllerRuntime.window_stats`, reset per diagnostics window, and
 cumulative counters): loop period, compute time, deadline misses (a period longer than
-1.5 nominal periods, or a compute time longer than one period), rejected inputs by
+1.5 nominal periods, or a compute time longer than one period; none in lock-step, which
+has no wall-clock deadline: ``deadlines=False``), rejected inputs by
 reason, saturations, watchdog trips, stalls of the loop
 (:meth:`ControllerRuntime.record_stall`).
 """
@@ -73,7 +74,7 @@ class ControllerRuntime:
 
     def __init__(self, controller, *, stale_timeout_s: float = 0.05, ramp_time_s: float = 0.02,
                  force_limit_n: float | None = None, rate_limit_n_per_s: float | None = None,
-                 compiled_kernels: bool = True):
+                 compiled_kernels: bool = True, deadlines: bool = True):
         for nm, v, lo in (('stale_timeout_s', stale_timeout_s, 0.0),
                           ('ramp_time_s', ramp_time_s, -1.0)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > lo):
@@ -124,6 +125,9 @@ class ControllerRuntime:
         self.zero_reached = 0         # times the ramp after a trip reached zero
         self._zero_pending = False
         self.deadline_misses = 0
+        # wall-clock deadlines apply (realtime); lock-step has none: the plant waits for
+        # the answer, so a long compute (the host preempting us) is no miss there
+        self.deadlines = bool(deadlines)
         self.held_samples = 0         # updates on a held measurement (none new / lost)
         self.frame_steps = 0          # updates by step_frame (read from the bytes in one call)
         # stalls of the loop longer than LOOP_STALL_S: its periodic callback came that much
@@ -346,7 +350,7 @@ class ControllerRuntime:
         """Compute time of the last update, measured by the caller: reading and validating
         the measurement and the control law with its limits (publishing is not included)."""
         self._computes.append(seconds)
-        if seconds > self.dt:
+        if seconds > self.dt and self.deadlines:
             self.deadline_misses += 1
             self._win['deadline_misses'] += 1
 
