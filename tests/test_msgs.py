@@ -549,3 +549,41 @@ def test_type_hash_matches_what_rclpy_reports_on_the_graph(ros_node):
     finally:
         for p in pubs:
             node.destroy_publisher(p)
+
+
+# ----------------------------------------------------------------------------- RailNode
+@pytest.mark.ros
+def test_rail_node_takes_integers_for_double_parameters_and_nothing_else(ros_node, tmp_path):
+    """`-p x:=2`, `y: 3` in a parameter file and a set to 7 give doubles 2.0, 3.0, 7.0 (a
+    plain rclpy Node refuses the first, checked beside it); a string or a bool for a
+    double, a float for an integer and an integer for a string stay refused."""
+    from rclpy.exceptions import InvalidParameterTypeException
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rail_msgs_py.node import RailNode
+    params = tmp_path / 'p.yaml'
+    params.write_text('t_rail_node:\n  ros__parameters:\n    y: 3\n')
+    args = ['--ros-args', '-p', 'x:=2', '-p', 'n:=3', '-p', 's:=4', '--params-file',
+            str(params)]
+    plain = Node('t_rail_node', context=ros_node.context, cli_args=args)
+    try:
+        with pytest.raises(InvalidParameterTypeException):
+            plain.declare_parameter('x', 0.5)
+    finally:
+        plain.destroy_node()
+    node = RailNode('t_rail_node', context=ros_node.context, cli_args=args)
+    try:
+        for name, default, want in (('x', 0.5, 2.0), ('y', 0.5, 3.0), ('n', 1, 3),
+                                    ('z', 0.25, 0.25)):
+            p = node.declare_parameter(name, default)
+            assert p.value == want and type(p.value) is type(default), (name, p.value)
+        with pytest.raises(InvalidParameterTypeException):
+            node.declare_parameter('s', 'text')                 # an integer for a string
+        assert node.set_parameters([Parameter('x', value=7)])[0].successful
+        x = node.get_parameter('x')
+        assert x.value == 7.0 and x.type_ == Parameter.Type.DOUBLE
+        for name, value in (('x', 'seven'), ('x', True), ('n', 2.5)):
+            assert not node.set_parameters([Parameter(name, value=value)])[0].successful
+        assert node.get_parameter('x').value == 7.0 and node.get_parameter('n').value == 3
+    finally:
+        node.destroy_node()

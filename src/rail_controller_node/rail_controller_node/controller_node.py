@@ -39,7 +39,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import ParameterException
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -50,6 +49,7 @@ from rail_msgs_py import topics as tp
 from rail_msgs_py.convert import (CommandWriter, JointStateParser, JointStateWriter,
                                   MessageError)
 from rail_msgs_py.executor import run_loop_node
+from rail_msgs_py.node import RailNode
 from rail_msgs_py.qos import qos_for
 
 from .runtime import LOOP_STALL_S, ControllerRuntime, WatchdogState
@@ -61,7 +61,7 @@ def _fr(lo, hi):
     return [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
 
 
-class ControllerNode(Node):
+class ControllerNode(RailNode):
     """Controller node; raises ControllerFileError / ValueError on a bad set-up."""
 
     def __init__(self, node_name: str = 'rail_controller', **kwargs):

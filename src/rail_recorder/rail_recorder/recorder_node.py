@@ -75,6 +75,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from rail_msgs_py import schemas as _schemas
 from rail_msgs_py.executor import StopRequests, make_executor, set_niceness, spin_until
+from rail_msgs_py.node import RailNode
 from rail_msgs_py.qos import adapt_request_to_offers
 from rail_msgs_py.topics import RECORDED_TOPICS
 
@@ -103,7 +104,7 @@ def _import_message(type_name: str):
     return getattr(importlib.import_module(f'{pkg}.msg'), name)
 
 
-class RecorderNode(Node):
+class RecorderNode(RailNode):
     """Subscribe to topics with ``raw=True`` and write every message into an MCAP bag.
 
     Raises

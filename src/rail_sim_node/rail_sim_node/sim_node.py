@@ -46,7 +46,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import ParameterException
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
@@ -56,6 +55,7 @@ from rail_msgs_py import topics as tp
 from rail_msgs_py.convert import (JointStateParser, JointStateWriter, MessageError,
                                   clock_serialized, stamped_to_forces)
 from rail_msgs_py.executor import run_loop_node
+from rail_msgs_py.node import RailNode
 from rail_msgs_py.qos import qos_for
 
 from . import params as P
@@ -92,7 +92,7 @@ def _descriptor(p: P.Param) -> ParameterDescriptor:
     return d
 
 
-class SimNode(Node):
+class SimNode(RailNode):
     """Simulator node; see the module docstring. Raises ValueError on a bad set-up."""
 
     def __init__(self, node_name: str = 'rail_sim', **kwargs):

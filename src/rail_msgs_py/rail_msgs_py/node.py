@@ -1,0 +1,52 @@
+"""``RailNode``: the rclpy ``Node`` our nodes are, taking integers for double parameters.
+
+ROS 2 types parameters strictly: a parameter declared with a float default refuses an
+integer, so ``-p speed_kmh:=160``, ``speed_kmh: 160`` in a YAML parameter file or a set
+of ``force_limit_n`` to ``30000`` stops the node at start (``InvalidParameterTypeException:
+Trying to set parameter 'speed_kmh' to '160' of type 'INTEGER', expecting type 'DOUBLE'``)
+or fails the set. It is a known trap (ros2/rclcpp#979, ros-controls/ros2_controllers#136);
+an engineer writing a speed or a force does not think of its decimal point. A
+``RailNode`` takes an integer for a double parameter as that number: the override, from
+the command line or a parameter file, is converted when the parameter is declared, and a
+set (``ros2 param set``, ``set_parameters``) by a pre-set callback, before the node's own
+validation sees it. Everything else stays as strict as ROS makes it (a string for a
+double, a float for an integer, a bool for a number are refused as before).
+"""
+from __future__ import annotations
+
+from typing import Any, List, Optional
+
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+__all__ = ['RailNode']
+
+
+class RailNode(Node):
+    """``rclpy.node.Node`` taking integer values for double parameters (module docstring)."""
+
+    def __init__(self, node_name: str, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.add_pre_set_parameters_callback(self._integers_as_doubles)
+
+    def declare_parameter(self, name: str, value: Any = None,
+                          descriptor: Optional[ParameterDescriptor] = None,
+                          ignore_override: bool = False) -> Parameter:
+        if type(value) is float and not ignore_override:
+            # rclpy keeps the command line's and the parameter files' values here, by name
+            # (no public accessor); replaced before the declaration reads it
+            override = self._parameter_overrides.get(name)
+            if override is not None and override.type_ == Parameter.Type.INTEGER:
+                self._parameter_overrides[name] = Parameter(
+                    name, Parameter.Type.DOUBLE, float(override.value))
+        return super().declare_parameter(name, value, descriptor, ignore_override)
+
+    def _integers_as_doubles(self, parameters: List[Parameter]) -> List[Parameter]:
+        out = []
+        for p in parameters:
+            if p.type_ == Parameter.Type.INTEGER and self.has_parameter(p.name) and \
+                    self.describe_parameter(p.name).type == ParameterType.PARAMETER_DOUBLE:
+                p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+            out.append(p)
+        return out
