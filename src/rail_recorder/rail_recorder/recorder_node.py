@@ -243,6 +243,7 @@ class RecorderNode(RailNode):
                                       f'from the installed {local_hash}')
         type_hash = graph_hash if graph_hash.startswith('RIHS') else local_hash
         self._writer.add_topic(topic, msg_type, [qos_to_dict(q) for q in offered], type_hash)
+
         def on_message(data: bytes, _topic=topic) -> None:
             # only if an executor dispatches the subscription after all (see _detach)
             self.dispatched += 1
