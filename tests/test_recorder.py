@@ -385,12 +385,15 @@ def test_recorder_takes_in_batches_in_time_order_with_the_receive_time(
             ex.spin_once(timeout_sec=0.001)         # the take timer runs in between
         assert rec.drain(ex, timeout_s=30.0, quiet_s=0.25) >= 0
         assert rec.dispatched == 0                  # no executor callback wrote any
+        assert rec.lost() == {t: 0 for t in names}
         rec.close()
     finally:
         ex.shutdown(timeout_sec=1.0)
         rec.destroy_node()
         for p in pubs:
             ros_node.node.destroy_publisher(p)
+    from rail_core.bag_reader import bag_info
+    assert {t['topic']: t['lost'] for t in bag_info(out)['topics']} == {t: 0 for t in names}
     with open(out, 'rb') as f:
         reader = make_reader(f)
         rows = [(ch.topic, msg.log_time, header_stamp_ns(msg.data))
@@ -402,6 +405,65 @@ def test_recorder_takes_in_batches_in_time_order_with_the_receive_time(
                       for topic, t, stamp in rows])
     assert delay.min() >= 0, 'logged before it was published'
     assert np.median(delay) < 20e6, f'median delay {np.median(delay) / 1e6:.1f} ms'
+
+
+@pytest.mark.ros
+def test_recorder_counts_what_its_full_queue_dropped(tmp_path, ros_node):
+    """A recorder that falls queue_depth messages behind loses the oldest (DDS drops them
+    from its queue); the gap in the publisher's sequence numbers counts them, and a topic
+    with two publishers interleaving is reported as not judged, not as losses."""
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from rail_msgs_py.executor import make_executor
+    from rail_recorder.recorder_node import RecorderNode, lost_summary
+    one, two = '/rail_test/lost_one', '/rail_test/lost_two'
+    pub = ros_node.node.create_publisher(JointState, one, _reliable(100))
+    pubs2 = [ros_node.node.create_publisher(JointState, two, _reliable(100))
+             for _ in range(2)]
+    rec = RecorderNode('rec_lost', context=ros_node.context, parameter_overrides=[
+        Parameter('output', value=str(tmp_path / 'lost.mcap')),
+        Parameter('topics', value=[one, two]), Parameter('queue_depth', value=5),
+        Parameter('nice', value=0)])
+    ex = make_executor(context=ros_node.context)
+    ex.add_node(rec)
+    meas = convert.JointStateWriter(channels.MEASUREMENT_CHANNELS)
+    try:
+        deadline = time.monotonic() + 20
+        while (pub.get_subscription_count() < 1 or
+               min(p.get_subscription_count() for p in pubs2) < 1) and \
+                time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        data = meas.fill_serialized(np.zeros(8), 0)
+        pub.publish(data)                       # the first one is taken: the baseline
+        assert pub.wait_for_all_acked(Duration(seconds=20))
+        assert rec.drain(ex, timeout_s=10.0, quiet_s=0.1) == 1
+        assert rec.lost() == {one: 0, two: 0}
+        for _ in range(50):                      # the recorder does not take meanwhile
+            pub.publish(data)
+        for _ in range(3):                       # two publishers, far apart in numbers
+            pubs2[0].publish(data)
+        for _ in range(3):
+            pubs2[1].publish(data)
+            pubs2[0].publish(data)
+        for p in (pub, *pubs2):
+            assert p.wait_for_all_acked(Duration(seconds=20))
+        assert rec.drain(ex, timeout_s=10.0, quiet_s=0.1) == 5 + 5
+        assert rec.lost() == {one: 45, two: None}
+        text = lost_summary(rec.lost())
+        assert text.startswith(f'LOST 45 message(s) before they were taken: {one}: 45')
+        assert f'not judged (several publishers or a restart): {two}' in text
+    finally:
+        ex.shutdown(timeout_sec=1.0)
+        rec.destroy_node()
+        for p in (pub, *pubs2):
+            ros_node.node.destroy_publisher(p)
+    # the bag says so too (rail bag info: the 'lost' column and a warning)
+    from rail_core.bag_reader import bag_info
+    info = bag_info(tmp_path / 'lost.mcap')
+    assert {t['topic']: t['lost'] for t in info['topics']} == {one: 45, two: 'unknown'}
+    assert f'{one}: 45 message(s) lost by the recorder before it took them' in \
+        info['warnings']
+    assert lost_summary({one: 0}) == 'no message lost (1 topic(s) checked by sequence number)'
 
 
 @pytest.mark.ros

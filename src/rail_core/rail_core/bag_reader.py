@@ -851,6 +851,11 @@ def _gaps(t_ns: np.ndarray) -> dict:
             'threshold_s': thr / _NS}
 
 
+#: Metadata record in which our recorder writes, per topic, the messages lost before it
+#: took them (``rail_recorder.mcap_bag.LOST_METADATA``, the same name).
+LOST_METADATA = 'rail_recorder_lost'
+
+
 def bag_info(path, topic_map: Optional[Mapping[str, str]] = None) -> dict:
     """Topics, types, counts, duration, rate and gaps of a bag (from the log times).
 
@@ -861,7 +866,9 @@ def bag_info(path, topic_map: Optional[Mapping[str, str]] = None) -> dict:
         with, per topic: ``topic, type, count, duration_s, rate_hz`` (count - 1 over the
         first-to-last log time), ``period_median_s``, ``gaps`` (``count`` of intervals
         longer than 1.5 median periods, ``longest_s``, ``at_s`` from the bag start,
-        ``threshold_s``), ``stamped_rate_hz`` (from header stamps, JointState only).
+        ``threshold_s``), ``stamped_rate_hz`` (from header stamps, JointState only),
+        ``lost`` (messages the recorder lost before it took them: an int, 'unknown', or
+        None when the bag does not say: another recorder, or ours killed).
     """
     reader = BagReader(path, topic_map)
     times: Dict[int, List[np.ndarray]] = {}
@@ -881,6 +888,11 @@ def bag_info(path, topic_map: Optional[Mapping[str, str]] = None) -> dict:
                 stamps.setdefault(cid, []).append(
                     st[:, :4].copy().view('<i4')[:, 0].astype(np.int64) * _NS
                     + st[:, 4:].copy().view('<u4')[:, 0])
+    lost: Dict[str, object] = {}
+    for rec in reader.metadata:
+        if rec.name == LOST_METADATA:
+            for topic, v in rec.metadata.items():
+                lost[(topic_map or {}).get(topic, topic)] = int(v) if v.isdigit() else v
     topics = []
     t_all = []
     for cid, ch in sorted(reader.channels.items()):
@@ -892,14 +904,17 @@ def bag_info(path, topic_map: Optional[Mapping[str, str]] = None) -> dict:
                  'duration_s': dur,
                  'rate_hz': (t.size - 1) / dur if t.size > 1 and dur > 0 else None,
                  'period_median_s': float(np.median(d)) / _NS if d.size else None,
-                 'gaps': _gaps(t), 'stamped_rate_hz': None}
+                 'gaps': _gaps(t), 'stamped_rate_hz': None, 'lost': lost.get(ch.topic)}
         if cid in stamps:
             s = np.concatenate(stamps[cid])
             sd = float(s.max() - s.min()) / _NS if s.size else 0.0
             entry['stamped_rate_hz'] = (s.size - 1) / sd if s.size > 1 and sd > 0 else None
         topics.append(entry)
     allt = np.concatenate(t_all) if t_all else np.zeros(0, np.int64)
-    return {'path': str(path), 'complete': reader.complete, 'warnings': reader.warnings,
+    warnings = list(reader.warnings) + [
+        f"{e['topic']}: {e['lost']} message(s) lost by the recorder before it took them"
+        for e in topics if isinstance(e['lost'], int) and e['lost'] > 0]
+    return {'path': str(path), 'complete': reader.complete, 'warnings': warnings,
             'message_count': int(allt.size),
             'start_ns': int(allt.min()) if allt.size else None,
             'end_ns': int(allt.max()) if allt.size else None,

@@ -34,12 +34,16 @@ from mcap.writer import CompressionType, Writer
 
 from rail_msgs_py import schemas as _schemas
 
-__all__ = ['ROSBAG2_METADATA_VERSION', 'qos_to_dict', 'offered_qos_profiles_yaml',
+__all__ = ['ROSBAG2_METADATA_VERSION', 'LOST_METADATA', 'qos_to_dict', 'offered_qos_profiles_yaml',
            'header_stamp_ns', 'Ros2McapWriter', 'COMPRESSIONS', 'default_bag_path',
            'bag_metadata', 'serialized_bag_metadata']
 
 #: rosbag2 bag-information version written by Jazzy.
 ROSBAG2_METADATA_VERSION = 9
+#: Metadata record of the recorder's losses: topic -> messages lost before they were
+#: taken (decimal), or 'unknown' (read by ``rail_core.bag_reader.bag_info``, which keeps
+#: the same name: the core does not import this package).
+LOST_METADATA = 'rail_recorder_lost'
 COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE}
 _NS = 1_000_000_000
@@ -242,6 +246,11 @@ class Ros2McapWriter:
         """Close the open chunk and push everything to the OS (survives SIGKILL)."""
         if not self.closed:
             self._writer.flush()
+
+    def add_metadata(self, name: str, data: Dict[str, str]) -> None:
+        """A Metadata record (string keys and values), e.g. :data:`LOST_METADATA`."""
+        self._check_open()
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
 
     # ------------------------------------------------------------------ metadata
     def bag_metadata(self) -> dict:

@@ -49,6 +49,15 @@ into the bag included); at 1 kHz the recorder takes 4-5 messages per sample, on 
 cores the loop runs on. Messages received after a take began wait for the next one, so
 the file stays in time order.
 
+Losses are counted, not silent: a subscription's queue holds ``queue_depth`` messages, and
+when the recorder falls that far behind (a starved process, a take period too long for
+the rate) DDS drops the oldest. Every message carries its publisher's sequence number, so
+a gap between two taken messages of a topic is that many lost (:meth:`RecorderNode.lost`;
+WARN when it happens, the totals printed at the end and written into the bag as the
+Metadata record :data:`~rail_recorder.mcap_bag.LOST_METADATA`, which ``rail bag info``
+shows). A topic whose numbers go back (several
+publishers interleaving, a publisher restarted) cannot be judged so: ``None``, unknown.
+
 Executor: :func:`rail_msgs_py.executor.make_executor` (the EventsExecutor driven by
 ``spin_once()`` in a loop; its ``spin()`` delivered none of 100 reliable messages from
 another process here and ignored signals, see :mod:`rail_msgs_py.executor`).
@@ -79,9 +88,10 @@ from rail_msgs_py.node import RailNode
 from rail_msgs_py.qos import adapt_request_to_offers
 from rail_msgs_py.topics import RECORDED_TOPICS
 
-from .mcap_bag import COMPRESSIONS, Ros2McapWriter, default_bag_path, qos_to_dict
+from .mcap_bag import (COMPRESSIONS, LOST_METADATA, Ros2McapWriter, default_bag_path,
+                       qos_to_dict)
 
-__all__ = ['RecorderNode', 'main']
+__all__ = ['RecorderNode', 'lost_summary', 'main']
 
 
 def _receive_time(item) -> int:
@@ -192,6 +202,10 @@ class RecorderNode(RailNode):
         self._pending: Dict[str, Optional[str]] = dict(zip(topics, types))
         self._recording_subs: Dict[str, object] = {}
         self._held: List[Tuple[int, str, bytes]] = []   # received after a take began
+        # per topic: the last publication sequence number taken, and the messages lost
+        # between taken ones (None: not judged, see the module docstring)
+        self._last_seq: Dict[str, int] = {}
+        self._lost: Dict[str, Optional[int]] = {}
         #: messages a callback wrote (the executor dispatched a subscription: 0 unless
         #: :func:`_detach` stopped working with an rclpy version)
         self.dispatched = 0
@@ -265,14 +279,39 @@ class RecorderNode(RailNode):
         file, one taken from another topic at the next."""
         cutoff = time.time_ns()
         batch = self._held
+        lost_now = 0
         for topic, sub in self._recording_subs.items():
             handle, msg_type = sub.handle, sub.msg_type
+            last, lost = self._last_seq.get(topic), self._lost.get(topic, 0)
             with handle:
                 while (got := handle.take_message(msg_type, True)) is not None:
                     data, info = got
                     batch.append((info.get('received_timestamp') or time.time_ns(),
                                   topic, data))
+                    seq = info.get('publication_sequence_number')
+                    if seq is None:
+                        continue
+                    if last is not None and lost is not None:
+                        if seq > last + 1:
+                            lost += seq - last - 1
+                            lost_now += seq - last - 1
+                        elif seq <= last:
+                            lost = None          # another publisher, or a restarted one
+                    last = seq
+            if last is not None:
+                self._last_seq[topic], self._lost[topic] = last, lost
+        if lost_now:
+            self.get_logger().warning(
+                f'{lost_now} message(s) lost before they were taken (so far: '
+                + ', '.join(f'{t}: {n}' for t, n in self._lost.items() if n)
+                + f'): the queues of queue_depth={self._queue_depth} overflowed; '
+                'raise queue_depth or lower take_period_s', throttle_duration_sec=1.0)
         return self._write_batch(batch, None if final else cutoff)
+
+    def lost(self) -> Dict[str, Optional[int]]:
+        """Messages lost per recorded topic so far, by the gaps in its publisher's
+        sequence numbers between taken messages (None: not judged, numbers went back)."""
+        return {t: self._lost.get(t, 0) for t in self._recording_subs}
 
     def take_held(self) -> int:
         """Write what an earlier take held back (nothing new is taken)."""
@@ -325,6 +364,8 @@ class RecorderNode(RailNode):
                 self.take(final=True)
             except (InvalidHandle, _rclpy.RCLError):   # subscriptions gone: what is held
                 self.take_held()
+            self._writer.add_metadata(LOST_METADATA, {
+                t: 'unknown' if n is None else n for t, n in self.lost().items()})
             for topic, msg_type in self._pending.items():
                 if msg_type is not None:
                     self._writer.add_topic(topic, msg_type)
@@ -338,6 +379,18 @@ class RecorderNode(RailNode):
             sub.destroy()
         self._recording_subs = {}
         super().destroy_node()
+
+
+def lost_summary(lost: Dict[str, Optional[int]]) -> str:
+    """One line on what :meth:`RecorderNode.lost` found."""
+    n = sum(v for v in lost.values() if v)
+    unknown = sorted(t for t, v in lost.items() if v is None)
+    text = (f'LOST {n} message(s) before they were taken: '
+            + ', '.join(f'{t}: {v}' for t, v in sorted(lost.items()) if v)) if n else \
+        f'no message lost ({len(lost) - len(unknown)} topic(s) checked by sequence number)'
+    if unknown:
+        text += f"; not judged (several publishers or a restart): {', '.join(unknown)}"
+    return text
 
 
 def main(args: Optional[List[str]] = None) -> int:
@@ -371,6 +424,7 @@ def main(args: Optional[List[str]] = None) -> int:
             counts = node.counts()
             summary = ', '.join(f'{t}: {n}' for t, n in sorted(counts.items())) or 'none'
             print(f'recorder: {sum(counts.values())} messages ({summary})', flush=True)
+            print(f'recorder: {lost_summary(node.lost())}', flush=True)
             print(f'recorder: bag written to {path}', flush=True)
             node.destroy_node()
         rclpy.try_shutdown()

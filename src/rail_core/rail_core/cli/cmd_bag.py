@@ -148,10 +148,11 @@ def _cmd_info(args) -> int:
         print_json(info)
         return 0
     rows = [[t['topic'], t['type'], t['count'], t['duration_s'], t['rate_hz'],
-             t['gaps']['count'], t['gaps']['longest_s']] for t in info['topics']]
+             t['gaps']['count'], t['gaps']['longest_s'],
+             '-' if t['lost'] is None else t['lost']] for t in info['topics']]
     state = 'complete' if info['complete'] else 'TRUNCATED'
     print(format_table(['topic', 'type', 'count', 'duration s', 'rate Hz', 'gaps',
-                        'longest gap s'], rows,
+                        'longest gap s', 'lost'], rows,
                        title=f"{info['path']}: {state}, {info['message_count']} messages, "
                              f"{info['duration_s']:.3f} s"))
     return 0
