@@ -55,8 +55,9 @@ the rate) DDS drops the oldest. Every message carries its publisher's sequence n
 a gap between two taken messages of a topic is that many lost (:meth:`RecorderNode.lost`;
 WARN when it happens, the totals printed at the end and written into the bag as the
 Metadata record :data:`~rail_recorder.mcap_bag.LOST_METADATA`, which ``rail bag info``
-shows). A topic whose numbers go back (several
-publishers interleaving, a publisher restarted) cannot be judged so: ``None``, unknown.
+shows). A topic whose numbers go back (several publishers interleaving, a publisher
+restarted) cannot be judged so: ``None``, unknown (the first jump between two publishers
+may have been warned about as a loss before the numbers went back).
 
 Executor: :func:`rail_msgs_py.executor.make_executor` (the EventsExecutor driven by
 ``spin_once()`` in a loop; its ``spin()`` delivered none of 100 reliable messages from
