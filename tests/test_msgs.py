@@ -587,3 +587,26 @@ def test_rail_node_takes_integers_for_double_parameters_and_nothing_else(ros_nod
         assert node.get_parameter('x').value == 7.0 and node.get_parameter('n').value == 3
     finally:
         node.destroy_node()
+
+
+@pytest.mark.ros
+def test_rail_node_warns_about_a_parameter_it_does_not_declare(ros_node):
+    """ROS 2 ignores a value for an undeclared parameter; RailNode names it and the
+    closest declared name (a misspelt speed would otherwise run at the default)."""
+    from rail_msgs_py.node import RailNode
+    node = RailNode('t_rail_node_typo', context=ros_node.context,
+                    cli_args=['--ros-args', '-p', 'speed_km:=160', '-p', 'zzz:=1',
+                              '-p', 'speed_kmh:=120'])
+    try:
+        node.declare_parameter('speed_kmh', 200.0)
+        node.declare_parameter('rate_hz', 1000.0)
+        assert node.get_parameter('speed_kmh').value == 120.0
+        warned = []
+        node.get_logger().warning = lambda msg, **kw: warned.append(msg)
+        assert node.warn_undeclared_overrides() == ['speed_km', 'zzz']
+        assert warned == ["parameter 'speed_km' is given but t_rail_node_typo has no such "
+                          "parameter: ignored (did you mean 'speed_kmh'?)",
+                          "parameter 'zzz' is given but t_rail_node_typo has no such "
+                          'parameter: ignored']
+    finally:
+        node.destroy_node()

@@ -1,5 +1,6 @@
 # Simulator node parameters (rail_sim_node.params.SCHEMA has the full list with ranges).
-# Floats must be written as floats (1000.0, not 1000): ROS parameters are typed.
+# An integer is taken for a float parameter (1000 as 1000.0: rail_msgs_py.node.RailNode);
+# a misspelt name is ignored by ROS 2 but warned about by the node.
 rail_sim:
   ros__parameters:
     mode: realtime              # realtime | lockstep

@@ -102,6 +102,7 @@ class ControllerNode(RailNode):
             integer_range=[IntegerRange(from_value=0, to_value=99, step=1)], **ro))
         self.declare_parameter('timing_log', '', ParameterDescriptor(
             description="write loop timing samples (.npz) at exit; '' = none", **ro))
+        self.warn_undeclared_overrides()
         g = lambda n: self.get_parameter(n).value  # noqa: E731
         path = g('controller_file')
         if not path:

@@ -1,4 +1,5 @@
-"""``RailNode``: the rclpy ``Node`` our nodes are, taking integers for double parameters.
+"""``RailNode``: the rclpy ``Node`` our nodes are: integers for double parameters, and a
+warning for a parameter given but never declared.
 
 ROS 2 types parameters strictly: a parameter declared with a float default refuses an
 integer, so ``-p speed_kmh:=160``, ``speed_kmh: 160`` in a YAML parameter file or a set
@@ -11,9 +12,15 @@ the command line or a parameter file, is converted when the parameter is declare
 set (``ros2 param set``, ``set_parameters``) by a pre-set callback, before the node's own
 validation sees it. Everything else stays as strict as ROS makes it (a string for a
 double, a float for an integer, a bool for a number are refused as before).
+
+ROS 2 also ignores, without a word, a value given for a parameter the node does not
+declare: ``speed_km: 160`` (for ``speed_kmh``) in a parameter file runs at the default
+200 km/h. :meth:`RailNode.warn_undeclared_overrides`, called once a node has declared its
+parameters, logs a WARN naming each such value and the closest declared name.
 """
 from __future__ import annotations
 
+import difflib
 from typing import Any, List, Optional
 
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
@@ -50,3 +57,15 @@ class RailNode(Node):
                 p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
             out.append(p)
         return out
+
+    def warn_undeclared_overrides(self) -> List[str]:
+        """WARN for each value given (command line, parameter file) for a parameter this
+        node has not declared (ROS 2 would ignore it silently); returns their names."""
+        unknown = sorted(n for n in self._parameter_overrides if not self.has_parameter(n))
+        declared = sorted(self.list_parameters([], 0).names)
+        for name in unknown:
+            close = difflib.get_close_matches(name, declared, n=1)
+            self.get_logger().warning(
+                f"parameter '{name}' is given but {self.get_name()} has no such parameter: "
+                'ignored' + (f" (did you mean '{close[0]}'?)" if close else ''))
+        return unknown

@@ -143,6 +143,7 @@ class RecorderNode(RailNode):
         self.declare_parameter('discovery_period_s', 0.2, ParameterDescriptor(**ro))
         self.declare_parameter('nice', 10, ParameterDescriptor(**ro))
         self.declare_parameter('drain_timeout_s', 3.0, ParameterDescriptor(**ro))
+        self.warn_undeclared_overrides()
         p = {name: self._value(name) for name in (
             'output', 'bag_directory', 'run_name', 'topics', 'types', 'flush_period_s',
             'chunk_size', 'compression', 'queue_depth', 'take_period_s',

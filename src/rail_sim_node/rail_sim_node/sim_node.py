@@ -100,6 +100,7 @@ class SimNode(RailNode):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         for p in P.SCHEMA:
             self.declare_parameter(p.name, p.default, _descriptor(p))
+        self.warn_undeclared_overrides()
         self.p = P.validate_all({p.name: self.get_parameter(p.name).value for p in P.SCHEMA})
         t0 = time.monotonic()
         self.plant, self.feed, info = P.build_plant(self.p)
