@@ -31,7 +31,8 @@ __all__ = ['RailNode']
 
 
 class RailNode(Node):
-    """``rclpy.node.Node`` taking integer values for double parameters (module docstring)."""
+    """``rclpy.node.Node`` taking integer values for double parameters and warning about
+    values for undeclared ones (module docstring)."""
 
     def __init__(self, node_name: str, **kwargs):
         super().__init__(node_name, **kwargs)
