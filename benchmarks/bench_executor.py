@@ -39,9 +39,9 @@ if role == 'timer':
     c0 = time.process_time()
     while time.monotonic() < t_end:
         ex.spin_once(timeout_sec=0.05)
-    p = np.diff(ticks[200:]) * 1e6
+    p = np.diff(ticks[min(200, len(ticks) // 5):]) * 1e6   # warm-up dropped
     out = {'cpu_share': (time.process_time() - c0) / arg, 'ticks': len(ticks),
-           'period_p99_us': float(np.percentile(p, 99))}
+           'period_p99_us': float(np.percentile(p, 99)) if p.size else None}
 elif role in ('pong', 'pong_raw'):
     raw = role == 'pong_raw'
     pub = node.create_publisher(Float64MultiArray, '/bench_pong', 10)
@@ -79,7 +79,7 @@ elif role == 'ping_paced':
     t_end = time.monotonic() + arg
     while time.monotonic() < t_end:
         ex.spin_once(timeout_sec=0.05)
-    r = np.asarray(st['rtt'][200:]) * 1e6
+    r = np.asarray(st['rtt'][min(200, len(st['rtt']) // 5):]) * 1e6   # warm-up dropped
     out = {'paced_rtt_p50_us': float(np.percentile(r, 50)) if r.size else None,
            'paced_rtt_p99_us': float(np.percentile(r, 99)) if r.size else None,
            'paced_rtt_max_us': float(r.max()) if r.size else None,

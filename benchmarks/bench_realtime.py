@@ -85,6 +85,19 @@ def _stop(p: subprocess.Popen, timeout=10.0):
     return p.wait()
 
 
+def _require_logs(logs: dict, process_log: Path) -> None:
+    """A clear error when a node wrote no timing log (it did not start or finish in
+    time, e.g. on a starved host), with the end of the processes' output."""
+    missing = [n for n, f in logs.items() if not Path(f).is_file()]
+    if missing:
+        try:
+            tail = Path(process_log).read_text(errors='replace')[-2000:]
+        except OSError:
+            tail = '(no output)'
+        raise RuntimeError(f"no timing log from {', '.join(missing)} (did not start, or "
+                           f'not finish in time); the processes wrote:\n{tail}')
+
+
 def _cpu_s(pid: int) -> float:
     """CPU time (user + system, s) a live process has used so far (0 if gone)."""
     try:
@@ -208,6 +221,8 @@ def realtime_phase(tmp: Path, duration: float, ctl: str, rate: float,
         pass
     for p in ps:
         _stop(p)
+    out.close()
+    _require_logs(logs, tmp / f'realtime_{trigger}.log')
     T = 1.0 / rate
     sim, c, e = (np.load(logs[n]) for n in ('sim', 'ctl', 'empty'))
     return {'controller_period': _period_stats(c['tick_s'], T),
@@ -254,6 +269,7 @@ def lockstep_phase(tmp: Path, duration: float, ctl: str, record: bool) -> dict:
     sampler.stop()
     for p in ps:
         _stop(p)
+    _require_logs({'sim': log}, Path(out.name))
     d = np.load(log)
     sps = float(d['steps'] / d['wall_s'])
     # CPU per step between the first and the last sample: far less sensitive than the
