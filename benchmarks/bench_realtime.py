@@ -222,7 +222,7 @@ def realtime_phase(tmp: Path, duration: float, ctl: str, rate: float,
     for p in ps:
         _stop(p)
     out.close()
-    _require_logs(logs, tmp / f'realtime_{trigger}.log')
+    _require_logs(logs, Path(out.name))
     T = 1.0 / rate
     sim, c, e = (np.load(logs[n]) for n in ('sim', 'ctl', 'empty'))
     return {'controller_period': _period_stats(c['tick_s'], T),

@@ -112,8 +112,7 @@ def main(argv=None) -> int:
                             Parameter('output', value=str(bag)),
                             Parameter('topics', value=topics),
                             Parameter('nice', value=0)])
-                        writer = node._writer
-                        count = lambda: writer.message_count   # noqa: E731
+                        count = lambda: sum(node.counts().values())   # noqa: E731
                     ex.add_node(node)
                     t0 = time.monotonic()
                     while count() < 100 * args.topics:       # subscribed and receiving

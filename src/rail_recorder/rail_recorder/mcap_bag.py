@@ -34,7 +34,8 @@ from mcap.writer import CompressionType, Writer
 
 from rail_msgs_py import schemas as _schemas
 
-__all__ = ['ROSBAG2_METADATA_VERSION', 'LOST_METADATA', 'qos_to_dict', 'offered_qos_profiles_yaml',
+__all__ = ['ROSBAG2_METADATA_VERSION', 'LOST_METADATA', 'qos_to_dict',
+           'offered_qos_profiles_yaml',
            'header_stamp_ns', 'Ros2McapWriter', 'COMPRESSIONS', 'default_bag_path',
            'bag_metadata', 'serialized_bag_metadata']
 
