@@ -25,11 +25,15 @@ import sys
 CHILD = r'''
 import json, sys, time, numpy as np, rclpy
 from std_msgs.msg import Float64MultiArray
-from rail_msgs_py.executor import make_executor
+from rail_msgs_py.executor import make_executor, set_cpu_affinity, set_realtime_priority
 role, kind, arg = sys.argv[1], sys.argv[2], float(sys.argv[3])
+rt_priority = int(sys.argv[4]) if len(sys.argv) > 4 else 0     # SCHED_FIFO (0: off)
+cpus = sys.argv[5] if len(sys.argv) > 5 else ''                  # pinned to ('' = not)
 rclpy.init()
 node = rclpy.create_node(f'bench_{role}')
 ex = make_executor(kind)
+set_realtime_priority(rt_priority, node.get_logger())
+set_cpu_affinity(cpus, node.get_logger())
 out = {}
 if role == 'timer':
     ticks = []

@@ -9,6 +9,11 @@ machine give at best). Reported: loop period p50/p99/max and deadline misses (pe
 and control law) and publish time (both command topics), the measurement-to-command
 latency (simulator publish -> command back at the simulator, p50/p99), the simulator's
 real-time factor and late (caught-up) steps, each beside the empty timer's figures.
+Just before each realtime phase (``--floor-duration`` s, default a third of
+``--duration``) the floor under the latency: an empty round trip paced at 1 kHz
+(``bench_executor.py``'s), no computation; ``latency p99 / floor p99`` says how much the
+loop adds to what rclpy, DDS and the host give at that time. ``--rt-priority N`` puts the
+simulator, the controller and both baselines under SCHED_FIFO N (not the recorder).
 
 Lock-step phase (``--lockstep-duration`` s simulated, default 5): full model, controller
 and recorder; steps per second of wall time (and real-time factor), and the CPU time per
@@ -39,11 +44,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 RT_ARGS: list = []          # ['-p', 'rt_priority:=N'] with --rt-priority N
+RT_PRIORITY = [0]          # N: the same for the baselines (empty timer, floor)
+PIN = {'sim': '', 'ctl': ''}   # --pin: the simulator on CPU 0, the controller on CPU 1
 
 EMPTY_TIMER = r'''
 import sys, time, signal, numpy as np, rclpy
 from rclpy.executors import ExternalShutdownException
-from rail_msgs_py.executor import make_executor, spin_until
+from rail_msgs_py.executor import make_executor, set_realtime_priority, spin_until
 rate, out = float(sys.argv[1]), sys.argv[2]
 rclpy.init()
 node = rclpy.create_node('empty_timer_baseline')
@@ -54,6 +61,7 @@ def cb():
     comp.append(time.perf_counter() - t0)
 node.create_timer(1.0 / rate, cb)
 ex = make_executor(); ex.add_node(node)
+set_realtime_priority(int(sys.argv[3]), node.get_logger())
 try:
     spin_until(ex)
 except (KeyboardInterrupt, ExternalShutdownException):
@@ -197,20 +205,49 @@ def _latency_legs(sim, c, rate: float) -> dict:
             'leg_back': _pct(r[:, 3] - r[:, 2])}
 
 
+def floor_phase(seconds: float) -> dict:
+    """The floor under the loop's latency, measured just before a realtime phase: the
+    1 kHz paced round trip of ``bench_executor.py`` (a timer publishes pre-serialized
+    bytes, a second process answers from a raw subscription at once, no computation),
+    on the same executor and scheduler as the loop. Its round-trip time is what rclpy,
+    DDS and this host give a measurement -> command latency at best, minute by minute."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bench_executor import CHILD
+    from rail_msgs_py.executor import executor_kind
+    env, kind, prio = _env(), executor_kind(), str(RT_PRIORITY[0])
+    pong = subprocess.Popen([PY, '-c', CHILD, 'pong_raw', kind, str(seconds + 60), prio,
+                             PIN['ctl']],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        p = subprocess.run([PY, '-c', CHILD, 'ping_paced', kind, str(seconds), prio,
+                            PIN['sim']],
+                           env=env, capture_output=True, text=True, timeout=seconds * 3 + 90)
+    finally:
+        _stop(pong)
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith('{')]
+    if p.returncode != 0 or not lines:
+        raise RuntimeError(f'the round-trip floor failed: {p.stderr[-1000:]}')
+    r = json.loads(lines[-1])
+    return {'p50_us': r['paced_rtt_p50_us'], 'p99_us': r['paced_rtt_p99_us'],
+            'max_us': r['paced_rtt_max_us'], 'n': r['paced_round_trips']}
+
+
 def realtime_phase(tmp: Path, duration: float, ctl: str, rate: float,
                    trigger: str = 'measurement') -> dict:
     env = _env()
     logs = {n: tmp / f'{n}_{trigger}_timing.npz' for n in ('sim', 'ctl', 'empty')}
     out = open(tmp / f'realtime_{trigger}.log', 'w')
-    ps = [subprocess.Popen([PY, '-c', EMPTY_TIMER, str(rate), str(logs['empty'])], env=env,
-                           stdout=out, stderr=subprocess.STDOUT),
+    ps = [subprocess.Popen([PY, '-c', EMPTY_TIMER, str(rate), str(logs['empty']),
+                            str(RT_PRIORITY[0])], env=env, stdout=out,
+                           stderr=subprocess.STDOUT),
           subprocess.Popen([PY, '-m', 'rail_controller_node.controller_node', '--ros-args',
-                            *RT_ARGS,
+                            *RT_ARGS, '-p', f"cpu_affinity:='{PIN['ctl']}'",
                             '-p', f'controller_file:={ctl}', '-p', 'mode:=realtime',
                             '-p', f'trigger:={trigger}',
                             '-p', f'timing_log:={logs["ctl"]}'], env=env, stdout=out,
                            stderr=subprocess.STDOUT),
           subprocess.Popen([PY, '-m', 'rail_sim_node.sim_node', '--ros-args', *RT_ARGS,
+                            '-p', f"cpu_affinity:='{PIN['sim']}'",
                             '-p', 'mode:=realtime', '-p', f'rate_hz:={float(rate)}',
                             '-p', f'duration_s:={duration + 2.0}',
                             '-p', f'timing_log:={logs["sim"]}'], env=env, stdout=out,
@@ -249,10 +286,13 @@ def lockstep_phase(tmp: Path, duration: float, ctl: str, record: bool) -> dict:
                                     '-p', f'output:={tmp / "bench.mcap"}'], env=env,
                                    stdout=out, stderr=subprocess.STDOUT))
     ps.append(subprocess.Popen([PY, '-m', 'rail_controller_node.controller_node',
-                                '--ros-args', *RT_ARGS, '-p', f'controller_file:={ctl}',
+                                '--ros-args', *RT_ARGS,
+                                '-p', f"cpu_affinity:='{PIN['ctl']}'",
+                                '-p', f'controller_file:={ctl}',
                                 '-p', 'mode:=lockstep'], env=env, stdout=out,
                                stderr=subprocess.STDOUT))
     sim = subprocess.Popen([PY, '-m', 'rail_sim_node.sim_node', '--ros-args', *RT_ARGS,
+                            '-p', f"cpu_affinity:='{PIN['sim']}'",
                             '-p', 'mode:=lockstep', '-p', f'duration_s:={duration}',
                             '-p', f'min_subscribers:={2 if record else 1}',
                             '-p', f'timing_log:={log}'], env=env, stdout=out,
@@ -299,6 +339,12 @@ def main(argv=None) -> int:
     ap.add_argument('--no-gc-freeze', action='store_true')
     ap.add_argument('--rt-priority', type=int, default=0,
                     help='SCHED_FIFO priority of simulator and controller (0 = normal)')
+    ap.add_argument('--pin', action='store_true',
+                    help='simulator (and the floor\'s sender) on CPU 0, controller (and '
+                         'the floor\'s answerer) on CPU 1; baselines otherwise not pinned')
+    ap.add_argument('--floor-duration', type=float, default=None,
+                    help='the round-trip floor measured before each realtime phase (s; '
+                         'default a third of --duration, 0 = none)')
     ap.add_argument('--json', action='store_true')
     args = ap.parse_args(argv)
     if args.executor:
@@ -307,14 +353,20 @@ def main(argv=None) -> int:
         os.environ['RAIL_GC_FREEZE'] = '0'
     if args.rt_priority:
         RT_ARGS[:] = ['-p', f'rt_priority:={args.rt_priority}']
+        RT_PRIORITY[0] = args.rt_priority
+    if args.pin:
+        PIN.update(sim='0', ctl='1')
+    floor_s = args.duration / 3 if args.floor_duration is None else args.floor_duration
     res = {}
     with tempfile.TemporaryDirectory(prefix='rail_bench_') as td:
         tmp = Path(td)
         ctl = _controller_file(tmp, args.controller)
         if not args.skip_realtime:
             for trig in args.triggers.split(','):
+                floor = floor_phase(floor_s) if floor_s > 0 else None
                 res[f'realtime_{trig}'] = realtime_phase(tmp, args.duration, ctl, args.rate,
                                                          trig)
+                res[f'realtime_{trig}']['round_trip_floor'] = floor
         if not args.skip_lockstep:
             res['lockstep_recorded'] = lockstep_phase(tmp, args.lockstep_duration, ctl, True)
             res['lockstep_no_recorder'] = lockstep_phase(tmp, args.lockstep_duration, ctl,
@@ -325,7 +377,8 @@ def main(argv=None) -> int:
     from rail_msgs_py.executor import executor_kind
     print(f'online stack timing ({os.cpu_count()} cores, shared); rate {args.rate:g} Hz; '
           f"executor {executor_kind()}; gc.freeze {'off' if args.no_gc_freeze else 'on'}; "
-          f"SCHED_FIFO {args.rt_priority or 'off'} (simulator, controller)")
+          f"SCHED_FIFO {args.rt_priority or 'off'} (simulator, controller, baselines); "
+          f"pinned: {'simulator CPU 0, controller CPU 1' if args.pin else 'no'}")
     for name, r in res.items():
         if not name.startswith('realtime_'):
             continue
@@ -345,6 +398,7 @@ def main(argv=None) -> int:
                          ('controller publish/step', 'controller_publish'),
                          ('empty timer callback', 'empty_timer_compute'),
                          ('meas -> command latency', 'latency'),
+                         ('  floor: empty round trip', 'round_trip_floor'),
                          ('  sim -> controller callback', 'leg_to_controller'),
                          ('  in the controller', 'leg_in_controller'),
                          ('  controller -> sim callback', 'leg_back')):
@@ -354,6 +408,10 @@ def main(argv=None) -> int:
         if r.get('controller_frame_share') is not None:
             print(f"updates reading the bytes in the compiled call (frame_lti_limits) "
                   f"{100 * r['controller_frame_share']:.1f} %")
+        lat, fl = r.get('latency'), r.get('round_trip_floor')
+        if lat and fl and fl['p99_us']:
+            print(f"latency p99 / floor p99 {lat['p99_us'] / fl['p99_us']:.2f} (floor: "
+                  f"{fl['n']} paced 1 kHz round trips just before the phase)")
         ce, ee = r['controller_period'], r['empty_timer_period']
         if ce and ee:
             print(f"p99 period error ratio controller/empty timer "

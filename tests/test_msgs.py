@@ -555,8 +555,9 @@ def test_type_hash_matches_what_rclpy_reports_on_the_graph(ros_node):
 @pytest.mark.ros
 def test_rail_node_takes_integers_for_double_parameters_and_nothing_else(ros_node, tmp_path):
     """`-p x:=2`, `y: 3` in a parameter file and a set to 7 give doubles 2.0, 3.0, 7.0 (a
-    plain rclpy Node refuses the first, checked beside it); a string or a bool for a
-    double, a float for an integer and an integer for a string stay refused."""
+    plain rclpy Node refuses the first, checked beside it); `-p s:=4` for a string gives
+    '4' (`cpu_affinity:=1`; refused by the plain Node too); a string or a bool for a
+    double, a float for an integer, a float or a bool for a string stay refused."""
     from rclpy.exceptions import InvalidParameterTypeException
     from rclpy.node import Node
     from rclpy.parameter import Parameter
@@ -569,6 +570,8 @@ def test_rail_node_takes_integers_for_double_parameters_and_nothing_else(ros_nod
     try:
         with pytest.raises(InvalidParameterTypeException):
             plain.declare_parameter('x', 0.5)
+        with pytest.raises(InvalidParameterTypeException):
+            plain.declare_parameter('s', 'text')
     finally:
         plain.destroy_node()
     node = RailNode('t_rail_node', context=ros_node.context, cli_args=args)
@@ -577,14 +580,18 @@ def test_rail_node_takes_integers_for_double_parameters_and_nothing_else(ros_nod
                                     ('z', 0.25, 0.25)):
             p = node.declare_parameter(name, default)
             assert p.value == want and type(p.value) is type(default), (name, p.value)
-        with pytest.raises(InvalidParameterTypeException):
-            node.declare_parameter('s', 'text')                 # an integer for a string
+        s_ = node.declare_parameter('s', 'text')                # an integer for a string
+        assert s_.value == '4' and s_.type_ == Parameter.Type.STRING
         assert node.set_parameters([Parameter('x', value=7)])[0].successful
         x = node.get_parameter('x')
         assert x.value == 7.0 and x.type_ == Parameter.Type.DOUBLE
-        for name, value in (('x', 'seven'), ('x', True), ('n', 2.5)):
+        assert node.set_parameters([Parameter('s', value=12)])[0].successful
+        assert node.get_parameter('s').value == '12'
+        for name, value in (('x', 'seven'), ('x', True), ('n', 2.5), ('s', 2.5),
+                            ('s', True)):
             assert not node.set_parameters([Parameter(name, value=value)])[0].successful
         assert node.get_parameter('x').value == 7.0 and node.get_parameter('n').value == 3
+        assert node.get_parameter('s').value == '12'
     finally:
         node.destroy_node()
 

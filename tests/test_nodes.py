@@ -8,6 +8,7 @@ import re
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -406,6 +407,46 @@ def test_executor_choice_and_realtime_priority_are_validated(monkeypatch):
     assert ex.set_realtime_priority(0) is False           # off: scheduler untouched
     with pytest.raises(ValueError, match='rt_priority'):
         ex.set_realtime_priority(100)
+
+def test_cpu_lists_are_read_as_taskset_writes_them():
+    from rail_msgs_py.executor import parse_cpu_list, set_cpu_affinity
+    assert parse_cpu_list('') == [] and parse_cpu_list('  ') == []
+    assert parse_cpu_list('1') == [1]
+    assert parse_cpu_list('0,2-3') == [0, 2, 3]
+    assert parse_cpu_list(' 3 , 1-2,2 ') == [1, 2, 3]
+    for bad in ('a', '3-1', '-1', '1-', ',', '1.5', '0x1', '1 2'):
+        with pytest.raises(ValueError, match='cpu_affinity'):
+            parse_cpu_list(bad)
+    with pytest.raises(ValueError, match='must be a string'):
+        parse_cpu_list(1)
+    assert set_cpu_affinity('') == []                     # off: nothing pinned
+    beyond = max(os.sched_getaffinity(0)) + 1             # never usable, on any machine
+    with pytest.raises(ValueError, match=f"CPU {beyond} not usable here"):
+        set_cpu_affinity(f'0-{beyond}')
+
+
+def test_cpu_affinity_pins_every_thread_and_those_started_later():
+    """Threads that exist (the middleware's) and one started after (inheriting): all on
+    the CPU asked for (on a one-CPU machine this cannot fail; CI has two)."""
+    cpu = max(os.sched_getaffinity(0))
+    code = textwrap.dedent('''
+        import os, sys, threading
+        from rail_msgs_py.executor import set_cpu_affinity
+        ev = threading.Event()
+        ts = [threading.Thread(target=ev.wait) for _ in range(3)]
+        ts[0].start(); ts[1].start()
+        assert set_cpu_affinity(sys.argv[1]) == [int(sys.argv[1])]
+        ts[2].start()
+        masks = [sorted(os.sched_getaffinity(int(t))) for t in os.listdir('/proc/self/task')]
+        ev.set()
+        print(len(masks), sorted(set(map(tuple, masks))))
+    ''')
+    r = subprocess.run([sys.executable, '-c', code, str(cpu)], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    n, masks = r.stdout.split(None, 1)
+    assert int(n) >= 4 and masks.strip() == f'[({cpu},)]', r.stdout   # + library threads
+
 
 # ============================================================== real nodes over DDS
 ros = pytest.mark.ros
@@ -816,6 +857,44 @@ def test_bad_trigger_parameter_exits_nonzero_with_reason(tmp_path):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert 'controller_node: error:' in r.stderr and "'measurement' or 'timer'" in r.stderr, \
+        r.stderr
+
+
+def _cpus_allowed(pid: int) -> set:
+    """The distinct ``Cpus_allowed_list`` of all threads of process ``pid``."""
+    out = set()
+    for tid in os.listdir(f'/proc/{pid}/task'):
+        try:
+            status = Path(f'/proc/{pid}/task/{tid}/status').read_text()
+        except OSError:                 # a thread that ended meanwhile
+            continue
+        out.update(ln.split(':', 1)[1].strip() for ln in status.splitlines()
+                   if ln.startswith('Cpus_allowed_list:'))
+    return out
+
+
+@ros
+def test_nodes_pin_all_their_threads_to_the_cpus_asked_for(tmp_path):
+    """``-p cpu_affinity:=N`` (an integer on the command line, as an engineer writes it):
+    every thread of the running controller on CPU N; a CPU the machine does not have
+    stops the simulator at start with the reason (exit 2)."""
+    cpu = max(os.sched_getaffinity(0))
+    ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')
+    ctl = Proc(CTL + _args(controller_file=ctl_file, cpu_affinity=cpu), tmp_path, 'ctl')
+    try:
+        t_end = time.monotonic() + 60
+        while 'pinned to CPU' not in ctl.output() and time.monotonic() < t_end:
+            assert ctl.p.poll() is None, ctl.output()
+            time.sleep(0.1)
+        assert f'pinned to CPU {cpu} (' in ctl.output(), ctl.output()
+        assert _cpus_allowed(ctl.p.pid) == {str(cpu)}
+    finally:
+        assert ctl.stop() == 0, ctl.output()
+    beyond = max(os.sched_getaffinity(0)) + 1
+    r = subprocess.run(SIM + _args(cpu_affinity=f'0-{beyond}'), env=ENV,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert 'sim_node: error:' in r.stderr and f'CPU {beyond} not usable here' in r.stderr, \
         r.stderr
 
 

@@ -4,6 +4,7 @@ rail_controller:
     mode: realtime              # realtime | lockstep (must match rail_sim)
     trigger: measurement        # realtime: measurement (update on each sample) | timer
     rt_priority: 0              # SCHED_FIFO priority 1..99 on a HIL machine; 0 = normal
+    cpu_affinity: ''            # CPUs to pin to, as for taskset -c ('1', '2-3'); '' = any
     stale_timeout_s: 0.05       # realtime watchdog: measurement age that trips it
     lockstep_stale_timeout_s: 2.0
     ramp_time_s: 0.02           # ramp to zero force after a trip

@@ -26,6 +26,8 @@ Parameters
     forces were zero, measured by the controller itself).
     ``force_limit_n``, ``rate_limit_n_per_s`` (0 = the file's; may only tighten).
     ``diagnostics_period_s`` (0.5), ``timing_log`` ('' or .npz path for benchmarks).
+    ``rt_priority`` (SCHED_FIFO), ``cpu_affinity`` (CPUs, as for ``taskset -c``): a HIL
+    machine's settings for its loop processes.
 """
 from __future__ import annotations
 
@@ -100,6 +102,10 @@ class ControllerNode(RailNode):
             description='SCHED_FIFO priority of all threads of the node (1..99, as for a HIL '
                         'loop process; needs CAP_SYS_NICE); 0 = normal scheduler',
             integer_range=[IntegerRange(from_value=0, to_value=99, step=1)], **ro))
+        self.declare_parameter('cpu_affinity', '', ParameterDescriptor(
+            description="CPUs to pin all threads of the node to, as for taskset -c ('1', "
+                        "'2-3'; a HIL machine gives the loop processes cores of their own, "
+                        "isolcpus); '' = not pinned", **ro))
         self.declare_parameter('timing_log', '', ParameterDescriptor(
             description="write loop timing samples (.npz) at exit; '' = none", **ro))
         self.warn_undeclared_overrides()

@@ -27,8 +27,8 @@ from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedE
 from rclpy.signals import SignalHandlerOptions
 
 __all__ = ['EXECUTORS', 'executor_kind', 'make_executor', 'freeze_heap',
-           'set_niceness', 'set_realtime_priority', 'spin_until', 'StopRequests',
-           'run_loop_node']
+           'parse_cpu_list', 'set_cpu_affinity', 'set_niceness', 'set_realtime_priority',
+           'spin_until', 'StopRequests', 'run_loop_node']
 
 EXECUTORS = ('events', 'single')
 ENV_VAR = 'RAIL_EXECUTOR'
@@ -82,6 +82,52 @@ def set_realtime_priority(priority: int, logger=None) -> bool:
     if logger is not None:
         logger.info(f'SCHED_FIFO priority {priority} on {len(tids)} threads')
     return True
+
+
+def parse_cpu_list(spec: str) -> list[int]:
+    """The CPUs of a list in the syntax of ``taskset -c`` and the kernel's ``isolcpus``
+    (``'1'``, ``'0,2'``, ``'2-3'``, ``'0,2-3'``), sorted; ``''`` -> ``[]`` (no pinning)."""
+    if not isinstance(spec, str):
+        raise ValueError(f'cpu_affinity must be a string such as "1" or "2-3", got {spec!r}')
+    cpus: set = set()
+    for part in filter(None, (p.strip() for p in spec.split(','))):
+        lo, sep, hi = part.partition('-')
+        try:
+            a, b = (int(lo), int(hi)) if sep else (int(lo), int(lo))
+        except ValueError:
+            raise ValueError(f'cpu_affinity {spec!r}: {part!r} is not a CPU number or a '
+                             'range such as 2-3') from None
+        if a < 0 or b < a:
+            raise ValueError(f'cpu_affinity {spec!r}: {part!r} is not a CPU number or a '
+                             'range such as 2-3')
+        cpus.update(range(a, b + 1))
+    if spec.strip() and not cpus:
+        raise ValueError(f'cpu_affinity {spec!r} names no CPU')
+    return sorted(cpus)
+
+
+def set_cpu_affinity(spec: str, logger=None) -> list[int]:
+    """Pin every thread of this process (threads started later inherit it) to the CPUs of
+    ``spec`` (:func:`parse_cpu_list`), as a HIL set-up puts its loop processes on cores of
+    their own (``isolcpus``); ``''`` leaves them alone. Returns the CPUs applied.
+    ValueError for a bad list or a CPU this process may not run on (the usable ones named)."""
+    cpus = parse_cpu_list(spec)
+    if not cpus:
+        return []
+    usable = sorted(os.sched_getaffinity(0))
+    missing = sorted(set(cpus) - set(usable))
+    if missing:
+        raise ValueError(f'cpu_affinity {spec!r}: CPU {", ".join(map(str, missing))} '
+                         f'not usable here (usable: {",".join(map(str, usable))})')
+    tids = _threads()
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except ProcessLookupError:          # a thread that ended meanwhile
+            pass
+    if logger is not None:
+        logger.info(f'pinned to CPU {",".join(map(str, cpus))} ({len(tids)} threads)')
+    return cpus
 
 
 def _threads() -> list[int]:
@@ -162,7 +208,8 @@ def run_loop_node(prog: str, make_node: Callable[[], object],
                   args: Optional[Sequence[str]] = None) -> int:
     """The ``main`` of a loop node (simulator, controller): start, spin, stop cleanly.
 
-    ``make_node()`` builds the node; it has an ``rt_priority`` parameter, a
+    ``make_node()`` builds the node; it has ``rt_priority`` and ``cpu_affinity``
+    parameters (:func:`set_realtime_priority`, :func:`set_cpu_affinity`), a
     ``write_timing_log()`` method, and may have ``done`` (the run ended by itself: spinning
     stops, and the last messages get 0.2 s to leave) and ``exit_code``. Returns 2 after
     printing ``<prog>: error: ...`` when ``make_node`` raises one of ``bad_input`` (a bad
@@ -177,6 +224,7 @@ def run_loop_node(prog: str, make_node: Callable[[], object],
     try:
         try:
             node = make_node()
+            set_cpu_affinity(node.get_parameter('cpu_affinity').value, node.get_logger())
         except bad_input as exc:
             print(f'{prog}: error: {exc}', file=sys.stderr)
             return 2

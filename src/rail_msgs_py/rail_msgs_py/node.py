@@ -10,8 +10,11 @@ an engineer writing a speed or a force does not think of its decimal point. A
 ``RailNode`` takes an integer for a double parameter as that number: the override, from
 the command line or a parameter file, is converted when the parameter is declared, and a
 set (``ros2 param set``, ``set_parameters``) by a pre-set callback, before the node's own
-validation sees it. Everything else stays as strict as ROS makes it (a string for a
-double, a float for an integer, a bool for a number are refused as before).
+validation sees it. In the same way an integer for a string parameter is taken as its
+digits: ``-p cpu_affinity:=1`` (the CLI and YAML read ``1`` as an integer, ``2-3`` as a
+string); for any other string parameter the node's own validation then names what is wrong
+with the text. Everything else stays as strict as ROS makes it (a string for a double, a
+float for an integer, a bool for a number are refused as before).
 
 ROS 2 also ignores, without a word, a value given for a parameter the node does not
 declare: ``speed_km: 160`` (for ``speed_kmh``) in a parameter file runs at the default
@@ -30,9 +33,16 @@ from rclpy.parameter import Parameter
 __all__ = ['RailNode']
 
 
+def _as(kind: type, p: Parameter) -> Parameter:
+    """The integer parameter ``p`` as a double (its number) or a string (its digits)."""
+    if kind is float:
+        return Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+    return Parameter(p.name, Parameter.Type.STRING, str(p.value))
+
+
 class RailNode(Node):
-    """``rclpy.node.Node`` taking integer values for double parameters and warning about
-    values for undeclared ones (module docstring)."""
+    """``rclpy.node.Node`` taking integer values for double (and string) parameters and
+    warning about values for undeclared ones (module docstring)."""
 
     def __init__(self, node_name: str, **kwargs):
         super().__init__(node_name, **kwargs)
@@ -41,21 +51,23 @@ class RailNode(Node):
     def declare_parameter(self, name: str, value: Any = None,
                           descriptor: Optional[ParameterDescriptor] = None,
                           ignore_override: bool = False) -> Parameter:
-        if type(value) is float and not ignore_override:
+        if type(value) in (float, str) and not ignore_override:
             # rclpy keeps the command line's and the parameter files' values here, by name
             # (no public accessor); replaced before the declaration reads it
             override = self._parameter_overrides.get(name)
             if override is not None and override.type_ == Parameter.Type.INTEGER:
-                self._parameter_overrides[name] = Parameter(
-                    name, Parameter.Type.DOUBLE, float(override.value))
+                self._parameter_overrides[name] = _as(type(value), override)
         return super().declare_parameter(name, value, descriptor, ignore_override)
 
     def _integers_as_doubles(self, parameters: List[Parameter]) -> List[Parameter]:
         out = []
         for p in parameters:
-            if p.type_ == Parameter.Type.INTEGER and self.has_parameter(p.name) and \
-                    self.describe_parameter(p.name).type == ParameterType.PARAMETER_DOUBLE:
-                p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+            if p.type_ == Parameter.Type.INTEGER and self.has_parameter(p.name):
+                declared = self.describe_parameter(p.name).type
+                if declared == ParameterType.PARAMETER_DOUBLE:
+                    p = _as(float, p)
+                elif declared == ParameterType.PARAMETER_STRING:
+                    p = _as(str, p)
             out.append(p)
         return out
 

@@ -85,6 +85,9 @@ SCHEMA: tuple[Param, ...] = (
           range=(1, 10000)),
     Param('rt_priority', 0, 'SCHED_FIFO priority of all threads of the node (1..99, as for '
           'a HIL loop process; needs CAP_SYS_NICE); 0 = normal scheduler', range=(0, 99)),
+    Param('cpu_affinity', '', "CPUs to pin all threads of the node to, as for taskset -c "
+          "('1', '2-3'; a HIL machine gives the loop processes cores of their own, "
+          "isolcpus); '' = not pinned"),
     Param('timing_log', '', "file (.npz) to write the loop timing samples to at exit "
           "(benchmarks); '' = none"),
     Param('resend_period_s', 0.25, 'lockstep: re-publish measurement k when its command has '
