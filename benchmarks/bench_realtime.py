@@ -338,7 +338,8 @@ def main(argv=None) -> int:
                     help='executor of every node (default: $RAIL_EXECUTOR or events)')
     ap.add_argument('--no-gc-freeze', action='store_true')
     ap.add_argument('--rt-priority', type=int, default=0,
-                    help='SCHED_FIFO priority of simulator and controller (0 = normal)')
+                    help='SCHED_FIFO priority of simulator, controller and the baselines '
+                         '(0 = normal)')
     ap.add_argument('--pin', action='store_true',
                     help='simulator (and the floor\'s sender) on CPU 0, controller (and '
                          'the floor\'s answerer) on CPU 1; baselines otherwise not pinned')

@@ -46,7 +46,7 @@ class RailNode(Node):
 
     def __init__(self, node_name: str, **kwargs):
         super().__init__(node_name, **kwargs)
-        self.add_pre_set_parameters_callback(self._integers_as_doubles)
+        self.add_pre_set_parameters_callback(self._integers_as_declared)
 
     def declare_parameter(self, name: str, value: Any = None,
                           descriptor: Optional[ParameterDescriptor] = None,
@@ -59,7 +59,7 @@ class RailNode(Node):
                 self._parameter_overrides[name] = _as(type(value), override)
         return super().declare_parameter(name, value, descriptor, ignore_override)
 
-    def _integers_as_doubles(self, parameters: List[Parameter]) -> List[Parameter]:
+    def _integers_as_declared(self, parameters: List[Parameter]) -> List[Parameter]:
         out = []
         for p in parameters:
             if p.type_ == Parameter.Type.INTEGER and self.has_parameter(p.name):
