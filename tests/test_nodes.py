@@ -408,6 +408,7 @@ def test_executor_choice_and_realtime_priority_are_validated(monkeypatch):
     with pytest.raises(ValueError, match='rt_priority'):
         ex.set_realtime_priority(100)
 
+
 def test_cpu_lists_are_read_as_taskset_writes_them():
     from rail_msgs_py.executor import parse_cpu_list, set_cpu_affinity
     assert parse_cpu_list('') == [] and parse_cpu_list('  ') == []
