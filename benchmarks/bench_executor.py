@@ -115,9 +115,12 @@ node.destroy_node(); rclpy.try_shutdown()
 '''
 
 
-def _run(role, kind, arg, env, timeout):
-    p = subprocess.run([sys.executable, '-c', CHILD, role, kind, str(arg)], env=env,
-                       capture_output=True, text=True, timeout=timeout)
+def run_child(role, kind, arg, env, timeout, rt_priority=0, cpus=''):
+    """Run :data:`CHILD` in ``role`` to its end and return what it measured (a dict);
+    ``rt_priority`` (SCHED_FIFO, 0 = off) and ``cpus`` (pinned to, '' = not) as the
+    loop's nodes take them (``bench_realtime.py`` runs its latency floor through here)."""
+    p = subprocess.run([sys.executable, '-c', CHILD, role, kind, str(arg), str(rt_priority),
+                        cpus], env=env, capture_output=True, text=True, timeout=timeout)
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith('{')]
     if p.returncode != 0 or not lines:
         raise RuntimeError(f'{role}/{kind} failed: {p.stderr[-500:]}')
@@ -134,11 +137,11 @@ def main(argv=None) -> int:
     env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
     res = {}
     for kind in ('single', 'events'):
-        t = _run('timer', kind, args.seconds, env, args.seconds + 60)
+        t = run_child('timer', kind, args.seconds, env, args.seconds + 60)
         pong = subprocess.Popen([sys.executable, '-c', CHILD, 'pong', kind, '90'], env=env,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            pp = _run('ping', kind, args.round_trips, env, 120)
+            pp = run_child('ping', kind, args.round_trips, env, 120)
         finally:
             pong.kill()
             pong.wait()
@@ -146,7 +149,7 @@ def main(argv=None) -> int:
                                  str(args.seconds + 60)], env=env,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            paced = _run('ping_paced', kind, args.seconds, env, args.seconds + 90)
+            paced = run_child('ping_paced', kind, args.seconds, env, args.seconds + 90)
         finally:
             pong.kill()
             pong.wait()

@@ -41,11 +41,13 @@ from pathlib import Path
 
 import numpy as np
 
+from bench_executor import CHILD as ROUND_TRIP, run_child
+
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
-RT_ARGS: list = []          # ['-p', 'rt_priority:=N'] with --rt-priority N
-RT_PRIORITY = [0]          # N: the same for the baselines (empty timer, floor)
-PIN = {'sim': '', 'ctl': ''}   # --pin: the simulator on CPU 0, the controller on CPU 1
+#: --rt-priority N (SCHED_FIFO of the loop's nodes and both baselines; 0 = off) and --pin
+#: (the simulator, and the floor's sender, on CPU 0; the controller, and its answerer, on 1)
+SCHED = {'rt_priority': 0, 'cpus': {'sim': '', 'ctl': ''}}
 
 EMPTY_TIMER = r'''
 import sys, time, signal, numpy as np, rclpy
@@ -205,29 +207,27 @@ def _latency_legs(sim, c, rate: float) -> dict:
             'leg_back': _pct(r[:, 3] - r[:, 2])}
 
 
+def _sched_args(role: str) -> list:
+    """The ``--ros-args`` of the loop's node ``role`` ('sim', 'ctl') for :data:`SCHED`."""
+    return ['-p', f"rt_priority:={SCHED['rt_priority']}",
+            '-p', f"cpu_affinity:='{SCHED['cpus'][role]}'"]
+
+
 def floor_phase(seconds: float) -> dict:
     """The floor under the loop's latency, measured just before a realtime phase: the
     1 kHz paced round trip of ``bench_executor.py`` (a timer publishes pre-serialized
     bytes, a second process answers from a raw subscription at once, no computation),
     on the same executor and scheduler as the loop. Its round-trip time is what rclpy,
     DDS and this host give a measurement -> command latency at best, minute by minute."""
-    sys.path.insert(0, str(Path(__file__).parent))
-    from bench_executor import CHILD
     from rail_msgs_py.executor import executor_kind
-    env, kind, prio = _env(), executor_kind(), str(RT_PRIORITY[0])
-    pong = subprocess.Popen([PY, '-c', CHILD, 'pong_raw', kind, str(seconds + 60), prio,
-                             PIN['ctl']],
+    env, kind, prio, cpus = _env(), executor_kind(), SCHED['rt_priority'], SCHED['cpus']
+    pong = subprocess.Popen([PY, '-c', ROUND_TRIP, 'pong_raw', kind, str(seconds + 60),
+                             str(prio), cpus['ctl']],
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        p = subprocess.run([PY, '-c', CHILD, 'ping_paced', kind, str(seconds), prio,
-                            PIN['sim']],
-                           env=env, capture_output=True, text=True, timeout=seconds * 3 + 90)
+        r = run_child('ping_paced', kind, seconds, env, seconds * 3 + 90, prio, cpus['sim'])
     finally:
         _stop(pong)
-    lines = [ln for ln in p.stdout.splitlines() if ln.startswith('{')]
-    if p.returncode != 0 or not lines:
-        raise RuntimeError(f'the round-trip floor failed: {p.stderr[-1000:]}')
-    r = json.loads(lines[-1])
     return {'p50_us': r['paced_rtt_p50_us'], 'p99_us': r['paced_rtt_p99_us'],
             'max_us': r['paced_rtt_max_us'], 'n': r['paced_round_trips']}
 
@@ -238,16 +238,16 @@ def realtime_phase(tmp: Path, duration: float, ctl: str, rate: float,
     logs = {n: tmp / f'{n}_{trigger}_timing.npz' for n in ('sim', 'ctl', 'empty')}
     out = open(tmp / f'realtime_{trigger}.log', 'w')
     ps = [subprocess.Popen([PY, '-c', EMPTY_TIMER, str(rate), str(logs['empty']),
-                            str(RT_PRIORITY[0])], env=env, stdout=out,
+                            str(SCHED['rt_priority'])], env=env, stdout=out,
                            stderr=subprocess.STDOUT),
           subprocess.Popen([PY, '-m', 'rail_controller_node.controller_node', '--ros-args',
-                            *RT_ARGS, '-p', f"cpu_affinity:='{PIN['ctl']}'",
+                            *_sched_args('ctl'),
                             '-p', f'controller_file:={ctl}', '-p', 'mode:=realtime',
                             '-p', f'trigger:={trigger}',
                             '-p', f'timing_log:={logs["ctl"]}'], env=env, stdout=out,
                            stderr=subprocess.STDOUT),
-          subprocess.Popen([PY, '-m', 'rail_sim_node.sim_node', '--ros-args', *RT_ARGS,
-                            '-p', f"cpu_affinity:='{PIN['sim']}'",
+          subprocess.Popen([PY, '-m', 'rail_sim_node.sim_node', '--ros-args',
+                            *_sched_args('sim'),
                             '-p', 'mode:=realtime', '-p', f'rate_hz:={float(rate)}',
                             '-p', f'duration_s:={duration + 2.0}',
                             '-p', f'timing_log:={logs["sim"]}'], env=env, stdout=out,
@@ -286,13 +286,12 @@ def lockstep_phase(tmp: Path, duration: float, ctl: str, record: bool) -> dict:
                                     '-p', f'output:={tmp / "bench.mcap"}'], env=env,
                                    stdout=out, stderr=subprocess.STDOUT))
     ps.append(subprocess.Popen([PY, '-m', 'rail_controller_node.controller_node',
-                                '--ros-args', *RT_ARGS,
-                                '-p', f"cpu_affinity:='{PIN['ctl']}'",
+                                '--ros-args', *_sched_args('ctl'),
                                 '-p', f'controller_file:={ctl}',
                                 '-p', 'mode:=lockstep'], env=env, stdout=out,
                                stderr=subprocess.STDOUT))
-    sim = subprocess.Popen([PY, '-m', 'rail_sim_node.sim_node', '--ros-args', *RT_ARGS,
-                            '-p', f"cpu_affinity:='{PIN['sim']}'",
+    sim = subprocess.Popen([PY, '-m', 'rail_sim_node.sim_node', '--ros-args',
+                            *_sched_args('sim'),
                             '-p', 'mode:=lockstep', '-p', f'duration_s:={duration}',
                             '-p', f'min_subscribers:={2 if record else 1}',
                             '-p', f'timing_log:={log}'], env=env, stdout=out,
@@ -352,11 +351,9 @@ def main(argv=None) -> int:
         os.environ['RAIL_EXECUTOR'] = args.executor
     if args.no_gc_freeze:
         os.environ['RAIL_GC_FREEZE'] = '0'
-    if args.rt_priority:
-        RT_ARGS[:] = ['-p', f'rt_priority:={args.rt_priority}']
-        RT_PRIORITY[0] = args.rt_priority
+    SCHED['rt_priority'] = args.rt_priority
     if args.pin:
-        PIN.update(sim='0', ctl='1')
+        SCHED['cpus'] = {'sim': '0', 'ctl': '1'}
     floor_s = args.duration / 3 if args.floor_duration is None else args.floor_duration
     res = {}
     with tempfile.TemporaryDirectory(prefix='rail_bench_') as td:
