@@ -1,4 +1,4 @@
-"""Benchmark: bulk bag decoding (rail_core.bag_reader) against mcap-ros2-support's decoder.
+"""Benchmark: bulk bag decoding (rail_core.bag.reader) against mcap-ros2-support's decoder.
 
 Makes a synthetic one-hour 1 kHz run in a temporary directory: ``/rail/measurements``
 (JointState, 8 channels), ``/rail/actuator_forces`` (Float64MultiArray, 4) and
@@ -12,7 +12,7 @@ readers fall back to streaming, which is what both decoders do anyway).
 
 Then, in the same process:
 
-- bulk: :meth:`rail_core.bag_reader.BagReader.iter_batches` over the whole bag
+- bulk: :meth:`rail_core.bag.reader.BagReader.iter_batches` over the whole bag
   (streaming, nothing kept: memory bounded by a chunk) and :func:`read_topics` (keeps the
   decoded arrays);
 - generic: ``mcap.reader.make_reader(..., decoder_factories=[mcap_ros2 DecoderFactory])
@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 import zstandard
 
-from rail_core.bag_reader import BagReader, _Layout, read_topics
+from rail_core.bag.reader import BagReader, _Layout, read_topics
 
 NS = 1_000_000_000
 T0_LOG = 1_700_000_000 * NS

@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     ap.add_argument('--controller', default=str(ROOT / 'ros2_ws/controllers/best-parallel.json'))
     ap.add_argument('--n', type=int, default=3000)
     args = ap.parse_args(argv)
-    from rail_core.controller_file import load_controller
+    from rail_core.control.controller_file import load_controller
     from rail_controller_node.runtime import ControllerRuntime
     c = load_controller(args.controller)
     y = np.full(c.Bc.shape[1], 1e-3)

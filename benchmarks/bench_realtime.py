@@ -151,7 +151,7 @@ class _CpuSampler(threading.Thread):
 def _controller_file(tmp: Path, path: str | None) -> str:
     if path:
         return str(Path(path).resolve())
-    from rail_core.controller_file import save_controller, static_gain_controller
+    from rail_core.control.controller_file import save_controller, static_gain_controller
     Dc = np.zeros((4, 8))
     for j, (ia, idf) in enumerate([(0, 2), (1, 3), (4, 6), (5, 7)]):
         Dc[j, ia], Dc[j, idf] = -1500.0, -1e4

@@ -1,10 +1,10 @@
-"""Benchmark: fast discrete simulation (rail_core.simulation) against the plain numpy loop.
+"""Benchmark: fast discrete simulation (rail_core.sim.simulation) against the plain numpy loop.
 
 Builds a random stable 300-state model with vehicle-like structure (lightly damped modes
 0.5-60 Hz, 37 disturbance inputs, 4 control inputs, 60 outputs), discretises it at 1 kHz
 (exact ZOH), simulates 60 s (and 600 s when that is quick) with ``simulate`` and compares
 with the bare loop ``x = Ad x + Bd u + Nd w; y = C x + D u + M w`` run in the same process
-(a shorter stretch, scaled). If ``rail_core.vehicle.build_vehicle_model()`` exists, its
+(a shorter stretch, scaled). If ``rail_core.model.vehicle.build_vehicle_model()`` exists, its
 default model is benchmarked too. Prints figures only; no timing assertions.
 
 Run:  .venv/bin/python benchmarks/bench_simulation.py [--seconds 60] [--states 300]
@@ -21,7 +21,7 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 import numpy as np
 
-from rail_core.simulation import discretize, simulate, step_loop_reference
+from rail_core.sim.simulation import discretize, simulate, step_loop_reference
 from rail_core.statespace import NamedStateSpace
 
 FS_HZ = 1000.0
@@ -133,10 +133,10 @@ def main() -> None:
                              random_vehicle_like(args.states), 10 * args.seconds,
                              args.loop_seconds, rng))
     try:
-        from rail_core.vehicle import build_vehicle_model  # written by another helper
+        from rail_core.model.vehicle import build_vehicle_model  # written by another helper
     except ImportError:
         build_vehicle_model = None
-        print('rail_core.vehicle.build_vehicle_model not available: skipped')
+        print('rail_core.model.vehicle.build_vehicle_model not available: skipped')
     if build_vehicle_model is not None:
         try:
             vm = build_vehicle_model()

@@ -14,7 +14,7 @@ SPECTRA="${3:-erri-low,erri-high}"
 source "$ROOT/ros2_ws/env.sh"
 mkdir -p "$OUT"
 files=()
-for m in $(python -c "from rail_core.designs import method_names; print(' '.join(method_names()))"); do
+for m in $(python -c "from rail_core.control.registry import method_names; print(' '.join(method_names()))"); do
   echo "[compare] design $m" >&2
   rail design --method "$m" --out "$OUT/$m.json" >/dev/null
   files+=("$OUT/$m.json")

@@ -20,8 +20,10 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 
-from rail_core import bag_analysis, bag_reader, comfort
-from rail_core.bag_reader import BagError, BagReader, decode_message, read_topics
+from rail_core import comfort
+from rail_core.bag import analysis as bag_analysis
+from rail_core.bag import reader as bag_reader
+from rail_core.bag.reader import BagError, BagReader, decode_message, read_topics
 from rail_core.cli import main as rail_main
 from rail_msgs_py import channels, convert, qos, topics
 from rail_recorder.mcap_bag import Ros2McapWriter

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from rail_core.cases import appendix_d_tables, case_spec, run_passive
-from rail_core.simulation import discretize, simulate
-from rail_core.track import TrackRecord
-from rail_core.vehicle import VehicleConfig, build_assembly, build_vehicle_model
+from rail_core.sim.cases import appendix_d_tables, case_spec, run_passive
+from rail_core.sim.simulation import discretize, simulate
+from rail_core.track.irregularities import TrackRecord
+from rail_core.model.vehicle import VehicleConfig, build_assembly, build_vehicle_model
 
 
 @pytest.fixture(scope='module')
@@ -37,7 +37,7 @@ def test_vertical_only_symmetric_track_gives_symmetric_response(tmp_path):
     z = np.zeros(n)
     path = tmp_path / 'sym.csv'
     TrackRecord(x, vert, z, z, z, {}).to_csv(path)
-    from rail_core.cases import RunSpec
+    from rail_core.sim.cases import RunSpec
     run = run_passive(RunSpec('sym', 160.0, track_file=str(path), fs_hz=500.0))
     scale = np.abs(run['acc_front_right']).max()
     assert scale > 0

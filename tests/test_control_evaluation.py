@@ -4,13 +4,13 @@ import json
 import numpy as np
 import pytest
 
-from rail_core.actuator import ActuatorModel, with_actuator_dynamics, with_sensor_noise
-from rail_core.controller_file import load_controller, save_controller, static_gain_controller, \
+from rail_core.model.actuator import ActuatorModel, with_actuator_dynamics, with_sensor_noise
+from rail_core.control.controller_file import load_controller, save_controller, static_gain_controller, \
     zero_controller
-from rail_core.evaluation import EvalSpec, criteria_margin, evaluate
-from rail_core.skyhook import MODAL_TRANSFORM, SkyhookGains, design_skyhook, skyhook_statespace
-from rail_core.tuning import objective_from_results
-from rail_core.vehicle import build_vehicle_model
+from rail_core.control.evaluation import EvalSpec, criteria_margin, evaluate
+from rail_core.control.skyhook import MODAL_TRANSFORM, SkyhookGains, design_skyhook, skyhook_statespace
+from rail_core.control.tuning import objective_from_results
+from rail_core.model.vehicle import build_vehicle_model
 
 SHORT = dict(length_m=400.0)
 
@@ -54,7 +54,7 @@ def test_collocated_skyhook_damps_the_car_body_bounce_mode():
     """Closed loop on the continuous full model: bounce damping ratio goes up."""
     m = build_vehicle_model()
     plant = with_actuator_dynamics(m, ActuatorModel())
-    from rail_core.simulation import closed_loop, discretize
+    from rail_core.sim.simulation import closed_loop, discretize
     ctrl = design_skyhook(SkyhookGains(c_sky=(4e5, 0, 0, 0)))
     dpl = discretize(plant, 1e-3)
     cl = closed_loop(dpl, ctrl.as_statespace(), list(ctrl.input_names))

@@ -4,9 +4,9 @@ import json
 import numpy as np
 import pytest
 
-from rail_core.controller_file import (Controller, ControllerFileError, load_controller,
+from rail_core.control.controller_file import (Controller, ControllerFileError, load_controller,
                                        save_controller, static_gain_controller, zero_controller)
-from rail_core.vehicle import build_vehicle_model
+from rail_core.model.vehicle import build_vehicle_model
 
 
 def _dynamic_controller():

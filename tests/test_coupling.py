@@ -12,9 +12,9 @@ from rail_core.cli import main
 from rail_core.coupling import (ACC_OUTPUTS, MODAL_PATTERNS, decouple, decoupling_study,
                                 format_complex, frequency_response, pairing_analysis, plant,
                                 plant_response, plot_gains, relative_gains, rga, rga_at)
-from rail_core.validity import (default_grid, derivative_consistency, low_frequency_limits,
+from rail_core.model.validity import (default_grid, derivative_consistency, low_frequency_limits,
                                 validity_report)
-from rail_core.vehicle import build_vehicle_model
+from rail_core.model.vehicle import build_vehicle_model
 
 RNG = np.random.default_rng(7)
 LR = [1, 0, 3, 2]          # left/right mirror of (FR, FL, RR, RL)
@@ -219,7 +219,7 @@ def test_decoupling_study_on_the_vehicle(model):
 
 
 def test_plant_drops_only_unreachable_states(model):
-    from rail_core.vehicle import to_appendix_b
+    from rail_core.model.vehicle import to_appendix_b
     mb = to_appendix_b(model)
     p = plant(mb, 'defl')
     assert p.n_states == model.n_states      # the 24 track integrators are not driven by u

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from rail_core import lq_design as lq
-from rail_core import observer as ob
-from rail_core.simulation import closed_loop, discretize, simulate
+from rail_core.control import lq
+from rail_core.control import observer as ob
+from rail_core.sim.simulation import closed_loop, discretize, simulate
 from rail_core.statespace import NamedStateSpace
 
 
@@ -78,7 +78,7 @@ def test_rank3_finding():
 
 
 def test_balanced_residualization_keeps_dc_gain():
-    from rail_core.vehicle import MEASURED_OUTPUTS
+    from rail_core.model.vehicle import MEASURED_OUTPUTS
     dm = lq.reduced_design_model(order=20)
     assert dm.n_states == 20 and dm.is_stable()
     G0 = dm.select(outputs=list(MEASURED_OUTPUTS)).freqresp([0.0])[0]
@@ -88,7 +88,7 @@ def test_balanced_residualization_keeps_dc_gain():
 
 # ---------------------------------------------------------------------- observer
 def test_shaping_filter_variance_matches_erri_spectrum():
-    from rail_core.track import spectrum
+    from rail_core.track.irregularities import spectrum
     v = 200 / 3.6
     A, B, Cp, _ = ob.shaping_filter('erri-high', 'vertical_m', speed_mps=v)
     P = sla.solve_continuous_lyapunov(A, -B @ B.T)
@@ -188,7 +188,7 @@ FAST = {'order': 30, 'pade_section_s': 0.04}
 
 
 def _full_rho(c):
-    from rail_core.evaluation import EvalSpec, active_plant
+    from rail_core.control.evaluation import EvalSpec, active_plant
     p = discretize(active_plant(EvalSpec(), c), c.dt)
     cl = closed_loop(p, c.as_statespace(), [n for n in c.input_names if n in p.output_names])
     return float(np.max(np.abs(np.linalg.eigvals(cl.A))))
@@ -196,7 +196,7 @@ def _full_rho(c):
 
 @pytest.mark.parametrize('name', ['lq-thesis', 'lq-thesis-3act', 'lq-kalman', 'h2'])
 def test_registered_design_is_stable_on_full_model(name):
-    from rail_core.designs import get_method
+    from rail_core.control.registry import get_method
     c = get_method(name).design(dict(FAST), 250.0)
     assert c.provenance['method'] == name
     assert c.provenance['design_model_states'] == 30
@@ -206,8 +206,8 @@ def test_registered_design_is_stable_on_full_model(name):
 
 
 def test_preview_designs_and_bound_label():
-    from rail_core.designs import get_method
-    from rail_core.preview import TRACK_CHANNELS
+    from rail_core.control.registry import get_method
+    from rail_core.control.preview import TRACK_CHANNELS
     m = get_method('perfect-ff-bound')
     assert m.bound and 'NOT REALISABLE' in m.description
     assert not get_method('preview').bound
@@ -228,7 +228,7 @@ def test_design_from_a_user_model_file(tmp_path, capsys):
     file without the measured outputs is refused with the reason."""
     from rail_core.cli import main
     from rail_core.reduction import reduce_bt
-    from rail_core.vehicle import MEASURED_OUTPUTS, build_vehicle_model
+    from rail_core.model.vehicle import MEASURED_OUTPUTS, build_vehicle_model
     full = build_vehicle_model()
     small, _ = reduce_bt(full.select(outputs=list(MEASURED_OUTPUTS)), 30)
     path = small.save(tmp_path / 'dm.npz')

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rail_core.controller_file import load_controller, save_controller, static_gain_controller
-from rail_core.simulation import closed_loop, simulate
+from rail_core.control.controller_file import load_controller, save_controller, static_gain_controller
+from rail_core.sim.simulation import closed_loop, simulate
 from rail_core.statespace import NamedStateSpace
 from rail_controller_node.runtime import (ERROR, LOOP_STALL_S, OK, WARN, ControllerRuntime,
                                          WatchdogState)
@@ -237,7 +237,7 @@ def test_runtime_step_equals_accept_then_update_and_rejects_like_accept(kernels)
     Ac = np.diag([0.6, -0.4, 0.2])
     Bc, Cc = rng.standard_normal((nx, 8)) * 0.1, rng.standard_normal((4, nx)) * 500.0
     Dc = rng.standard_normal((4, 8)) * 300.0
-    from rail_core.controller_file import Controller
+    from rail_core.control.controller_file import Controller
     c = Controller(Ac, Bc, Cc, Dc, 1000.0, force_limit_n=2000.0, rate_limit_n_per_s=1e6)
     a, b = (ControllerRuntime(c, stale_timeout_s=0.01, ramp_time_s=0.005,
                               compiled_kernels=kernels) for _ in range(2))
@@ -279,7 +279,7 @@ def test_runtime_step_frame_reads_cdr_like_step_and_leaves_the_rest_to_it(kernel
     from rail_msgs_py.convert import JointStateParser, JointStateWriter
     rng = np.random.default_rng(8)
     nx = 3
-    from rail_core.controller_file import Controller
+    from rail_core.control.controller_file import Controller
     c = Controller(np.diag([0.6, -0.4, 0.2]), rng.standard_normal((nx, 8)) * 0.1,
                    rng.standard_normal((4, nx)) * 500.0, rng.standard_normal((4, 8)) * 300.0,
                    1000.0, force_limit_n=2000.0, rate_limit_n_per_s=1e6)
@@ -356,7 +356,7 @@ def test_runtime_dynamic_update_matches_state_space():
     rng = np.random.default_rng(1)
     Ac = np.diag([0.5, -0.3])
     Bc, Cc, Dc = rng.normal(size=(2, 8)), rng.normal(size=(4, 2)), rng.normal(size=(4, 8))
-    from rail_core.controller_file import Controller
+    from rail_core.control.controller_file import Controller
     c = Controller(Ac, Bc, Cc, Dc, 1000.0, rate_limit_n_per_s=1e12, force_limit_n=1e9)
     rt = ControllerRuntime(c)
     Y = rng.normal(size=(50, 8))
@@ -375,7 +375,7 @@ def test_runtime_bridge_of_lost_samples_keeps_the_discrete_time_of_the_plant():
     rng = np.random.default_rng(2)
     Ac = np.array([[0.9, 0.1], [-0.1, 0.8]])
     Bc, Cc, Dc = rng.normal(size=(2, 8)), rng.normal(size=(4, 2)), rng.normal(size=(4, 8))
-    from rail_core.controller_file import Controller
+    from rail_core.control.controller_file import Controller
     c = Controller(Ac, Bc, Cc, Dc, 1000.0, rate_limit_n_per_s=1e12, force_limit_n=1e9)
     rt = ControllerRuntime(c)
     Y = rng.normal(size=(8, 8))
@@ -606,7 +606,7 @@ def test_lockstep_through_ros_equals_offline_closed_loop(ros_ctx, procs, tmp_pat
     Y = np.array([Y[s] for s in stamps])
     U = np.array([U[s] for s in stamps])
     F = np.array([F[s] for s in stamps])
-    # offline: the same discrete plant and controller, closed by rail_core.simulation
+    # offline: the same discrete plant and controller, closed by rail_core.sim.simulation
     p = defaults()
     plant, feed, _ = build_plant(p)
     W = np.array([feed.w(k) for k in range(N_LOCKSTEP)])

@@ -392,7 +392,7 @@ def test_recorder_takes_in_batches_in_time_order_with_the_receive_time(
         rec.destroy_node()
         for p in pubs:
             ros_node.node.destroy_publisher(p)
-    from rail_core.bag_reader import bag_info
+    from rail_core.bag.reader import bag_info
     assert {t['topic']: t['lost'] for t in bag_info(out)['topics']} == {t: 0 for t in names}
     with open(out, 'rb') as f:
         reader = make_reader(f)
@@ -458,7 +458,7 @@ def test_recorder_counts_what_its_full_queue_dropped(tmp_path, ros_node):
         for p in (pub, *pubs2):
             ros_node.node.destroy_publisher(p)
     # the bag says so too (rail bag info: the 'lost' column and a warning)
-    from rail_core.bag_reader import bag_info
+    from rail_core.bag.reader import bag_info
     info = bag_info(tmp_path / 'lost.mcap')
     assert {t['topic']: t['lost'] for t in info['topics']} == {one: 45, two: 'unknown'}
     assert f'{one}: 45 message(s) lost by the recorder before it took them' in \

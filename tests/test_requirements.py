@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from rail_core.cli import main
-from rail_core.parameters import load_parameters
-from rail_core.requirements import (THESIS_INPUTS, ActuatorRating, compare_with_rating,
+from rail_core.model.parameters import load_parameters
+from rail_core.sim.requirements import (THESIS_INPUTS, ActuatorRating, compare_with_rating,
                                     element_statistics, fit_cog_height_to_force,
                                     load_control_force_n, parallel_roll_equilibrium,
                                     parallel_roll_inputs, passive_quasi_static,
                                     requirements_report, speed_limit_mps, superpose_scenario3)
-from rail_core.vehicle import build_vehicle_model
+from rail_core.model.vehicle import build_vehicle_model
 
 OURS = dict(m_kg=42776.0, h_m=1.05, e_m=1.3, d_m=1.0, f_m=1.0, k_p_npm=4.88e6)
 
@@ -29,7 +29,7 @@ def model():
 
 # ------------------------------------------------------------------ eq. 5.1, 5.15
 def test_speed_limit_reproduces_thesis_case2():
-    from rail_core import track_layout
+    from rail_core.track import layout as track_layout
     assert speed_limit_mps is track_layout.speed_limit_mps      # one implementation
     v = speed_limit_mps(300.0, 0.150)
     assert v * 3.6 == pytest.approx(87.3, abs=0.05)       # Section 5.3.1: 87 km/h

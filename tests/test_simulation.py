@@ -1,9 +1,9 @@
-"""Tests for rail_core.simulation: exact discretisation, fast simulation, closed loop."""
+"""Tests for rail_core.sim.simulation: exact discretisation, fast simulation, closed loop."""
 import numpy as np
 import pytest
 import scipy.signal
 
-from rail_core.simulation import (closed_loop, discretize, simulate, simulate_iter,
+from rail_core.sim.simulation import (closed_loop, discretize, simulate, simulate_iter,
                                   step_loop_reference)
 from rail_core.statespace import NamedStateSpace
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.integrate import cumulative_trapezoid
 
-from rail_core import track as T
-from rail_core import track_inputs as I
-from rail_core import track_layout as L
+from rail_core.track import irregularities as T
+from rail_core.track import inputs as I
+from rail_core.track import layout as L
 from rail_core.cli import main as rail_main
 
 AXLES = [8.75, 6.25, -6.25, -8.75]   # bogie centres +-7.5 m, wheelbase 2.5 m

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from rail_core.modes import modal_analysis, static_deflection
-from rail_core.parameters import ParameterError, load_parameters
+from rail_core.model.modes import modal_analysis, static_deflection
+from rail_core.model.parameters import ParameterError, load_parameters
 from rail_core.statespace import NamedStateSpace
-from rail_core.vehicle import (ACTUATOR_INPUTS, MEASURED_OUTPUTS, VehicleConfig, build_assembly,
+from rail_core.model.vehicle import (ACTUATOR_INPUTS, MEASURED_OUTPUTS, VehicleConfig, build_assembly,
                                build_vehicle_model, to_appendix_b)
 
 

@@ -9,6 +9,7 @@
   <maintainer email="rail-active-suspension@example.com">Active suspension team</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>rail_core</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>

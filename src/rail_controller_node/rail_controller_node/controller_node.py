@@ -45,7 +45,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from rail_core import compiled
-from rail_core.controller_file import ControllerFileError, load_controller
+from rail_core.control.controller_file import ControllerFileError, load_controller
 from rail_msgs_py import channels as ch
 from rail_msgs_py import topics as tp
 from rail_msgs_py.convert import (CommandWriter, JointStateParser, JointStateWriter,

@@ -1,7 +1,7 @@
 """Controller runtime: validation, LTI update, limits, watchdog ramp, statistics (no ROS).
 
 One update of the discrete controller of the controller file
-(:mod:`rail_core.controller_file`)::
+(:mod:`rail_core.control.controller_file`)::
 
     u[k]      = Cc x_c[k] + Dc y_m[k]
     x_c[k+1]  = Ac x_c[k] + Bc y_m[k]
@@ -9,7 +9,7 @@ One update of the discrete controller of the controller file
 followed by the controller's safety limits: the rate limit ``|u[k] - u[k-1]| <=
 rate_limit_n_per_s * dt`` and the force limit ``|u[k]| <= force_limit_n`` (the actuator
 model enforces its own limits again).  The same convention as
-:func:`rail_core.simulation.closed_loop`, so a lock-step run equals the offline closed loop
+:func:`rail_core.sim.simulation.closed_loop`, so a lock-step run equals the offline closed loop
 whenever no limit is active.
 
 Inputs are checked at the door (:meth:`ControllerRuntime.accept`): wrong length or
@@ -59,7 +59,7 @@ class ControllerRuntime:
 
     Parameters
     ----------
-    controller : rail_core.controller_file.Controller
+    controller : rail_core.control.controller_file.Controller
         Validated controller (matrices, rate, channel names, limits).
     stale_timeout_s : float
         Age of the newest measurement above which the stream counts as stale (s).

@@ -22,7 +22,7 @@ Useful facts the functions rely on and the tests check: the RGA is invariant to 
 input/output scaling (``RGA(D1 G D2) = RGA(G)``), hence to a scalar comfort weighting of
 all accelerations, and it is permutation-equivariant (``RGA(P1 G P2) = P1 RGA(G) P2``).
 
-Model: OUR vehicle (:mod:`rail_core.vehicle`, Manchester Benchmark Vehicle 1 extended), not
+Model: OUR vehicle (:mod:`rail_core.model.vehicle`, Manchester Benchmark Vehicle 1 extended), not
 the thesis's Bombardier coach, so the numbers differ from eq. 7.6-7.21.
 """
 from __future__ import annotations
@@ -35,7 +35,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .statespace import NamedStateSpace
+from rail_core.signals import ACC_CHANNELS as ACC_OUTPUTS
+from rail_core.signals import DEFL_CHANNELS as DEFL_OUTPUTS
+from rail_core.statespace import NamedStateSpace
 
 __all__ = ['ACC_OUTPUTS', 'DEFL_OUTPUTS', 'DEFAULT_FREQS_HZ', 'DECOUPLING_METHODS',
            'MODAL_PATTERNS', 'MODAL_NAMES',
@@ -43,8 +45,6 @@ __all__ = ['ACC_OUTPUTS', 'DEFL_OUTPUTS', 'DEFAULT_FREQS_HZ', 'DECOUPLING_METHOD
            'pairing_analysis', 'Decoupler', 'decouple', 'decoupling_study',
            'frequency_response', 'plot_gains', 'format_complex']
 
-ACC_OUTPUTS = ('acc_front_right', 'acc_front_left', 'acc_rear_right', 'acc_rear_left')
-DEFL_OUTPUTS = ('defl_front_right', 'defl_front_left', 'defl_rear_right', 'defl_rear_left')
 DEFAULT_FREQS_HZ = (0.0, 1.0, 5.0, 10.0, 40.0)
 DECOUPLING_METHODS = ('inverse', 'swap', 'W1G=P', 'GW2=P', 'modal')
 #: Columns: bounce, pitch, roll, warp patterns over (front right, front left, rear right,
@@ -215,7 +215,7 @@ def plant(model: NamedStateSpace, outputs='acc') -> NamedStateSpace:
 
 def _comfort_response(freq_hz) -> np.ndarray:
     try:
-        from .comfort import get_filter
+        from rail_core.comfort import get_filter
     except ImportError as exc:  # pragma: no cover - comfort.py is written in parallel
         raise RuntimeError('comfort weighting needs rail_core.comfort (get_filter)') from exc
     return np.asarray(get_filter('thesis-z').response(np.asarray(freq_hz, float)), complex)
@@ -324,7 +324,7 @@ def rga_at(model: NamedStateSpace, freqs_hz=DEFAULT_FREQS_HZ, outputs='acc',
     Parameters
     ----------
     model : NamedStateSpace
-        The vehicle (:func:`rail_core.vehicle.build_vehicle_model`), with the actuator
+        The vehicle (:func:`rail_core.model.vehicle.build_vehicle_model`), with the actuator
         inputs and the chosen outputs.
     freqs_hz : sequence of float
         Default 0, 1, 5, 10, 40 Hz (eq. 7.6-7.14).

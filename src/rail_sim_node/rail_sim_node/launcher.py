@@ -126,7 +126,7 @@ def main(argv=None) -> int:
 
     tmp = tempfile.TemporaryDirectory(prefix='rail_launch_')
     if args.passive or not args.controller:
-        from rail_core.controller_file import save_controller, zero_controller
+        from rail_core.control.controller_file import save_controller, zero_controller
         controller_file = str(save_controller(zero_controller(),
                                               Path(tmp.name) / 'passive.json'))
         _log('controller: passive (zero force)' + ('' if args.passive else

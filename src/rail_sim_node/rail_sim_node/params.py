@@ -155,7 +155,7 @@ def build_model(params: dict[str, Any]):
     """The continuous vehicle model named by the parameters."""
     from rail_core.statespace import NamedStateSpace
     if params['model'] == 'full':
-        from rail_core.vehicle import build_vehicle_model
+        from rail_core.model.vehicle import build_vehicle_model
         return build_vehicle_model(fidelity=params['fidelity'], scenario=params['scenario'],
                                    payload=params['payload'], speed_kmh=params['speed_kmh'])
     model = NamedStateSpace.load(params['model'])
@@ -173,8 +173,8 @@ def build_plant(params: dict[str, Any], model=None):
     """
     import numpy as np
 
-    from rail_core.track import TrackRecord, generate_track
-    from rail_core.track_inputs import WheelsetInputStream
+    from rail_core.track.irregularities import TrackRecord, generate_track
+    from rail_core.track.inputs import WheelsetInputStream
     from rail_msgs_py.channels import TRACK_PREVIEW_CHANNELS
 
     from .plant import ActuatorConfig, Plant, TrackFeed

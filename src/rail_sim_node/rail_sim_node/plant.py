@@ -12,7 +12,7 @@ so the plant used online has the augmented state ``[x; F]`` and input ``u``
 (:func:`augment_with_actuators`); the direct feed-through ``D F`` becomes part of ``C``,
 hence a measurement at sample ``k`` does not depend on the command of the same sample
 and the lock-step loop has no algebraic loop.  The augmented model is discretised once
-with the exact zero-order hold (:func:`rail_core.simulation.discretize`) and stepped
+with the exact zero-order hold (:func:`rail_core.sim.simulation.discretize`) and stepped
 ``x_{k+1} = A_d x_k + B_d u_k + N_d w_k``.
 
 Limits (the actuator's own, enforced again after the controller's): the held command is
@@ -34,8 +34,8 @@ from typing import Sequence
 import numpy as np
 
 from rail_core import compiled
-from rail_core.actuator import ActuatorModel, with_actuator_dynamics
-from rail_core.simulation import discretize
+from rail_core.model.actuator import ActuatorModel, with_actuator_dynamics
+from rail_core.sim.simulation import discretize
 from rail_core.statespace import NamedStateSpace
 
 __all__ = ['ActuatorConfig', 'Plant', 'PlantStep', 'TrackFeed', 'augment_with_actuators',
@@ -62,7 +62,7 @@ def augment_with_actuators(model: NamedStateSpace, bandwidth_hz: float,
     States ``[x; F]`` (``F`` named ``act.<input>``), inputs = the commanded forces (same
     names), outputs = the model's outputs (their ``D F`` part moved into ``C``) followed
     by ``applied_<input>`` (= ``F``, N).  Thin wrapper of
-    :func:`rail_core.actuator.with_actuator_dynamics` (the one implementation).
+    :func:`rail_core.model.actuator.with_actuator_dynamics` (the one implementation).
     """
     if not isinstance(model, NamedStateSpace) or model.is_discrete:
         raise ValueError('model must be a continuous-time NamedStateSpace')
@@ -231,7 +231,7 @@ class Plant:
 class TrackFeed:
     """Disturbance samples for the plant and the leading-wheelset preview, block-cached.
 
-    Wraps a :class:`rail_core.track_inputs.WheelsetInputStream` (eq. 4.3 form, 37
+    Wraps a :class:`rail_core.track.inputs.WheelsetInputStream` (eq. 4.3 form, 37
     channels) and maps its columns onto the model's disturbance names (a reduced or
     Appendix-B model uses a subset).
     """

@@ -100,13 +100,13 @@ def parse_topic_map(text: str) -> dict:
 
 
 def _bag_errors():
-    from rail_core.bag_reader import BagError
+    from rail_core.bag.reader import BagError
     return (BagError, OSError)
 
 
 # ---------------------------------------------------------------------------- analyze
 def _cmd_analyze(args) -> int:
-    from rail_core import bag_analysis
+    from rail_core.bag import analysis as bag_analysis
     tmap = parse_topic_map(args.topic_map)
     try:
         result, run, base = bag_analysis.analyze(args.bag, args.baseline, tmap)
@@ -137,7 +137,7 @@ def _cmd_analyze(args) -> int:
 
 # ---------------------------------------------------------------------------- info
 def _cmd_info(args) -> int:
-    from rail_core.bag_reader import bag_info
+    from rail_core.bag.reader import bag_info
     try:
         info = bag_info(args.bag, parse_topic_map(args.topic_map))
     except _bag_errors() as exc:
@@ -160,7 +160,7 @@ def _cmd_info(args) -> int:
 
 # ---------------------------------------------------------------------------- compare
 def _cmd_compare(args) -> int:
-    from rail_core.bag_analysis import compare_commands
+    from rail_core.bag.analysis import compare_commands
     try:
         res = compare_commands(args.bag, args.other, parse_topic_map(args.topic_map),
                                args.topic)
@@ -216,7 +216,7 @@ def _msg_class(msg_type: str):
 
 def _channels_of(path, topic_map) -> dict:
     """Topic -> ChannelInfo, from the summary section (or a full pass if it has none)."""
-    from rail_core.bag_reader import BagReader, ChannelInfo, normalise_type
+    from rail_core.bag.reader import BagReader, ChannelInfo, normalise_type
     probe = BagReader(path, topic_map)          # checks the magic
     try:
         from mcap.reader import make_reader
@@ -247,7 +247,7 @@ def play(path, rate: float = 1.0, topics=None, topic_map=None, loops: int = 1,
     The statistics give the lateness (actual publish time minus deadline).
     """
     import rclpy
-    from rail_core.bag_reader import iter_raw_messages
+    from rail_core.bag.reader import iter_raw_messages
     own = node is None
     if own:
         rclpy.init()

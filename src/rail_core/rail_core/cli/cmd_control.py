@@ -5,11 +5,11 @@ import json
 import sys
 from pathlib import Path
 
-from ..report import format_table, print_json
+from rail_core.report import format_table, print_json
 
 
 def _err(msg):
-    from ..cli import CliError
+    from rail_core.cli import CliError
     return CliError(msg)
 
 
@@ -58,8 +58,8 @@ def register(sub) -> None:
 
 
 def _design(args) -> int:
-    from ..controller_file import ControllerFileError, save_controller
-    from ..designs import get_method, method_names
+    from rail_core.control.controller_file import ControllerFileError, save_controller
+    from rail_core.control.registry import get_method, method_names
     try:
         method = get_method(args.method)
     except KeyError:
@@ -95,7 +95,7 @@ def _design(args) -> int:
 
 
 def _specs_from_args(args, ctrl):
-    from ..evaluation import EvalSpec
+    from rail_core.control.evaluation import EvalSpec
     scenario = args.scenario or ctrl.provenance.get('tuned_for_scenario', 'parallel')
     common = dict(seed=args.seed, length_m=args.length, scenario=scenario)
     if args.payload:
@@ -162,9 +162,9 @@ def summary_rows(results):
 
 
 def _evaluate(args) -> int:
-    from ..controller_file import ControllerFileError, load_controller
-    from ..evaluation import evaluate
-    from ..track import TrackFileError
+    from rail_core.control.controller_file import ControllerFileError, load_controller
+    from rail_core.control.evaluation import evaluate
+    from rail_core.track.irregularities import TrackFileError
     results = []
     for path in args.controller.split(','):
         try:
@@ -197,10 +197,10 @@ def _evaluate(args) -> int:
 
 
 def _tune(args) -> int:
-    from ..controller_file import ControllerFileError, load_controller, save_controller
-    from ..evaluation import EvalSpec
-    from ..skyhook import SkyhookGains
-    from ..tuning import skyhook_parameterisation, tune
+    from rail_core.control.controller_file import ControllerFileError, load_controller, save_controller
+    from rail_core.control.evaluation import EvalSpec
+    from rail_core.control.skyhook import SkyhookGains
+    from rail_core.control.tuning import skyhook_parameterisation, tune
     start = None
     if args.start:
         try:

@@ -8,7 +8,7 @@
 
 ``--model`` is read with ``NamedStateSpace.load`` (our export, or any ``.mat``/``.npz``
 with ``A``, ``B``, ``C``; ``C = B'`` when missing); without it the vehicle model of
-``rail_core.vehicle.build_vehicle_model()`` is used.
+``rail_core.model.vehicle.build_vehicle_model()`` is used.
 """
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from . import CliError
+from rail_core.cli import CliError
 
 METHODS = ('tailored-a', 'tailored-b', 'bt', 'fwbt')
 #: The measured outputs y1..y8 (thesis Section 4.1.3) the reduction is made for.
@@ -33,7 +33,7 @@ def register(subparsers) -> None:
                     'frequency-weighted balanced truncation (Enns, thesis weights of '
                     'Section 8.3.3); or --compare all of them at several orders.')
     p.add_argument('--model', type=Path, help='model file (.mat/.npz); default: the '
-                   'vehicle model of rail_core.vehicle')
+                   'vehicle model of rail_core.model.vehicle')
     p.add_argument('--method', choices=METHODS, help='reduction method')
     p.add_argument('--order', type=int, help='target order (tailored: at most this order)')
     p.add_argument('--f-max', type=float, default=40.0, dest='f_max',
@@ -87,13 +87,13 @@ def _load_model(path: Path | None, outputs: str = 'all'):
 
 
 def _load_model_raw(path: Path | None):
-    from ..statespace import ModelFileError, NamedStateSpace
+    from rail_core.statespace import ModelFileError, NamedStateSpace
     if path is None:
         try:
-            from .. import vehicle
+            from rail_core.model import vehicle
         except ImportError as exc:
-            raise CliError(f'no --model given and rail_core.vehicle is not available ({exc})')
-        _progress('building the vehicle model (rail_core.vehicle.build_vehicle_model)')
+            raise CliError(f'no --model given and rail_core.model.vehicle is not available ({exc})')
+        _progress('building the vehicle model (rail_core.model.vehicle.build_vehicle_model)')
         try:
             return vehicle.build_vehicle_model()
         except Exception as exc:  # a broken default model is a user-facing problem
@@ -109,7 +109,7 @@ def _load_model_raw(path: Path | None):
 
 
 def _reduce_one(model, method: str, order, args, progress=None):
-    from .. import reduction as red
+    from rail_core import reduction as red
     unstable = None if args.unstable == 'default' else args.unstable
     if progress:
         progress(f'{method} order {order if order is not None else "(limits)"}')
@@ -167,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from exc
     args.out.parent.mkdir(parents=True, exist_ok=True)
     reduced.save(args.out)
-    from ..report import format_table, print_json
+    from rail_core.report import format_table, print_json
     if args.json:
         d = report.to_dict()
         d['out'] = str(args.out)
@@ -217,8 +217,8 @@ def _run_compare(args) -> int:
     too_big = [o for o in orders if o > model.n_states]
     if too_big:
         raise CliError(f'--orders {too_big} exceed the model order {model.n_states}')
-    from .. import reduction as red
-    from ..report import format_table, print_json
+    from rail_core import reduction as red
+    from rail_core.report import format_table, print_json
     results, failures = {}, []
     for method in methods:
         for order in orders:
@@ -238,7 +238,7 @@ def _run_compare(args) -> int:
     summary['model'] = {'n_states': model.n_states, 'n_inputs': model.n_inputs,
                         'n_disturbances': model.n_disturbances,
                         'n_outputs': model.n_outputs,
-                        'source': str(args.model) if args.model else 'rail_core.vehicle'}
+                        'source': str(args.model) if args.model else 'rail_core.model.vehicle'}
     figures = []
     if not args.no_figures and results:
         _progress('plotting Bode overlays')
@@ -254,7 +254,7 @@ def _run_compare(args) -> int:
                 figures += [str(p) for p in red.plot_bode_overlays(
                     model, sel, out, prefix=f'bode_{method}')]
     summary['figures'] = figures
-    from ..report import to_jsonable
+    from rail_core.report import to_jsonable
     (out / 'reduction_comparison.json').write_text(
         json.dumps(to_jsonable(summary), indent=2, allow_nan=False) + '\n')
     if args.json:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..report import format_table, print_json
+from rail_core.report import format_table, print_json
 
 
 def register(sub) -> None:
@@ -32,8 +32,8 @@ def register(sub) -> None:
 
 
 def _spec_from_args(args):
-    from ..cases import RunSpec, case_spec
-    from ..cli import CliError
+    from rail_core.sim.cases import RunSpec, case_spec
+    from rail_core.cli import CliError
     over = {k: v for k, v in dict(spectrum=args.spectrum, seed=args.seed, length_m=args.length,
                                   fs_hz=args.fs).items()}
     if args.factor is not None:
@@ -120,9 +120,9 @@ def write_plots(run, out: Path) -> list[Path]:
 
 
 def _run(args) -> int:
-    from ..cases import appendix_d_tables, run_passive
-    from ..cli import CliError
-    from ..track import TrackFileError
+    from rail_core.sim.cases import appendix_d_tables, run_passive
+    from rail_core.cli import CliError
+    from rail_core.track.irregularities import TrackFileError
     spec = _spec_from_args(args)
     print(f'[rail simulate] {spec.name}: building model and track ...', file=sys.stderr)
     try:

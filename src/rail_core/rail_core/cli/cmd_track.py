@@ -56,7 +56,7 @@ def register(subparsers) -> None:
 
 
 def _generate(args) -> int:
-    from rail_core import track as T
+    from rail_core.track import irregularities as T
 
     try:
         rec = T.generate_track(args.spectrum, args.length, args.dx, args.seed,
@@ -93,7 +93,7 @@ def _generate(args) -> int:
 
 
 def _psd(args) -> int:
-    from rail_core import track as T
+    from rail_core.track import irregularities as T
 
     try:
         rec = T.TrackRecord.from_csv(args.file, check_units=not args.no_unit_check)

@@ -2,7 +2,7 @@
 
 The criterion is what the issue judges: every Wz ratio at the actuator positions (target
 0.80) and at the comfort points (0.85), every max-deflection ratio (1.0) and the force
-limit, evaluated in closed loop on the FULL model (:func:`rail_core.evaluation.evaluate`),
+limit, evaluated in closed loop on the FULL model (:func:`rail_core.control.evaluation.evaluate`),
 averaged over the evaluation specs given (e.g. several seeds or speeds).  The search
 minimises the worst margin (plus a small share of the others, so that improvements below
 the worst still count) with Nelder-Mead from a starting design, with an initial simplex
@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy.optimize import minimize
 
-from .evaluation import EvalSpec, evaluate
+from rail_core.control.evaluation import EvalSpec, evaluate
 
 __all__ = ['Parameterisation', 'TuneResult', 'objective_from_results', 'tune',
            'skyhook_parameterisation']
@@ -100,7 +100,7 @@ def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: in
 def skyhook_parameterisation(start=None, rate_hz: float = 1000.0,
                              scenario: str = 'parallel') -> Parameterisation:
     """Skyhook gains: log-scaled skyhook/flex gains, linear relative terms, log corners."""
-    from .skyhook import SkyhookGains, design_skyhook
+    from rail_core.control.skyhook import SkyhookGains, design_skyhook
     g0 = start or default_skyhook_start(scenario)
     names = ([f'log_c_sky_{m}' for m in ('bounce', 'pitch', 'roll', 'warp')] +
              [f'c_rel_{m}' for m in ('bounce', 'pitch', 'roll', 'warp')] +
@@ -136,7 +136,7 @@ def skyhook_parameterisation(start=None, rate_hz: float = 1000.0,
 
 def default_skyhook_start(scenario: str = 'parallel'):
     """Hand-tuned starting points (see the issue notes)."""
-    from .skyhook import SkyhookGains
+    from rail_core.control.skyhook import SkyhookGains
     if scenario == 'parallel':
         return SkyhookGains(c_sky=(7.1e5, 5.0e5, 2.0e6, 4.1e6), hp_hz=0.19, c_flex=1e6,
                             c_hf=(-6e4, -6e4, 0.0, 0.0), hf_hz=3.0)

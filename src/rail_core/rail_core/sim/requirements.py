@@ -35,10 +35,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .parameters import ParameterSet, load_parameters
+from rail_core.model.parameters import ParameterSet, load_parameters
 
 try:  # eq. 5.1 lives with the track layout; one implementation only
-    from .track_layout import speed_limit_mps
+    from rail_core.track.layout import speed_limit_mps
 except ImportError:  # pragma: no cover - only if track_layout is absent
     def speed_limit_mps(radius_m, cant_m, a_y_max: float = 0.98, two_b0: float = 1.5,
                         g: float = 9.81):
@@ -415,7 +415,7 @@ def passive_quasi_static(model, lateral_acc_mps2: float = A_Y_MAX_MPS2,
         ``deflection_m`` and ``deflection_change_m``, and ``roll_moment_balance``
         (lateral load moment about the secondary plane vs the suspension moments).
     """
-    from .statespace import NamedStateSpace
+    from rail_core.statespace import NamedStateSpace
     if not isinstance(model, NamedStateSpace):
         raise ValueError(f'model must be a NamedStateSpace, got {type(model).__name__}')
     a_y = _finite('lateral_acc_mps2', lateral_acc_mps2)
@@ -476,7 +476,7 @@ def passive_quasi_static(model, lateral_acc_mps2: float = A_Y_MAX_MPS2,
 
 def _roll_moment_balance(model, params, a_y, g_z, T, air_moment) -> dict | None:
     """Moment about +x through the secondary plane of everything above the secondary."""
-    from .vehicle import VehicleConfig, build_assembly
+    from rail_core.model.vehicle import VehicleConfig, build_assembly
     cfg = model.meta.get('config')
     try:
         vc = VehicleConfig(**cfg)
@@ -717,8 +717,8 @@ def requirements_report(model_or_config=None, overrides: Mapping[str, Any] | Non
         ``scenario3``, ``summary`` (force per actuator per scenario), ``feasibility`` (rows),
         ``thesis`` (its numbers), ``notes``.  Forces in N, per actuator.
     """
-    from .statespace import NamedStateSpace
-    from .vehicle import VehicleConfig, build_vehicle_model
+    from rail_core.statespace import NamedStateSpace
+    from rail_core.model.vehicle import VehicleConfig, build_vehicle_model
     ov = dict(overrides or {})
     if rating is None:
         rating = ActuatorRating()

@@ -1,6 +1,6 @@
 """Offline analysis of recorded runs: comfort, deflection, force, power, loop health.
 
-Reads a bag with :mod:`rail_core.bag_reader` (bulk decoding, no ROS) and evaluates the
+Reads a bag with :mod:`rail_core.bag.reader` (bulk decoding, no ROS) and evaluates the
 criteria of the thesis (Section 3 / 9.2.2): ride index Wz (eq. 2.1) and crest factor at
 every recorded acceleration, the maximum absolute deflection, actuator force and power,
 and, against a baseline run (normally the passive vehicle on the same track), the
@@ -38,8 +38,11 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from rail_core import comfort
-from rail_core.bag_reader import (DIAGNOSTIC_ARRAY, FLOAT64_MULTI_ARRAY, JOINT_STATE,
-                                  BagError, TopicSeries, read_topics)
+from rail_core.bag.reader import BagError, TopicSeries, read_topics
+from rail_core.signals import (ACTUATOR_CHANNELS, ACTUATOR_FORCES, ACTUATOR_FORCES_STAMPED,
+                               COMFORT_ACCELERATIONS, DIAGNOSTIC_ARRAY, DIAGNOSTICS,
+                               FLOAT64_MULTI_ARRAY, JOINT_STATE, MEASUREMENTS, PLANT_FORCES,
+                               POINT_LABELS, POSITIONS)
 
 __all__ = [
     'MEASUREMENTS', 'ACTUATOR_FORCES', 'ACTUATOR_FORCES_STAMPED', 'COMFORT_ACCELERATIONS',
@@ -49,24 +52,9 @@ __all__ = [
     'compare_commands', 'write_report', 'weighted_psd',
 ]
 
-# Topic names and channel names as in rail_msgs_py.topics / .channels (that package
-# imports rclpy, which the core must not; tests/test_bag.py checks they agree).
-MEASUREMENTS = '/rail/measurements'
-ACTUATOR_FORCES = '/rail/actuator_forces'
-ACTUATOR_FORCES_STAMPED = '/rail/actuator_forces_stamped'
-COMFORT_ACCELERATIONS = '/rail/comfort_accelerations'
-PLANT_FORCES = '/rail/plant_forces'
-DIAGNOSTICS = '/diagnostics'
 EXPECTED_TYPES = {MEASUREMENTS: JOINT_STATE, ACTUATOR_FORCES: FLOAT64_MULTI_ARRAY,
                   ACTUATOR_FORCES_STAMPED: JOINT_STATE, COMFORT_ACCELERATIONS: JOINT_STATE,
                   PLANT_FORCES: JOINT_STATE, DIAGNOSTICS: DIAGNOSTIC_ARRAY}
-#: The four actuator/sensor positions, Table 9.2 column order.
-POSITIONS = ('front_right', 'front_left', 'rear_right', 'rear_left')
-ACTUATOR_CHANNELS = tuple(f'act_{p}' for p in POSITIONS)
-#: Thesis labels of the comfort points (Appendix D.3).
-POINT_LABELS = {'bogie1_centre': 'B1_C', 'car_centre': 'C_C', 'bogie2_centre': 'B2_C',
-                'bogie1_right': 'B1_R', 'bogie1_left': 'B1_L', 'front_right': 'B1_R_act',
-                'front_left': 'B1_L_act', 'rear_right': 'B2_R_act', 'rear_left': 'B2_L_act'}
 _NS = 1e9
 
 

@@ -3,12 +3,12 @@
 Wheelset ``k`` receives the vertical and roll input of wheelset 1 after
 ``tau_k = (x_1 - x_k) / v`` (vehicle ``meta['wheelset_delays_s']``; 0.046 / 0.342 / 0.388 s
 at 200 km/h for our vehicle).  Both designs here use the track model of
-:func:`rail_core.observer.track_disturbance_model` with ``preview=True``: one pair of ERRI
+:func:`rail_core.control.observer.track_disturbance_model` with ``preview=True``: one pair of ERRI
 shaping filters driven by the front wheelset's white noise and a delay line (cascade of
 first-order Pade all-pass sections of 10 ms, about 39 sections per channel; a discrete
 shift register at 1 kHz would need 388 per channel) carrying that noise to the filters of
 wheelsets 2-4.  The delay line is part of the controller state; the H2 criterion of
-:mod:`rail_core.h2_design` is minimised on this model, so the state feedback on the delay
+:mod:`rail_core.control.h2` is minimised on this model, so the state feedback on the delay
 line states IS the optimal preview feed-forward, and the Kalman filter estimates the front
 wheelset input (and so the coming rear inputs) from the measured signals.
 
@@ -22,7 +22,7 @@ wheelset input (and so the coming rear inputs) from the measured signals.
 """
 from __future__ import annotations
 
-from .controller_file import Controller
+from rail_core.control.controller_file import Controller
 
 __all__ = ['TRACK_CHANNELS', 'design_preview', 'design_perfect_ff_bound']
 
@@ -35,7 +35,7 @@ PREVIEW_DEFAULTS: dict = {}
 
 def design_preview(options: dict, rate_hz: float) -> Controller:
     """H2 preview controller from the eight measurements (realisable)."""
-    from .h2_design import design_h2
+    from rail_core.control.h2 import design_h2
     return design_h2(dict(PREVIEW_DEFAULTS, **options), rate_hz, preview=True,
                      method='preview',
                      note='H2 on the track model with the wheelset delay line (Pade chain); '
@@ -45,7 +45,7 @@ def design_preview(options: dict, rate_hz: float) -> Controller:
 
 def design_perfect_ff_bound(options: dict, rate_hz: float) -> Controller:
     """NOT REALISABLE: the preview H2 controller that also reads the true track inputs."""
-    from .h2_design import design_h2
+    from rail_core.control.h2 import design_h2
     c = design_h2(dict(PREVIEW_DEFAULTS, **options), rate_hz, preview=True,
                   extra_measured=TRACK_CHANNELS, method='perfect-ff-bound',
                   note='UPPER BOUND, NOT REALISABLE: reads the true track inputs at every '
@@ -56,7 +56,7 @@ def design_perfect_ff_bound(options: dict, rate_hz: float) -> Controller:
 
 
 def _register():
-    from .designs import register
+    from rail_core.control.registry import register
 
     @register('preview', 'H2 with preview: front wheelset input estimated from the 8 '
                          'measurements, fed forward to the trailing wheelsets after (x1-xk)/v '

@@ -30,12 +30,12 @@ from typing import Sequence
 
 import numpy as np
 
-from .statespace import NamedStateSpace
+from rail_core.signals import POSITIONS
+from rail_core.statespace import NamedStateSpace
 
 __all__ = ['POSITIONS', 'DEFAULT_TOL', 'default_grid', 'derivative_consistency',
            'low_frequency_limits', 'validity_report', 'plot_validity']
 
-POSITIONS = ('front_right', 'front_left', 'rear_right', 'rear_left')
 #: agreement within 1 dB / 5 degrees, limits within 1 dB
 DEFAULT_TOL = dict(db=1.0, deg=5.0, limit_db=1.0)
 #: below this, the Section 6.2 limits must hold (lowest suspension mode of our vehicle
@@ -60,7 +60,7 @@ def _appendix_b(model: NamedStateSpace) -> NamedStateSpace:
         raise ValueError('the validity checks need a continuous-time model')
     if model.meta.get('form') == 'appendix-b':
         return model
-    from .vehicle import to_appendix_b
+    from rail_core.model.vehicle import to_appendix_b
     return to_appendix_b(model)
 
 
@@ -121,7 +121,7 @@ def _sensor_names(model: NamedStateSpace) -> list[str]:
            if all(n in model.output_names for n in (f'acc_{p}', f'disp_{p}', f'velz_{p}'))]
     if not pos:
         raise ValueError('model lacks the acc_/disp_/velz_<pos> outputs needed for Section '
-                         '6.1 (build it with rail_core.vehicle.build_vehicle_model)')
+                         '6.1 (build it with rail_core.model.vehicle.build_vehicle_model)')
     return pos
 
 

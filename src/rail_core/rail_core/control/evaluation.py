@@ -19,15 +19,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .actuator import ActuatorModel, SensorNoise, with_actuator_dynamics, with_sensor_noise
-from .controller_file import Controller
-from .statespace import NamedStateSpace
+from rail_core.model.actuator import ActuatorModel, SensorNoise, with_actuator_dynamics, with_sensor_noise
+from rail_core.control.controller_file import Controller
+from rail_core.signals import COMFORT_POINT_LABELS as COMFORT_POINTS
+from rail_core.signals import POSITIONS
+from rail_core.statespace import NamedStateSpace
 
 __all__ = ['EvalSpec', 'evaluate', 'run_inputs', 'POSITIONS', 'COMFORT_POINTS', 'TARGETS',
            'passive_run', 'criteria_margin']
 
-POSITIONS = ('front_right', 'front_left', 'rear_right', 'rear_left')
-COMFORT_POINTS = ('B1_C', 'C_C', 'B2_C', 'B1_R', 'B1_L')
 # where the deflection of a comfort point is read
 _CP_DEFL = {'B1_C': ('defl_b1_centre',), 'C_C': ('defl_b1_centre', 'defl_b2_centre'),
             'B2_C': ('defl_b2_centre',), 'B1_R': ('defl_airspring_b1_right',),
@@ -63,7 +63,7 @@ class EvalSpec:
 
     @classmethod
     def for_case(cls, case: int, **kw) -> 'EvalSpec':
-        from .track_layout import thesis_case
+        from rail_core.track.layout import thesis_case
         c = thesis_case(case)
         base = dict(speed_kmh=c['speed_kmh'], irregularity_factor=c['irregularity_factor'],
                     payload='full' if c['payload'] == 'full' else 'empty',
@@ -80,9 +80,9 @@ def run_inputs(spectrum, seed, length_m, factor, track_file, speed_kmh, radius_m
     A generated track (``spectrum``, ``seed``, ``dx`` 0.25 m, the run plus 30 m) or a track file,
     scaled by ``factor``; a steady curve when ``radius_m`` is given.
     """
-    from .track import TrackRecord, generate_track
-    from .track_inputs import wheelset_inputs
-    from .track_layout import Curve, Layout
+    from rail_core.track.irregularities import TrackRecord, generate_track
+    from rail_core.track.inputs import wheelset_inputs
+    from rail_core.track.layout import Curve, Layout
     if track_file:
         track = TrackRecord.from_csv(track_file)
     else:
@@ -97,7 +97,7 @@ def run_inputs(spectrum, seed, length_m, factor, track_file, speed_kmh, radius_m
 
 @functools.lru_cache(maxsize=16)
 def _vehicle(fidelity, scenario, payload, speed_kmh):
-    from .vehicle import build_vehicle_model
+    from rail_core.model.vehicle import build_vehicle_model
     return build_vehicle_model(fidelity=fidelity, scenario=scenario, payload=payload,
                                speed_kmh=speed_kmh, form='eq43')
 
@@ -113,7 +113,7 @@ def _outputs_of_interest(model) -> list[str]:
 
 @functools.lru_cache(maxsize=8)
 def _passive_cached(spec: EvalSpec, fs_hz: float):
-    from .simulation import discretize, simulate
+    from rail_core.sim.simulation import discretize, simulate
     model = _vehicle(spec.fidelity, 'passive', spec.payload, spec.speed_kmh)
     t, W, names = run_inputs(spec.spectrum, spec.seed, spec.length_m,
                              spec.irregularity_factor, spec.track_file, spec.speed_kmh,
@@ -181,8 +181,8 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
     ``keep_signals=True`` adds ``signals = {'active': {...}, 'passive': {...}, 'forces': U}``
     (arrays, not JSON-able) for plots and diagnosis.
     """
-    from .comfort import ride_index_wz
-    from .simulation import closed_loop, discretize, simulate
+    from rail_core.comfort import ride_index_wz
+    from rail_core.sim.simulation import closed_loop, discretize, simulate
     spec = spec or EvalSpec()
     fs = controller.rate_hz
     say = progress or (lambda msg: None)

@@ -47,7 +47,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 import scipy.linalg as sla
 
-from .statespace import NamedStateSpace
+from rail_core.statespace import NamedStateSpace
 
 __all__ = ['ReductionReport', 'reduce_tailored', 'reduce_bt', 'reduce_fwbt',
            'thesis_weights', 'bandpass_weight', 'split_slow_modes', 'modal_scores',
@@ -970,7 +970,7 @@ def bandpass_weight(K: float = DEFLECTION_WEIGHT_K, w1: float = BANDPASS_W1,
 
 def _comfort_z():
     """(A, B, C, D) of the vertical comfort filter H_C,z (Section 2.3), lazily imported."""
-    from . import comfort  # noqa: WPS433 (another module; imported only when needed)
+    from rail_core import comfort  # noqa: WPS433 (another module; imported only when needed)
     ss = comfort.get_filter('thesis-z').statespace()
     if isinstance(ss, NamedStateSpace):
         return ss.A, ss.B, ss.C, ss.D
@@ -1088,7 +1088,7 @@ class ComparisonTable:
         return [[r.get(h) for h in self.headers] for r in self.rows]
 
     def to_markdown(self) -> str:
-        from .report import format_table
+        from rail_core.report import format_table
         text = format_table(self.headers, self.as_lists(), floatfmt='.4g')
         defs = '\n'.join(f'- `{k}`: {v}' for k, v in self.definitions.items())
         extra = ''.join(f'\n- note: {n}' for n in self.notes)

@@ -1,6 +1,6 @@
 """Per-wheelset disturbance time series for the vehicle model (thesis eq. 4.3, App. B).
 
-The spatial irregularities of a :class:`~rail_core.track.TrackRecord` are interpolated by
+The spatial irregularities of a :class:`~rail_core.track.irregularities.TrackRecord` are interpolated by
 a quintic spline (``scipy.interpolate.make_interp_spline``, k = 5) and differentiated
 analytically, so position, velocity and acceleration are exactly consistent:
 
@@ -14,7 +14,7 @@ wheelset k lags it by ``(x_1 - x_k) / v`` (the thesis enters the first wheelset'
 delayed, Section 9.4).  Inputs per wheelset: lateral = ``lateral_m``, vertical =
 ``vertical_m``, roll = ``cross_level_m / (2 b0)``.  The last disturbance,
 ``qs_lateral_acc``, is the quasi-static track-plane lateral acceleration of a
-:class:`~rail_core.track_layout.Layout` at the car centre (mean of the axle positions),
+:class:`~rail_core.track.layout.Layout` at the car centre (mean of the axle positions),
 zero without a layout.  The layout's cant enters only there (the model works in the
 track-plane frame); the wheelset roll input is the cross-level irregularity alone.
 
@@ -29,8 +29,8 @@ from typing import Sequence
 
 import numpy as np
 
-from .track import TWO_B0_M, TrackRecord
-from .track_layout import Layout
+from rail_core.track.irregularities import TWO_B0_M, TrackRecord
+from rail_core.track.layout import Layout
 
 __all__ = ['disturbance_names', 'disturbance_units', 'wheelset_inputs',
            'WheelsetInputStream', 'FORMS']

@@ -35,7 +35,7 @@ def register(name: str, description: str, bound: bool = False):
 def _load_all() -> None:
     # modules that register methods on import
     import importlib
-    for mod in ('skyhook', 'lq_design', 'h2_design', 'preview'):
+    for mod in ('control.skyhook', 'control.lq', 'control.h2', 'control.preview'):
         try:
             importlib.import_module(f'rail_core.{mod}')
         except ModuleNotFoundError as exc:

@@ -33,11 +33,11 @@ Therefore, no observer has been used") and named the observer as the missing pie
   measurement of sample ``k`` acts at sample ``k`` (the controller has feed-through ``Dc``).
   The predictor gain ``K_p = A K_f`` (python-control ``dlqe``) is also returned.
 - :func:`observer_compensator` -- state feedback ``u = -L x^`` plus the Kalman filter as one
-  discrete LTI :class:`~rail_core.controller_file.Controller`.
+  discrete LTI :class:`~rail_core.control.controller_file.Controller`.
 
 Process noise is continuous-time white noise of unit intensity on the shaping-filter
 inputs, discretised exactly (Van Loan); measurement noise is the per-sample white noise of
-:class:`rail_core.actuator.SensorNoise`.
+:class:`rail_core.model.actuator.SensorNoise`.
 """
 from __future__ import annotations
 
@@ -47,9 +47,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
-from .actuator import SensorNoise
-from .controller_file import DEFAULT_OUTPUTS, Controller
-from .statespace import NamedStateSpace
+from rail_core.model.actuator import SensorNoise
+from rail_core.control.controller_file import DEFAULT_OUTPUTS, Controller
+from rail_core.statespace import NamedStateSpace
 
 __all__ = ['shaping_filter', 'track_disturbance_model', 'augment_with_disturbance_model',
            'van_loan_noise', 'KalmanFilter', 'kalman_filter', 'observer_compensator',
@@ -118,7 +118,7 @@ def shaping_filter(spectrum: str = 'erri-high', channel: str = 'vertical_m', *,
         velocity ``C_vel x`` of the irregularity; the output PSD equals the spectrum's
         one-sided time-domain PSD ``S(omega / v) / v``.
     """
-    from .track import spectrum as track_spectrum
+    from rail_core.track.irregularities import spectrum as track_spectrum
     if not (isinstance(speed_mps, (int, float)) and math.isfinite(speed_mps) and speed_mps > 0):
         raise ValueError(f'speed_mps must be a positive number, got {speed_mps!r}')
     if not (math.isfinite(irregularity_factor) and irregularity_factor >= 0):
@@ -199,7 +199,7 @@ def track_disturbance_model(speed_mps: float, spectrum: str = 'erri-high', *,
         No control input; disturbances = the white noises (unit intensity); outputs = the
         track inputs named as the plant disturbances.
     """
-    from .vehicle import disturbance_names as eq43_names
+    from rail_core.model.vehicle import disturbance_names as eq43_names
     if disturbance_names is None:
         disturbance_names = eq43_names('eq43')[0]
     disturbance_names = list(disturbance_names)
@@ -471,7 +471,7 @@ def observer_compensator(kf: KalmanFilter, L: np.ndarray, rate_hz: float, *,
     prov['controller_spectral_radius'] = rho
     if rho >= 1.0:
         prov['allow_unstable_controller'] = True
-    from .controller_file import DEFAULT_INPUTS, DEFAULT_INPUT_UNITS
+    from rail_core.control.controller_file import DEFAULT_INPUTS, DEFAULT_INPUT_UNITS
     if input_units is None:
         units = dict(zip(DEFAULT_INPUTS, DEFAULT_INPUT_UNITS))
         input_units = tuple(units.get(mm, 'm' if mm.endswith('_pos') and 'vert' in mm

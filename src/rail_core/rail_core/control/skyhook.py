@@ -31,8 +31,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .controller_file import DEFAULT_INPUTS, Controller
-from .statespace import NamedStateSpace
+from rail_core.control.controller_file import DEFAULT_INPUTS, Controller
+from rail_core.statespace import NamedStateSpace
 
 __all__ = ['MODES', 'MODAL_TRANSFORM', 'SkyhookGains', 'design_skyhook']
 
@@ -150,7 +150,7 @@ def design_skyhook(gains: SkyhookGains | None = None, rate_hz: float = 1000.0,
                    force_limit_n: float = 37e3, rate_limit_n_per_s: float = 2e6,
                    **provenance) -> Controller:
     """Controller file contents for a modal skyhook (discretised exactly at ``rate_hz``)."""
-    from .simulation import discretize
+    from rail_core.sim.simulation import discretize
     g = gains or SkyhookGains()
     d = discretize(skyhook_statespace(g), 1.0 / rate_hz)
     prov = dict(method='skyhook', gains=asdict(g), discretization='zoh', **provenance)
@@ -159,7 +159,7 @@ def design_skyhook(gains: SkyhookGains | None = None, rate_hz: float = 1000.0,
 
 
 def _register():
-    from .designs import register
+    from rail_core.control.registry import register
 
     @register('skyhook', 'modal skyhook (bounce, pitch, roll, warp) with high-pass, damper '
                          'cancellation and a bending band-pass; measured signals only')

@@ -1,7 +1,7 @@
 """The railway vehicle: car body, two bogies, four wheelsets, suspension, actuators.
 
-Built from physical elements with :mod:`rail_core.multibody` and the parameter file
-(:mod:`rail_core.parameters`), then written as the state-space model of thesis eq. 8.11-8.12
+Built from physical elements with :mod:`rail_core.model.multibody` and the parameter file
+(:mod:`rail_core.model.parameters`), then written as the state-space model of thesis eq. 8.11-8.12
 
     x' = A x + B u + N w,    y = C x + D u + M w
 
@@ -22,22 +22,22 @@ from typing import Literal
 
 import numpy as np
 
-from .multibody import (Actuator, Assembly, Body, FlexMode, Link, Point, free_free_beam_shape,
+from rail_core.model.multibody import (Actuator, Assembly, Body, FlexMode, Link, Point, free_free_beam_shape,
                         free_free_torsion_shape, mean_square, to_first_order)
-from .parameters import ParameterSet, load_parameters
-from .statespace import NamedStateSpace
+from rail_core.model.parameters import ParameterSet, load_parameters
+from rail_core.signals import ACTUATOR_CHANNELS as ACTUATOR_INPUTS
+from rail_core.signals import COMFORT_POINT_LABELS as COMFORT_POINTS
+from rail_core.signals import MEASUREMENT_CHANNELS as MEASURED_OUTPUTS
+from rail_core.signals import POSITIONS
+from rail_core.statespace import NamedStateSpace
 
 __all__ = ['VehicleConfig', 'build_vehicle_model', 'build_assembly', 'MEASURED_OUTPUTS',
            'ACTUATOR_INPUTS', 'disturbance_names', 'COMFORT_POINTS', 'SIDES', 'POSITIONS']
 
-ACTUATOR_INPUTS = ('act_front_right', 'act_front_left', 'act_rear_right', 'act_rear_left')
-MEASURED_OUTPUTS = ('acc_front_right', 'acc_front_left', 'defl_front_right', 'defl_front_left',
-                    'acc_rear_right', 'acc_rear_left', 'defl_rear_right', 'defl_rear_left')
-POSITIONS = ('front_right', 'front_left', 'rear_right', 'rear_left')
+# The model's inputs u are the actuator channels, its first outputs the measured channels
+# y1..y8 and its comfort outputs are named by the thesis labels of the Appendix D.3 points
+# (rail_core.signals); SIDES gives each side's sign of the lateral coordinate.
 SIDES = {'right': -1.0, 'left': 1.0}
-# Appendix D.3 comfort points: floor above bogie 1 centre, car centre, above bogie 2 centre,
-# above bogie 1 right and left side
-COMFORT_POINTS = ('B1_C', 'C_C', 'B2_C', 'B1_R', 'B1_L')
 COMFORT_SIDE_OFFSET_M = 1.2   # lateral offset of the B1_R / B1_L points (seat rows)
 TRACK_KINDS = ('lat', 'vert', 'roll')
 TRACK_UNITS = {'lat': ('m', 'm/s', 'm/s^2'), 'vert': ('m', 'm/s', 'm/s^2'),

@@ -30,7 +30,7 @@ Registered designs:
 - ``lq-thesis``: Table 9.1 weights, ``delta = 1e-10``, 4 actuators; the thesis assumed the
   full state measured -- :func:`thesis_full_state_evaluation` reproduces that evaluation
   (on the design model, true states); the controller FILE needs measured signals, so the
-  state there comes from the Kalman filter of :mod:`rail_core.observer` (no feed-forward of
+  state there comes from the Kalman filter of :mod:`rail_core.control.observer` (no feed-forward of
   the estimated track states: the thesis gain only).
 - ``lq-thesis-3act``: the same with the rear-left actuator removed (Table 9.4 weights).
 - ``lq-kalman``: the thesis criterion on the design model augmented with the track model
@@ -45,10 +45,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from .actuator import ActuatorModel, SensorNoise, with_actuator_dynamics
-from .controller_file import Controller
-from .statespace import NamedStateSpace
-from .vehicle import MEASURED_OUTPUTS
+from rail_core.model.actuator import ActuatorModel, SensorNoise, with_actuator_dynamics
+from rail_core.control.controller_file import Controller
+from rail_core.statespace import NamedStateSpace
+from rail_core.model.vehicle import MEASURED_OUTPUTS
+from rail_core.signals import POSITIONS
 
 __all__ = ['DESIGN_OUTPUTS', 'reduced_design_model', 'lqr', 'dlqr', 'lqry',
            'sampled_lq_weights', 'thesis_output_weights', 'rank_dtd', 'rank3_finding',
@@ -133,7 +134,7 @@ def balanced_residualization(model: NamedStateSpace, order: int, input_scale, ou
 
 def _track_input_scale(model: NamedStateSpace, speed_mps: float, spectrum: str = 'erri-high'):
     """Per-disturbance rms (m, m/s, rad, rad/s) of the ERRI shaping filters; 0 elsewhere."""
-    from .observer import shaping_filter
+    from rail_core.control.observer import shaping_filter
     scale = np.zeros(model.n_disturbances)
     for kind, ch in (('vert', 'vertical_m'), ('roll', 'roll')):
         A, B, Cp, Cv = shaping_filter(spectrum, ch, speed_mps=speed_mps)
@@ -154,8 +155,8 @@ FORCE_SCALE_N = 2e3
 @functools.lru_cache(maxsize=16)
 def _design_model_cached(scenario, speed_kmh, payload, order, actuator_lag, bandwidth_hz,
                          flex_torsion, method):
-    from .reduction import reduce_fwbt, thesis_weights
-    from .vehicle import build_vehicle_model
+    from rail_core.reduction import reduce_fwbt, thesis_weights
+    from rail_core.model.vehicle import build_vehicle_model
     kw = {} if flex_torsion is None else dict(flex_torsion=flex_torsion)
     vehicle = build_vehicle_model(scenario={'parallel': 'passive', '1': 'scenario1',
                                             'scenario1': 'scenario1'}.get(scenario, scenario),
@@ -297,7 +298,7 @@ def thesis_output_weights(deflection=(100, 100, 2000, 2000), acceleration=(1, 1,
     a = np.asarray(acceleration, float).reshape(-1)
     if d.size != 4 or a.size != 4 or not (np.all(np.isfinite(d)) and np.all(np.isfinite(a))):
         raise ValueError('deflection and acceleration need 4 finite weights (FR, FL, RR, RL)')
-    pos = ('front_right', 'front_left', 'rear_right', 'rear_left')
+    pos = POSITIONS
     w = []
     for o in outputs:
         kind, p = o.split('_', 1)
@@ -319,7 +320,7 @@ def rank_dtd(model: NamedStateSpace, outputs=tuple(ACC), inputs=None, rtol: floa
 
 def rank3_finding() -> dict:
     """Thesis Section 9.3.1: rank of D'D with a rigid car body (3) and with torsion (4)."""
-    from .vehicle import build_vehicle_model
+    from rail_core.model.vehicle import build_vehicle_model
     out = {}
     for label, kw in (('default (car body with 3 torsion modes)', {}),
                       ('no torsion (flex_torsion=0)', dict(flex_torsion=0)),
@@ -342,8 +343,8 @@ class DesignSet:
 
 def design_set(options: dict, rate_hz: float, preview: bool = False) -> DesignSet:
     """Design model, its track-model augmentation, and the sampled version."""
-    from .observer import augment_with_disturbance_model, track_disturbance_model, van_loan_noise
-    from .simulation import discretize
+    from rail_core.control.observer import augment_with_disturbance_model, track_disturbance_model, van_loan_noise
+    from rail_core.sim.simulation import discretize
     if options.get('model_file'):
         dm = _design_model_from_file(options['model_file'], options)
     else:
@@ -373,8 +374,8 @@ def _design_model_from_file(path, options: dict) -> NamedStateSpace:
     """A user's continuous design model (``rail design --model FILE``): our export or any
     state-space file with the four actuator inputs and the eight measured outputs named as in
     thesis eq. 4.1/4.2.  The actuator lag is added unless the model already has it."""
-    from .actuator import ActuatorModel, with_actuator_dynamics
-    from .vehicle import ACTUATOR_INPUTS, MEASURED_OUTPUTS
+    from rail_core.model.actuator import ActuatorModel, with_actuator_dynamics
+    from rail_core.model.vehicle import ACTUATOR_INPUTS, MEASURED_OUTPUTS
     dm = NamedStateSpace.load(path)
     if dm.is_discrete:
         raise ValueError(f'{path}: the design model must be continuous-time')
@@ -411,7 +412,7 @@ def lq_thesis_gain(dm: NamedStateSpace, dt: float, deflection, acceleration, del
 
     Rows of actuators not in ``actuators`` are zero (3-actuator variant, Section 9.3.1).
     """
-    from .simulation import discretize
+    from rail_core.sim.simulation import discretize
     if not (math.isfinite(delta) and delta > 0):
         raise ValueError(f'delta must be positive (eq. 9.11), got {delta!r}')
     act = list(actuators)
@@ -430,7 +431,7 @@ def lq_thesis_gain(dm: NamedStateSpace, dt: float, deflection, acceleration, del
 
 
 def _kalman(ds: DesignSet, options, measured=tuple(MEASURED_OUTPUTS)):
-    from .observer import kalman_filter
+    from rail_core.control.observer import kalman_filter
     noise = SensorNoise(acc_std=float(options.get('acc_noise_std', SensorNoise().acc_std)),
                         defl_std=float(options.get('defl_noise_std', SensorNoise().defl_std)))
     R = None
@@ -448,7 +449,7 @@ def _kalman(ds: DesignSet, options, measured=tuple(MEASURED_OUTPUTS)):
 def design_lq_thesis(options: dict, rate_hz: float, actuators=(0, 1, 2, 3),
                      method='lq-thesis') -> Controller:
     """Thesis LQ gain (full-state design) realised with the Kalman filter (no feed-forward)."""
-    from .observer import observer_compensator
+    from rail_core.control.observer import observer_compensator
     base = THESIS_WEIGHTS_4ACT if len(actuators) == 4 else THESIS_WEIGHTS_3ACT
     opts = dict(base, **options)
     ds = design_set(opts, rate_hz)
@@ -470,7 +471,7 @@ LQ_KALMAN_DEFAULTS = dict(deflection=(300.0, 300.0, 300.0, 300.0),
 
 def design_lq_kalman(options: dict, rate_hz: float) -> Controller:
     """Thesis criterion on the design model + track model; Kalman filter (realisable)."""
-    from .observer import observer_compensator
+    from rail_core.control.observer import observer_compensator
     opts = dict(LQ_KALMAN_DEFAULTS, **options)
     ds = design_set(opts, rate_hz)
     daug = ds.daug
@@ -492,12 +493,12 @@ def thesis_full_state_evaluation(L: np.ndarray, design_model: NamedStateSpace, s
     """The thesis's evaluation (Section 9.2.2): full-state feedback ON the design model.
 
     Closed loop ``u = -L x`` on the (discretised) reduced model itself, driven by the same
-    track inputs as :func:`rail_core.evaluation.evaluate`; Wz and max-deflection ratios
+    track inputs as :func:`rail_core.control.evaluation.evaluate`; Wz and max-deflection ratios
     active/passive at the four actuator positions and the force maxima (Table 9.2 layout).
     """
-    from .comfort import ride_index_wz
-    from .evaluation import EvalSpec, run_inputs
-    from .simulation import discretize, simulate
+    from rail_core.comfort import ride_index_wz
+    from rail_core.control.evaluation import EvalSpec, run_inputs
+    from rail_core.sim.simulation import discretize, simulate
     spec = spec or EvalSpec()
     dt = 1.0 / rate_hz
     d = discretize(design_model, dt)
@@ -520,7 +521,7 @@ def thesis_full_state_evaluation(L: np.ndarray, design_model: NamedStateSpace, s
     ya = simulate(cl, w=W).y
     yp = simulate(ol, w=W).y
     pos = {}
-    for i, p in enumerate(('front_right', 'front_left', 'rear_right', 'rear_left')):
+    for i, p in enumerate(POSITIONS):
         pos[p] = dict(wz_ratio=ride_index_wz(ya[:, i], rate_hz) / ride_index_wz(yp[:, i], rate_hz),
                       deflection_ratio=float(np.abs(ya[:, 4 + i]).max() /
                                              np.abs(yp[:, 4 + i]).max()),
@@ -531,7 +532,7 @@ def thesis_full_state_evaluation(L: np.ndarray, design_model: NamedStateSpace, s
 
 
 def _register():
-    from .designs import register
+    from rail_core.control.registry import register
 
     @register('lq-thesis', 'thesis LQ (eq. 9.12-9.13, Table 9.1 weights, delta penalty) on '
                            'the 24-state FWBT design model; state from a Kalman filter')

@@ -54,6 +54,8 @@ import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.records import Channel, Chunk, Metadata, Schema
 
+from rail_core.signals import CLOCK_TYPE, DIAGNOSTIC_ARRAY, FLOAT64_MULTI_ARRAY, JOINT_STATE
+
 try:                                    # the codecs mcap itself uses
     import zstandard as _zstd
 except ImportError:                     # pragma: no cover
@@ -70,10 +72,6 @@ __all__ = [
 ]
 
 MAGIC = b'\x89MCAP0\r\n'
-JOINT_STATE = 'sensor_msgs/msg/JointState'
-FLOAT64_MULTI_ARRAY = 'std_msgs/msg/Float64MultiArray'
-CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
-DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
 #: Types decoded in bulk (fixed layout for fixed names/lengths).
 FIXED_LAYOUT_TYPES = (JOINT_STATE, FLOAT64_MULTI_ARRAY, CLOCK_TYPE)
 #: Types this module decodes at all (the others are counted, not decoded).

@@ -49,7 +49,7 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 import scipy.linalg as sla
 
-from .statespace import NamedStateSpace
+from rail_core.statespace import NamedStateSpace
 
 __all__ = ['discretize', 'simulate', 'simulate_iter', 'step_loop_reference',
            'closed_loop', 'SimulationResult', 'SIMULATION_METHODS']

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .statespace import NamedStateSpace
+from rail_core.statespace import NamedStateSpace
 
 __all__ = ['ActuatorModel', 'SensorNoise', 'with_actuator_dynamics', 'with_sensor_noise']
 

@@ -2,9 +2,9 @@
 
 Generalised plant (continuous, then sampled exactly for the ZOH controller):
 
-- the reduced design model with the actuator lag (:func:`rail_core.lq_design.
+- the reduced design model with the actuator lag (:func:`rail_core.control.lq.
   reduced_design_model`, 24 states) driven by the track shaping filters of
-  :mod:`rail_core.observer` (unit white noise, so the H2 norm is the expected cost on the
+  :mod:`rail_core.control.observer` (unit white noise, so the H2 norm is the expected cost on the
   ERRI track at the design speed);
 - performance outputs ``z``:
   * ``w_acc * H_C,z(s) a_i`` at the four actuator positions and ``w_cp * H_C,z(s) a_j`` at
@@ -14,21 +14,22 @@ Generalised plant (continuous, then sampled exactly for the ZOH controller):
     deflections (band-pass eq. 8.15, K = 317);
   * ``u_i * w_force / 10 kN`` (actuator force command).
 - measured: the eight signals of eq. 4.2 with the sensor noise of
-  :class:`rail_core.actuator.SensorNoise`.
+  :class:`rail_core.model.actuator.SensorNoise`.
 
 The LQ state feedback on (plant + track model + weight states) with the sampled criterion
 and the current-form Kalman filter on the same model give the LQG = H2-optimal output
-feedback (separation principle); :func:`rail_core.observer.observer_compensator` writes it
+feedback (separation principle); :func:`rail_core.control.observer.observer_compensator` writes it
 as one discrete controller.  ``preview=True`` uses the track model with the wheelset delay
-line (see :mod:`rail_core.preview`).
+line (see :mod:`rail_core.control.preview`).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .controller_file import Controller
-from .statespace import NamedStateSpace
-from .vehicle import MEASURED_OUTPUTS
+from rail_core.control.controller_file import Controller
+from rail_core.statespace import NamedStateSpace
+from rail_core.model.vehicle import MEASURED_OUTPUTS
+from rail_core.signals import POSITIONS as _POS
 
 __all__ = ['H2_DEFAULTS', 'weighted_plant', 'h2_gain', 'design_h2']
 
@@ -36,12 +37,11 @@ __all__ = ['H2_DEFAULTS', 'weighted_plant', 'h2_gain', 'design_h2']
 H2_DEFAULTS = dict(w_acc=1.0, w_cp=1.0, w_defl=1.0, w_force=10.0, w_front=1.0, w_rear=1.0,
                    process_noise_scale=1.0, measurement_noise_scale=1.0)
 
-_POS = ('front_right', 'front_left', 'rear_right', 'rear_left')
 
 
 def _perf_channels(opts) -> list[tuple[str, str, float]]:
     """(output name, weight kind 'comfort' | 'bandpass', gain)."""
-    from .lq_design import COMFORT_ACC, COMFORT_DEFL
+    from rail_core.control.lq import COMFORT_ACC, COMFORT_DEFL
     fr = lambda p: float(opts['w_front'] if p.startswith('front') else opts['w_rear'])
     ch = [(f'acc_{p}', 'comfort', float(opts['w_acc']) * fr(p)) for p in _POS]
     ch += [(c, 'comfort', float(opts['w_cp'])) for c in COMFORT_ACC]
@@ -57,8 +57,8 @@ def weighted_plant(model: NamedStateSpace, channels) -> tuple[NamedStateSpace, n
     ``model_w`` has states ``[x; x_w]`` (``x_w' = A_w x_w + B_w y_sel``) and the outputs of
     ``model``; ``z = Cz [x; x_w] + Dz u``.
     """
-    from .comfort import get_filter
-    from .reduction import bandpass_weight
+    from rail_core.comfort import get_filter
+    from rail_core.reduction import bandpass_weight
     cz = get_filter('thesis-z').statespace()
     filt = dict(comfort=(cz.A, cz.B, cz.C, cz.D), bandpass=bandpass_weight())
     n, m = model.n_states, model.n_inputs
@@ -99,8 +99,8 @@ def weighted_plant(model: NamedStateSpace, channels) -> tuple[NamedStateSpace, n
 
 def h2_gain(mw: NamedStateSpace, Cz, Dz, w_force: float, dt: float, force_ref_n=1e4):
     """Sampled-criterion discrete LQ gain for ``|z|^2 + |w_force u / force_ref|^2``."""
-    from .lq_design import dlqr, sampled_lq_weights
-    from .simulation import discretize
+    from rail_core.control.lq import dlqr, sampled_lq_weights
+    from rail_core.sim.simulation import discretize
     m = mw.n_inputs
     R = (w_force / force_ref_n) ** 2 * np.eye(m) + Dz.T @ Dz
     Qx, Nx = Cz.T @ Cz, Cz.T @ Dz
@@ -113,8 +113,8 @@ def h2_gain(mw: NamedStateSpace, Cz, Dz, w_force: float, dt: float, force_ref_n=
 def design_h2(options: dict, rate_hz: float, *, preview: bool = False, extra_measured=(),
               method: str = 'h2', note: str = '') -> Controller:
     """H2 / LQG controller (see the module docstring); options as :data:`H2_DEFAULTS`."""
-    from .lq_design import _kalman, _provenance, design_set
-    from .observer import observer_compensator, van_loan_noise
+    from rail_core.control.lq import _kalman, _provenance, design_set
+    from rail_core.control.observer import observer_compensator, van_loan_noise
     opts = dict(H2_DEFAULTS, **options)
     for k in ('w_acc', 'w_cp', 'w_defl', 'w_force', 'w_front', 'w_rear'):
         v = float(opts[k])
@@ -138,7 +138,7 @@ def design_h2(options: dict, rate_hz: float, *, preview: bool = False, extra_mea
 
 
 def _register():
-    from .designs import register
+    from rail_core.control.registry import register
 
     @register('h2', 'H2/LQG: comfort-filtered accelerations, band-pass deflections, force '
                     'penalty; reduced model with actuator lag + track model; Kalman filter '

@@ -180,7 +180,7 @@ class TrackRecord:
     def to_csv(self, path: str | Path) -> Path:
         """Write the record in the documented CSV format (values exact: 17 digits)."""
         path = Path(path)
-        lines = ['# rail_core track record (SI units; see rail_core.track for the format)']
+        lines = ['# rail_core track record (SI units; see rail_core.track.irregularities for the format)']
         for key, value in self.meta.items():
             if key == 'comments':
                 continue

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .statespace import NamedStateSpace
+from rail_core.statespace import NamedStateSpace
 
 __all__ = ['Mode', 'modal_analysis', 'static_deflection', 'describe_coordinate']
 

@@ -15,12 +15,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .statespace import NamedStateSpace
+from rail_core.signals import COMFORT_POINT_LABELS as COMFORT_POINTS
+from rail_core.statespace import NamedStateSpace
 
 __all__ = ['RunSpec', 'RunRecord', 'case_spec', 'run_passive', 'appendix_d_tables',
            'COMFORT_POINTS']
 
-COMFORT_POINTS = ('B1_C', 'C_C', 'B2_C', 'B1_R', 'B1_L')
 
 
 @dataclass(frozen=True)
@@ -42,14 +42,14 @@ class RunSpec:
     fidelity: str = 'default'
 
     def vehicle_config(self):
-        from .vehicle import VehicleConfig
+        from rail_core.model.vehicle import VehicleConfig
         return VehicleConfig(fidelity=self.fidelity, scenario=self.scenario,
                              payload=self.payload, speed_kmh=self.speed_kmh)
 
 
 def case_spec(case: int, **overrides) -> RunSpec:
     """The thesis Section 5.3.1 case ``case`` (1..5) with our generated track."""
-    from .track_layout import thesis_case
+    from rail_core.track.layout import thesis_case
     c = thesis_case(case)
     spec = RunSpec(name=f'case {case} ({c["description"]})', speed_kmh=c['speed_kmh'],
                    irregularity_factor=c['irregularity_factor'],
@@ -79,9 +79,9 @@ class RunRecord:
 def run_passive(spec: RunSpec, model: NamedStateSpace | None = None, controller=None,
                 outputs: list[str] | None = None) -> RunRecord:
     """Simulate ``spec`` on the (continuous) vehicle model, passive or with a controller file."""
-    from .evaluation import run_inputs
-    from .simulation import closed_loop, discretize, simulate
-    from .vehicle import build_vehicle_model
+    from rail_core.control.evaluation import run_inputs
+    from rail_core.sim.simulation import closed_loop, discretize, simulate
+    from rail_core.model.vehicle import build_vehicle_model
     model = model or build_vehicle_model(spec.vehicle_config())
     if model.meta.get('form') != 'eq43':
         raise ValueError('run_passive needs the eq. 4.3 form of the model (position, velocity '
@@ -111,9 +111,9 @@ def run_passive(spec: RunSpec, model: NamedStateSpace | None = None, controller=
 
 def appendix_d_tables(run: RunRecord, arb_link_semi_spacing_m: float | None = None) -> dict:
     """Appendix D tables of a run (SI units: N, W, m, rad; the report converts)."""
-    from .comfort import crest_factor, ride_index_wz
-    from .parameters import load_parameters
-    from .requirements import element_statistics
+    from rail_core.comfort import crest_factor, ride_index_wz
+    from rail_core.model.parameters import load_parameters
+    from rail_core.sim.requirements import element_statistics
     fs = run.fs_hz
     b = arb_link_semi_spacing_m or load_parameters()['secondary.anti_roll_bar_link_semi_spacing']
     stats = element_statistics(run.signals, fs, b)

@@ -27,15 +27,18 @@ from pathlib import Path
 
 import numpy as np
 
+from rail_core.signals import ACTUATOR_CHANNELS, MEASUREMENT_CHANNELS, MEASUREMENT_UNITS
+
 __all__ = ['Controller', 'ControllerFileError', 'load_controller', 'save_controller',
            'FORMAT', 'VERSION', 'zero_controller', 'static_gain_controller']
 
 FORMAT = 'rail-controller'
 VERSION = 1
-DEFAULT_INPUTS = ('acc_front_right', 'acc_front_left', 'defl_front_right', 'defl_front_left',
-                  'acc_rear_right', 'acc_rear_left', 'defl_rear_right', 'defl_rear_left')
-DEFAULT_INPUT_UNITS = ('m/s^2', 'm/s^2', 'm', 'm', 'm/s^2', 'm/s^2', 'm', 'm')
-DEFAULT_OUTPUTS = ('act_front_right', 'act_front_left', 'act_rear_right', 'act_rear_left')
+#: A controller reads the measured channels y1..y8 and commands the four actuator forces
+#: unless its file says otherwise.
+DEFAULT_INPUTS = MEASUREMENT_CHANNELS
+DEFAULT_INPUT_UNITS = MEASUREMENT_UNITS
+DEFAULT_OUTPUTS = ACTUATOR_CHANNELS
 
 
 class ControllerFileError(ValueError):
@@ -79,7 +82,7 @@ class Controller:
                     provenance=self.provenance)
 
     def as_statespace(self):
-        from .statespace import NamedStateSpace
+        from rail_core.statespace import NamedStateSpace
         return NamedStateSpace.build(self.Ac, self.Bc, None, self.Cc, self.Dc, None,
                                      input_names=self.input_names, output_names=self.output_names,
                                      input_units=self.input_units, output_units=self.output_units,
@@ -194,7 +197,7 @@ def load_controller(path: str | Path, design_model=None) -> Controller:
 
 def check_closed_loop_stability(c: Controller, model, where: str = 'controller') -> float:
     """Spectral radius of the sampled closed loop on ``model``; raises if >= 1."""
-    from .simulation import closed_loop, discretize
+    from rail_core.sim.simulation import closed_loop, discretize
     dmodel = model if model.is_discrete else discretize(model, c.dt)
     if abs(dmodel.dt - c.dt) > 1e-12:
         raise ControllerFileError(f'{where}: controller rate {c.rate_hz} Hz does not match the '
