@@ -24,8 +24,9 @@ from rail_core.control.controller_file import Controller
 from rail_core.signals import COMFORT_POINT_LABELS as COMFORT_POINTS
 from rail_core.signals import POSITIONS
 from rail_core.statespace import NamedStateSpace
+from rail_core.track.inputs import run_inputs
 
-__all__ = ['EvalSpec', 'evaluate', 'run_inputs', 'POSITIONS', 'COMFORT_POINTS', 'TARGETS',
+__all__ = ['EvalSpec', 'evaluate', 'POSITIONS', 'COMFORT_POINTS', 'TARGETS',
            'passive_run', 'criteria_margin']
 
 # where the deflection of a comfort point is read
@@ -70,29 +71,6 @@ class EvalSpec:
                     radius_m=c['radius_m'], cant_m=c['cant_m'])
         base.update(kw)
         return cls(**base)
-
-
-@functools.lru_cache(maxsize=16)
-def run_inputs(spectrum, seed, length_m, factor, track_file, speed_kmh, radius_m, cant_m,
-               axle_x, fs_hz):
-    """Track inputs of a run (eq. 4.3 form), cached: ``(t, W, names)``, W read-only.
-
-    A generated track (``spectrum``, ``seed``, ``dx`` 0.25 m, the run plus 30 m) or a track file,
-    scaled by ``factor``; a steady curve when ``radius_m`` is given.
-    """
-    from rail_core.track.irregularities import TrackRecord, generate_track
-    from rail_core.track.inputs import wheelset_inputs
-    from rail_core.track.layout import Curve, Layout
-    if track_file:
-        track = TrackRecord.from_csv(track_file)
-    else:
-        track = generate_track(spectrum, length_m + 30.0, dx_m=0.25, seed=seed)
-    track = track.scaled(factor)
-    layout = Layout((Curve(1e9, radius_m, cant_m),)) if radius_m else None
-    t, W, names = wheelset_inputs(track, speed_kmh / 3.6, list(axle_x), fs_hz, form='eq43',
-                                  layout=layout)
-    W.setflags(write=False)
-    return t, W, tuple(names)
 
 
 @functools.lru_cache(maxsize=16)

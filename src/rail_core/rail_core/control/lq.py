@@ -497,7 +497,8 @@ def thesis_full_state_evaluation(L: np.ndarray, design_model: NamedStateSpace, s
     active/passive at the four actuator positions and the force maxima (Table 9.2 layout).
     """
     from rail_core.comfort import ride_index_wz
-    from rail_core.control.evaluation import EvalSpec, run_inputs
+    from rail_core.control.evaluation import EvalSpec
+    from rail_core.track.inputs import run_inputs
     from rail_core.sim.simulation import discretize, simulate
     spec = spec or EvalSpec()
     dt = 1.0 / rate_hz

@@ -17,6 +17,7 @@ import numpy as np
 
 from rail_core.signals import COMFORT_POINT_LABELS as COMFORT_POINTS
 from rail_core.statespace import NamedStateSpace
+from rail_core.track.inputs import run_inputs
 
 __all__ = ['RunSpec', 'RunRecord', 'case_spec', 'run_passive', 'appendix_d_tables',
            'COMFORT_POINTS']
@@ -79,7 +80,6 @@ class RunRecord:
 def run_passive(spec: RunSpec, model: NamedStateSpace | None = None, controller=None,
                 outputs: list[str] | None = None) -> RunRecord:
     """Simulate ``spec`` on the (continuous) vehicle model, passive or with a controller file."""
-    from rail_core.control.evaluation import run_inputs
     from rail_core.sim.simulation import closed_loop, discretize, simulate
     from rail_core.model.vehicle import build_vehicle_model
     model = model or build_vehicle_model(spec.vehicle_config())

@@ -24,15 +24,16 @@ looping) the irregularity inputs are zero.
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Sequence
 
 import numpy as np
 
-from rail_core.track.irregularities import TWO_B0_M, TrackRecord
-from rail_core.track.layout import Layout
+from rail_core.track.irregularities import TWO_B0_M, TrackRecord, generate_track
+from rail_core.track.layout import Curve, Layout
 
-__all__ = ['disturbance_names', 'disturbance_units', 'wheelset_inputs',
+__all__ = ['disturbance_names', 'disturbance_units', 'wheelset_inputs', 'run_inputs',
            'WheelsetInputStream', 'FORMS']
 
 #: Disturbance forms: thesis eq. 4.3 (pos, vel, acc) and Appendix B (acc only).
@@ -289,3 +290,23 @@ def wheelset_inputs(track: TrackRecord, speed_mps: float, axle_x_m: Sequence[flo
         n = int(math.floor(dur * stream.fs_hz * (1 + 1e-12))) + 1
     W = stream.next_block(n)
     return np.arange(n) / stream.fs_hz, W, stream.names
+
+
+@functools.lru_cache(maxsize=16)
+def run_inputs(spectrum, seed, length_m, factor, track_file, speed_kmh, radius_m, cant_m,
+               axle_x, fs_hz):
+    """Track inputs of a run (eq. 4.3 form), cached: ``(t, W, names)``, W read-only.
+
+    A generated track (``spectrum``, ``seed``, ``dx`` 0.25 m, the run plus 30 m) or a track file,
+    scaled by ``factor``; a steady curve when ``radius_m`` is given.
+    """
+    if track_file:
+        track = TrackRecord.from_csv(track_file)
+    else:
+        track = generate_track(spectrum, length_m + 30.0, dx_m=0.25, seed=seed)
+    track = track.scaled(factor)
+    layout = Layout((Curve(1e9, radius_m, cant_m),)) if radius_m else None
+    t, W, names = wheelset_inputs(track, speed_kmh / 3.6, list(axle_x), fs_hz, form='eq43',
+                                  layout=layout)
+    W.setflags(write=False)
+    return t, W, tuple(names)
