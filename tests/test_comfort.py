@@ -285,17 +285,37 @@ def test_n_mv_errors():
         comfort.n_mv(FS)
 
 
-def test_wz_sperling_of_tones_is_closed_form():
-    f1, a1 = 4.0, 0.5                          # on the 0.2 Hz line grid of 5 s sections
-    x = _tone(f1, a1, duration=20.0)
-    ref = (100 * a1 * comfort.sperling_b(f1, 'z')) ** 0.3
-    assert comfort.wz_sperling(x, FS, 'z') == pytest.approx(float(ref), rel=1e-9)
-    assert comfort.wz_sperling(x, FS, 'y') == pytest.approx(float(ref) * 1.25 ** 0.3,
-                                                            rel=1e-9)
-    f2, a2 = 11.0, 0.2
-    x2 = x + _tone(f2, a2, duration=20.0, phase=1.1)
-    s3 = sum((100 * a * comfort.sperling_b(f, 'z')) ** 3 for f, a in ((f1, a1), (f2, a2)))
-    assert comfort.wz_sperling(x2, FS, 'z') == pytest.approx(float(s3) ** 0.1, rel=1e-9)
+def _sperling_lobe_bracket(f0, direction='z', segment_s=5.0):
+    """Bounds of Wz / (100 a B(f0))^0.3 for a tone: the Welch estimate (Hann) weighs B^2
+    over the window's main lobe, f0 +- 2 lines; the 1.5e-4 slack covers the energy the
+    Hann window leaks past its main lobe (below 1e-3 of the tone's power)."""
+    lobe = np.linspace(f0 - 2.0 / segment_s, f0 + 2.0 / segment_s, 201)
+    b2 = comfort.sperling_b(lobe, direction) ** 2 / comfort.sperling_b(f0, direction) ** 2
+    return float(b2.min()) ** 0.15 * (1 - 1.5e-4), float(b2.max()) ** 0.15 * (1 + 1.5e-4)
+
+
+def test_wz_sperling_of_a_tone_is_the_closed_form_wherever_its_frequency_falls():
+    # 1.3 Hz falls between the 0.2 Hz lines of 5 s sections: a rectangular-window cube sum
+    # gave 2.523 instead of (100 * 0.5 * B_z(1.3))^0.3 = 2.683
+    for f0 in (1.3, 4.0, 4.1, 7.33, 11.0, 23.9):
+        for direction in ('z', 'y'):
+            x = _tone(f0, 0.5, duration=60.0, phase=0.3)
+            ref = float((100 * 0.5 * comfort.sperling_b(f0, direction)) ** 0.3)
+            lo, hi = _sperling_lobe_bracket(f0, direction)
+            assert lo <= comfort.wz_sperling(x, FS, direction) / ref <= hi, (f0, direction)
+    ref13 = float((100 * 0.5 * comfort.sperling_b(1.3, 'z')) ** 0.3)
+    assert ref13 == pytest.approx(2.683, abs=5e-4)
+    assert comfort.wz_sperling(_tone(1.3, 0.5, duration=60.0), FS) == pytest.approx(
+        ref13, rel=1e-3)
+
+
+def test_wz_sperling_adds_components_in_power():
+    f1, a1, f2, a2 = 4.0, 0.5, 11.0, 0.2
+    x = _tone(f1, a1, duration=20.0) + _tone(f2, a2, duration=20.0, phase=1.1)
+    s2 = sum((100 * a * comfort.sperling_b(f, 'z')) ** 2 for f, a in ((f1, a1), (f2, a2)))
+    lo = min(_sperling_lobe_bracket(f1)[0], _sperling_lobe_bracket(f2)[0])
+    hi = max(_sperling_lobe_bracket(f1)[1], _sperling_lobe_bracket(f2)[1])
+    assert lo <= comfort.wz_sperling(x, FS, 'z') / float(s2) ** 0.15 <= hi
     # outside 0.5-30 Hz it does not count
     assert comfort.wz_sperling(_tone(45.0, 1.0), FS, 'z') < 0.1
     with pytest.raises(ValueError, match='at least 2 s'):

@@ -614,23 +614,41 @@ def a_w_iso(acc, fs: float, direction: str = 'z') -> float:
 
 
 def wz_sperling(acc, fs: float, direction: str = 'z', segment_s: float = 5.0) -> float:
-    """Sperling's original frequency-domain ride index Wz.
+    """Sperling's ride index Wz, from the power spectrum of the weighted acceleration.
 
-    .. math::  W_z = \\Bigl(\\sum_i a_i^3 B(f_i)^3\\Bigr)^{1/10}
+    .. math::  W_z = \\Bigl(\\sum_i (a_i B(f_i))^2\\Bigr)^{3/20}
 
-    i.e. Wz = (sum_i Wz_i^10)^(1/10) with Wz_i = (a_i B(f_i))^0.3 for each spectral line
-    (Sperling & Betzhold 1956; the "third power, tenth root" algorithm of Deng et al.,
-    Veh. Syst. Dyn. 2021), a_i the peak amplitude (cm/s^2) of the i-th line of the
-    acceleration spectrum, B = B_z for 'z' and B_y = 1.25 B_z for 'y'/'x', lines in
-    0.5-30 Hz (:data:`SPERLING_BAND_HZ`).
+    the r.m.s. form of Sperling's index (Sperling & Betzhold 1956): for one harmonic of peak
+    amplitude ``a`` (cm/s^2) at ``f`` it is ``Wz = (a B(f))^0.3``, exactly as the
+    "third power, tenth root" form; for several components the contributions add in power.
+    Deng, Zhou, Thompson et al. (Veh. Syst. Dyn. 58(3), 2020, doi 10.1080/00423114.2019.1677923)
+    show that only this r.m.s.-based algorithm is stable against the analysis length (the
+    cube sum over spectral lines is not: a tone between two lines spreads over several of
+    them, and the sum of cubes of the parts is smaller than the cube of the whole, so the
+    index depended on where the tone's frequency fell). By Parseval the power of every
+    component is kept whatever its frequency, so a tone's index is the closed form above to
+    within the variation of ``B^2`` across the window's main lobe.
 
-    The spectrum is the rectangular-window FFT amplitude spectrum (mean removed) of
-    consecutive ``segment_s`` sections (5 s, as UIC 513 / GB/T 5599-2019); the cube sums
-    are averaged over sections.  A record shorter than one section is used whole (it
-    must be >= 2 s for the 0.5 Hz line).  The cube sum is not energy-conserving: for
-    broad-band signals Wz depends weakly on the section length (~T^-0.05, Deng et al.);
-    for a sinusoid with whole periods per section it is exact,
-    Wz = (100 A B(f))^0.3.
+    The power spectrum is Welch's (Hann window, ``segment_s`` sections, 50 % overlap,
+    mean removed, scaled so that the lines sum to the mean square), ``B = B_z`` for 'z' and
+    ``B_y = 1.25 B_z`` for 'y'/'x', lines in 0.5-30 Hz (:data:`SPERLING_BAND_HZ`). A record
+    shorter than one section is used whole (it must be >= 2 s for the 0.5 Hz line).
+
+    Parameters
+    ----------
+    acc : array_like
+        Car-body acceleration (m/s^2), uniformly sampled.
+    fs : float
+        Sample rate (Hz).
+    direction : {'z', 'y', 'x'}
+        Vertical or horizontal weighting.
+    segment_s : float
+        Section length of the spectral estimate (s).
+
+    Returns
+    -------
+    float
+        Sperling's Wz (dimensionless).
     """
     x = _as_signal(acc)
     fs = _check_fs(fs)
@@ -638,22 +656,29 @@ def wz_sperling(acc, fs: float, direction: str = 'z', segment_s: float = 5.0) ->
     if not (math.isfinite(segment_s) and segment_s > 0):
         raise ValueError(f'segment_s must be positive, got {segment_s!r}')
     n = x.size
-    seg = int(round(segment_s * fs))
-    if n < seg:
-        seg = n
+    seg = min(int(round(segment_s * fs)), n)
     if seg / fs < 2.0 - 1e-9:
         raise ValueError(f'acc is too short for Sperling Wz: {n / fs:.3g} s, need at least '
                          f'2 s (spectral line spacing <= 0.5 Hz)')
-    nseg = n // seg
-    f = np.fft.rfftfreq(seg, 1.0 / fs)
+    f, power = _line_power(x, seg, fs)
     band = (f >= SPERLING_BAND_HZ[0] - 1e-9) & (f <= SPERLING_BAND_HZ[1] + 1e-9)
-    b3 = sperling_b(f[band], d) ** 3
-    total = 0.0
-    for k in range(nseg):
-        s = x[k * seg:(k + 1) * seg]
-        amp = 2.0 * np.abs(np.fft.rfft(s - s.mean()))[band] / seg * 100.0   # cm/s^2 peak
-        total += float(np.sum(amp ** 3 * b3))
-    return float((total / nseg) ** 0.1)
+    # a_i^2 = 2 * power_i (peak amplitude of a line), in cm/s^2
+    weighted = 2.0 * 1e4 * float(np.sum(power[band] * sperling_b(f[band], d) ** 2))
+    return float(weighted ** 0.15)
+
+
+def _line_power(x: np.ndarray, seg: int, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """Welch power per spectral line (Hann, 50 % overlap): the lines sum to the mean square."""
+    window = np.hanning(seg + 1)[:-1] if seg > 1 else np.ones(1)   # periodic Hann
+    step = max(seg // 2, 1)
+    starts = range(0, x.size - seg + 1, step)
+    acc = np.zeros(seg // 2 + 1)
+    for k0 in starts:
+        s = x[k0:k0 + seg]
+        acc += np.abs(np.fft.rfft((s - s.mean()) * window)) ** 2
+    power = acc / (len(starts) * seg * float(np.sum(window ** 2)))
+    power[1:(seg + 1) // 2] *= 2.0          # one-sided: every line but DC and Nyquist twice
+    return np.fft.rfftfreq(seg, 1.0 / fs), power
 
 
 def _block_rms_p95(y: np.ndarray, fs: float, block_s: float) -> float:

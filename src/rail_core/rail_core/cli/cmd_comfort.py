@@ -155,7 +155,7 @@ def _cmd_evaluate(args) -> int:
     rows = [
         ('wz', res['wz'], '-', f'ride index (100 rms)^0.3, thesis eq. 2.1, {f["wz"]}'),
         ('crest_factor', res['crest_factor'], '-', f'max/rms of {f["wz"]} output (< 9)'),
-        ('wz_sperling', res['wz_sperling'], '-', f'Sperling frequency-domain, '
+        ('wz_sperling', res['wz_sperling'], '-', f'Sperling (r.m.s. form, Welch spectrum), '
                                                  f'{f["wz_sperling"]}'),
         ('a_w_iso', res['a_w_iso'], 'm/s^2', f'ISO 2631-1 weighted rms, {f["a_w_iso"]}'),
         ('n_mv', res['n_mv'], '-', f'EN 12299 N_MV (this axis only), {f["n_mv"]}'),
