@@ -5,17 +5,19 @@ import json
 import sys
 from pathlib import Path
 
+from rail_core.cli import CliError
+from rail_core.control.controller_file import ControllerFileError, load_controller, save_controller
+from rail_core.control.evaluation import EvalSpec, evaluate
+from rail_core.control.registry import get_method, method_names
+from rail_core.control.skyhook import SkyhookGains
+from rail_core.control.tuning import skyhook_parameterisation, tune
 from rail_core.report import format_table, print_json
-
-
-def _err(msg):
-    from rail_core.cli import CliError
-    return CliError(msg)
+from rail_core.track.irregularities import TrackFileError
 
 
 def register(sub) -> None:
     d = sub.add_parser('design', help='design a controller and write a controller file')
-    d.add_argument('--method', required=True, help='design method (see --list)')
+    d.add_argument('--method', required=True, help='design method: ' + ', '.join(method_names()))
     d.add_argument('--model', metavar='FILE', help='design model file (model-based methods)')
     d.add_argument('--rate', type=float, default=1000.0, metavar='HZ', help='controller rate')
     d.add_argument('--weights', metavar='FILE.json', help='method options / weights (JSON)')
@@ -58,28 +60,26 @@ def register(sub) -> None:
 
 
 def _design(args) -> int:
-    from rail_core.control.controller_file import ControllerFileError, save_controller
-    from rail_core.control.registry import get_method, method_names
     try:
         method = get_method(args.method)
     except KeyError:
-        raise _err(f'unknown --method {args.method!r}; known: {", ".join(method_names())}')
+        raise CliError(f'unknown --method {args.method!r}; known: {", ".join(method_names())}')
     options = {}
     if args.weights:
         try:
             options = json.loads(Path(args.weights).read_text())
         except FileNotFoundError:
-            raise _err(f'--weights {args.weights}: no such file')
+            raise CliError(f'--weights {args.weights}: no such file')
         except json.JSONDecodeError as exc:
-            raise _err(f'--weights {args.weights}: not valid JSON ({exc.msg}, line {exc.lineno})')
+            raise CliError(f'--weights {args.weights}: not valid JSON ({exc.msg}, line {exc.lineno})')
         if not isinstance(options, dict):
-            raise _err('--weights must hold a JSON object of method options')
+            raise CliError('--weights must hold a JSON object of method options')
     if args.model:
         options['model_file'] = args.model
     try:
         ctrl = method.design(options, args.rate)
     except (TypeError, ValueError, ControllerFileError) as exc:
-        raise _err(f'{args.method}: {exc}')
+        raise CliError(f'{args.method}: {exc}')
     ctrl.provenance.setdefault('method', args.method)
     if method.bound:
         ctrl.provenance['bound'] = 'NOT REALISABLE: upper bound only'
@@ -95,7 +95,6 @@ def _design(args) -> int:
 
 
 def _specs_from_args(args, ctrl):
-    from rail_core.control.evaluation import EvalSpec
     scenario = args.scenario or ctrl.provenance.get('tuned_for_scenario', 'parallel')
     common = dict(seed=args.seed, length_m=args.length, scenario=scenario)
     if args.payload:
@@ -107,7 +106,7 @@ def _specs_from_args(args, ctrl):
     try:
         speeds = [float(v) for v in str(args.speed).split(',')]
     except ValueError:
-        raise _err(f'--speed takes km/h values separated by commas, got {args.speed!r}')
+        raise CliError(f'--speed takes km/h values separated by commas, got {args.speed!r}')
     spectra = args.spectrum.split(',')
     if args.track:
         return [EvalSpec(track_file=args.track, speed_kmh=v, **common) for v in speeds]
@@ -162,22 +161,19 @@ def summary_rows(results):
 
 
 def _evaluate(args) -> int:
-    from rail_core.control.controller_file import ControllerFileError, load_controller
-    from rail_core.control.evaluation import evaluate
-    from rail_core.track.irregularities import TrackFileError
     results = []
     for path in args.controller.split(','):
         try:
             ctrl = load_controller(path)
         except ControllerFileError as exc:
-            raise _err(str(exc))
+            raise CliError(str(exc))
         for spec in _specs_from_args(args, ctrl):
             print(f'[rail evaluate] {Path(path).name}: {spec.speed_kmh:g} km/h, {spec.spectrum}, '
                   f'scenario {spec.scenario} ...', file=sys.stderr)
             try:
                 r = evaluate(ctrl, spec)
             except (ValueError, TrackFileError) as exc:
-                raise _err(str(exc))
+                raise CliError(str(exc))
             r['controller_file'] = path
             if ctrl.provenance.get('bound'):
                 r['bound'] = True
@@ -197,25 +193,21 @@ def _evaluate(args) -> int:
 
 
 def _tune(args) -> int:
-    from rail_core.control.controller_file import ControllerFileError, load_controller, save_controller
-    from rail_core.control.evaluation import EvalSpec
-    from rail_core.control.skyhook import SkyhookGains
-    from rail_core.control.tuning import skyhook_parameterisation, tune
     start = None
     if args.start:
         try:
             c = load_controller(args.start)
         except ControllerFileError as exc:
-            raise _err(str(exc))
+            raise CliError(str(exc))
         g = c.provenance.get('gains')
         if not g:
-            raise _err(f'{args.start}: not a skyhook controller file (no gains in provenance)')
-        start = SkyhookGains(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in g.items()})
+            raise CliError(f'{args.start}: not a skyhook controller file (no gains in provenance)')
+        start = SkyhookGains.from_dict(g)
     try:
         seeds = [int(s) for s in args.seeds.split(',')]
         speeds = [float(s) for s in args.speeds.split(',')]
     except ValueError:
-        raise _err('--seeds and --speeds take comma-separated numbers')
+        raise CliError('--seeds and --speeds take comma-separated numbers')
     specs = [EvalSpec(seed=s, speed_kmh=v, scenario=args.scenario) for s in seeds for v in speeds]
     param = skyhook_parameterisation(start, rate_hz=args.rate, scenario=args.scenario)
     res = tune(param, specs, args.evaluations,

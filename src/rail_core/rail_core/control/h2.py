@@ -135,16 +135,3 @@ def design_h2(options: dict, rate_hz: float, *, preview: bool = False, extra_mea
                                  'force penalty; LQG on the design model with actuator lag',
                        note=note)
     return observer_compensator(kf, L, rate_hz, provenance=prov)
-
-
-def _register():
-    from rail_core.control.registry import register
-
-    @register('h2', 'H2/LQG: comfort-filtered accelerations, band-pass deflections, force '
-                    'penalty; reduced model with actuator lag + track model; Kalman filter '
-                    'on the 8 measurements (realisable)')
-    def _h2(options: dict, rate_hz: float):
-        return design_h2(dict(options), rate_hz)
-
-
-_register()

@@ -530,26 +530,3 @@ def thesis_full_state_evaluation(L: np.ndarray, design_model: NamedStateSpace, s
     return dict(positions=pos, design_model_states=design_model.n_states,
                 closed_loop_stable=bool(cl.is_stable()),
                 note='thesis methodology: design model only, all states measured')
-
-
-def _register():
-    from rail_core.control.registry import register
-
-    @register('lq-thesis', 'thesis LQ (eq. 9.12-9.13, Table 9.1 weights, delta penalty) on '
-                           'the 24-state FWBT design model; state from a Kalman filter')
-    def _lq_thesis(options: dict, rate_hz: float):
-        return design_lq_thesis(dict(options), rate_hz)
-
-    @register('lq-thesis-3act', 'thesis LQ with the rear-left actuator removed (Section '
-                                '9.3.1, Table 9.4 weights); state from a Kalman filter')
-    def _lq_thesis3(options: dict, rate_hz: float):
-        return design_lq_thesis(dict(options), rate_hz, actuators=(0, 1, 2),
-                                method='lq-thesis-3act')
-
-    @register('lq-kalman', 'thesis LQ criterion on the design model + track shaping filters '
-                           'with a Kalman filter on the 8 measurements (realisable)')
-    def _lq_kalman(options: dict, rate_hz: float):
-        return design_lq_kalman(dict(options), rate_hz)
-
-
-_register()

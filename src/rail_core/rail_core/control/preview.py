@@ -23,6 +23,7 @@ wheelset input (and so the coming rear inputs) from the measured signals.
 from __future__ import annotations
 
 from rail_core.control.controller_file import Controller
+from rail_core.control.h2 import design_h2
 
 __all__ = ['TRACK_CHANNELS', 'design_preview', 'design_perfect_ff_bound']
 
@@ -35,7 +36,6 @@ PREVIEW_DEFAULTS: dict = {}
 
 def design_preview(options: dict, rate_hz: float) -> Controller:
     """H2 preview controller from the eight measurements (realisable)."""
-    from rail_core.control.h2 import design_h2
     return design_h2(dict(PREVIEW_DEFAULTS, **options), rate_hz, preview=True,
                      method='preview',
                      note='H2 on the track model with the wheelset delay line (Pade chain); '
@@ -45,7 +45,6 @@ def design_preview(options: dict, rate_hz: float) -> Controller:
 
 def design_perfect_ff_bound(options: dict, rate_hz: float) -> Controller:
     """NOT REALISABLE: the preview H2 controller that also reads the true track inputs."""
-    from rail_core.control.h2 import design_h2
     c = design_h2(dict(PREVIEW_DEFAULTS, **options), rate_hz, preview=True,
                   extra_measured=TRACK_CHANNELS, method='perfect-ff-bound',
                   note='UPPER BOUND, NOT REALISABLE: reads the true track inputs at every '
@@ -53,22 +52,3 @@ def design_perfect_ff_bound(options: dict, rate_hz: float) -> Controller:
     c.provenance.update(bound=True, realisable=False,
                         label='NOT REALISABLE: perfect knowledge of the track inputs')
     return c
-
-
-def _register():
-    from rail_core.control.registry import register
-
-    @register('preview', 'H2 with preview: front wheelset input estimated from the 8 '
-                         'measurements, fed forward to the trailing wheelsets after (x1-xk)/v '
-                         'through a Pade delay line in the controller state (realisable)')
-    def _preview(options: dict, rate_hz: float):
-        return design_preview(dict(options), rate_hz)
-
-    @register('perfect-ff-bound', 'NOT REALISABLE upper bound: preview H2 that reads the TRUE '
-                                  'track inputs at every wheelset (thesis Section 9.3.3)',
-              bound=True)
-    def _bound(options: dict, rate_hz: float):
-        return design_perfect_ff_bound(dict(options), rate_hz)
-
-
-_register()

@@ -32,9 +32,11 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from rail_core.control.controller_file import DEFAULT_INPUTS, Controller
+from rail_core.sim.simulation import discretize
 from rail_core.statespace import NamedStateSpace
 
-__all__ = ['MODES', 'MODAL_TRANSFORM', 'SkyhookGains', 'design_skyhook']
+__all__ = ['MODES', 'MODAL_TRANSFORM', 'SkyhookGains', 'skyhook_statespace', 'design_skyhook',
+           'design_skyhook_from_options']
 
 MODES = ('bounce', 'pitch', 'roll', 'warp')
 #: rows: modes, columns: positions FR, FL, RR, RL (thesis u and y order)
@@ -79,17 +81,13 @@ class SkyhookGains:
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f'{k} must be positive, got {v!r}')
 
-    def to_vector(self) -> np.ndarray:
-        return np.concatenate([self.c_sky, self.c_rel, self.k_rel,
-                               [self.hp_hz, self.c_flex, self.flex_hz, self.flex_q],
-                               self.c_hf, [self.hf_hz], self.k_hf])
-
     @classmethod
-    def from_vector(cls, x, deriv_hz: float = 30.0) -> 'SkyhookGains':
-        x = np.asarray(x, float)
-        return cls(tuple(x[0:4]), tuple(x[4:8]), tuple(x[8:12]), float(x[12]), deriv_hz,
-                   float(x[13]), float(x[14]), float(x[15]), tuple(x[16:20]), float(x[20]),
-                   tuple(x[21:25]))
+    def from_dict(cls, d: dict) -> 'SkyhookGains':
+        """Gains from a JSON object (a ``--weights`` file, a controller's provenance).
+
+        JSON lists become tuples; unknown keys raise ``TypeError``.
+        """
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
 
 
 def skyhook_statespace(g: SkyhookGains) -> NamedStateSpace:
@@ -150,7 +148,6 @@ def design_skyhook(gains: SkyhookGains | None = None, rate_hz: float = 1000.0,
                    force_limit_n: float = 37e3, rate_limit_n_per_s: float = 2e6,
                    **provenance) -> Controller:
     """Controller file contents for a modal skyhook (discretised exactly at ``rate_hz``)."""
-    from rail_core.sim.simulation import discretize
     g = gains or SkyhookGains()
     d = discretize(skyhook_statespace(g), 1.0 / rate_hz)
     prov = dict(method='skyhook', gains=asdict(g), discretization='zoh', **provenance)
@@ -158,14 +155,6 @@ def design_skyhook(gains: SkyhookGains | None = None, rate_hz: float = 1000.0,
                       rate_limit_n_per_s=rate_limit_n_per_s, provenance=prov)
 
 
-def _register():
-    from rail_core.control.registry import register
-
-    @register('skyhook', 'modal skyhook (bounce, pitch, roll, warp) with high-pass, damper '
-                         'cancellation and a bending band-pass; measured signals only')
-    def _design(options: dict, rate_hz: float):
-        fields = {k: (tuple(v) if isinstance(v, list) else v) for k, v in options.items()}
-        return design_skyhook(SkyhookGains(**fields), rate_hz=rate_hz)
-
-
-_register()
+def design_skyhook_from_options(options: dict, rate_hz: float) -> Controller:
+    """``rail design --method skyhook``: the gains of :class:`SkyhookGains` from ``options``."""
+    return design_skyhook(SkyhookGains.from_dict(options), rate_hz=rate_hz)
