@@ -199,9 +199,9 @@ def track_disturbance_model(speed_mps: float, spectrum: str = 'erri-high', *,
         No control input; disturbances = the white noises (unit intensity); outputs = the
         track inputs named as the plant disturbances.
     """
-    from rail_core.model.vehicle import disturbance_names as eq43_names
+    from rail_core.model.forms import disturbance_names as eq43_names
     if disturbance_names is None:
-        disturbance_names = eq43_names('eq43')[0]
+        disturbance_names = eq43_names('eq43')
     disturbance_names = list(disturbance_names)
     if preview:
         if delays_s is None or len(delays_s) != 4:

@@ -30,6 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
+from rail_core.model.forms import to_appendix_b
 from rail_core.signals import POSITIONS
 from rail_core.statespace import NamedStateSpace
 
@@ -60,7 +61,6 @@ def _appendix_b(model: NamedStateSpace) -> NamedStateSpace:
         raise ValueError('the validity checks need a continuous-time model')
     if model.meta.get('form') == 'appendix-b':
         return model
-    from rail_core.model.vehicle import to_appendix_b
     return to_appendix_b(model)
 
 

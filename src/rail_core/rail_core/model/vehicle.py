@@ -22,8 +22,10 @@ from typing import Literal
 
 import numpy as np
 
-from rail_core.model.multibody import (Actuator, Assembly, Body, FlexMode, Link, Point, free_free_beam_shape,
-                        free_free_torsion_shape, mean_square, to_first_order)
+from rail_core.model.forms import check_form, disturbance_names, disturbance_units, to_appendix_b
+from rail_core.model.multibody import (Actuator, Assembly, Body, FlexMode, Link, Point,
+                                       free_free_beam_shape, free_free_torsion_shape,
+                                       mean_square, to_first_order)
 from rail_core.model.parameters import ParameterSet, load_parameters
 from rail_core.signals import ACTUATOR_CHANNELS as ACTUATOR_INPUTS
 from rail_core.signals import COMFORT_POINT_LABELS as COMFORT_POINTS
@@ -31,31 +33,14 @@ from rail_core.signals import MEASUREMENT_CHANNELS as MEASURED_OUTPUTS
 from rail_core.signals import POSITIONS
 from rail_core.statespace import NamedStateSpace
 
-__all__ = ['VehicleConfig', 'build_vehicle_model', 'build_assembly', 'MEASURED_OUTPUTS',
-           'ACTUATOR_INPUTS', 'disturbance_names', 'COMFORT_POINTS', 'SIDES', 'POSITIONS']
+__all__ = ['VehicleConfig', 'build_vehicle_model', 'build_assembly', 'to_appendix_b',
+           'MEASURED_OUTPUTS', 'ACTUATOR_INPUTS', 'COMFORT_POINTS', 'SIDES', 'POSITIONS']
 
 # The model's inputs u are the actuator channels, its first outputs the measured channels
 # y1..y8 and its comfort outputs are named by the thesis labels of the Appendix D.3 points
 # (rail_core.signals); SIDES gives each side's sign of the lateral coordinate.
 SIDES = {'right': -1.0, 'left': 1.0}
 COMFORT_SIDE_OFFSET_M = 1.2   # lateral offset of the B1_R / B1_L points (seat rows)
-TRACK_KINDS = ('lat', 'vert', 'roll')
-TRACK_UNITS = {'lat': ('m', 'm/s', 'm/s^2'), 'vert': ('m', 'm/s', 'm/s^2'),
-               'roll': ('rad', 'rad/s', 'rad/s^2')}
-
-
-def disturbance_names(form: str = 'eq43', n_wheelsets: int = 4) -> tuple[list[str], list[str]]:
-    """Names and units of ``w`` in the thesis eq. 4.3 order (or Appendix B: accelerations)."""
-    names, units = [], []
-    derivs = ('pos', 'vel', 'acc') if form == 'eq43' else ('acc',)
-    for k in range(1, n_wheelsets + 1):
-        for kind in TRACK_KINDS:
-            for d in derivs:
-                names.append(f'ws{k}_{kind}_{d}')
-                units.append(TRACK_UNITS[kind][('pos', 'vel', 'acc').index(d)])
-    names.append('qs_lateral_acc')
-    units.append('m/s^2')
-    return names, units
 
 
 @dataclass(frozen=True)
@@ -110,9 +95,7 @@ class VehicleConfig:
             passengers = 'iso5982' if hi else 'rigid'
         if passengers not in ('rigid', 'iso5982'):
             raise ValueError(f"passengers must be 'rigid' or 'iso5982', got {passengers!r}")
-        form = self.form or ('appendix-b' if hi else 'eq43')
-        if form not in ('eq43', 'appendix-b'):
-            raise ValueError(f"form must be 'eq43' or 'appendix-b', got {form!r}")
+        form = check_form(self.form or ('appendix-b' if hi else 'eq43'))
         if not (np.isfinite(self.speed_kmh) and self.speed_kmh > 0):
             raise ValueError(f'speed_kmh must be positive, got {self.speed_kmh!r}')
         payload = self.payload if not (hi and self.payload == 'empty' and self.passengers is None) \
@@ -438,7 +421,7 @@ def build_vehicle_model(config: VehicleConfig | None = None,
                    [f'{c}.vel' for c in sys2.coordinate_names] + sys2.series_names)
 
     # disturbances, eq. 4.3 order: per wheelset (lat, vert, roll) x (pos, vel, acc)
-    wn, wu = disturbance_names('eq43')
+    wn, wu = disturbance_names('eq43'), disturbance_units('eq43')
     nw = len(wn)
     N = np.zeros((nx, nw))
     for k in range(4):
@@ -588,49 +571,3 @@ def build_vehicle_model(config: VehicleConfig | None = None,
         model = to_appendix_b(model)
     return model
 
-
-def to_appendix_b(model: NamedStateSpace) -> NamedStateSpace:
-    """Appendix B (eq. B.5-B.16): acceleration inputs only, integrator states added.
-
-    For every physical disturbance (position ``p``, velocity ``v``, acceleration ``a``):
-    new states ``p, v`` with ``p' = v``, ``v' = a``; the position and velocity columns of
-    N and M move into A and C.  Inputs without a ``_pos`` partner (``qs_lateral_acc``) stay.
-    """
-    names = list(model.disturbance_names)
-    groups = []
-    for i, nm in enumerate(names):
-        if nm.endswith('_pos'):
-            base = nm[:-4]
-            groups.append((base, i, names.index(base + '_vel'), names.index(base + '_acc')))
-    n0 = model.n_states
-    ng = len(groups)
-    nx = n0 + 2 * ng
-    A = np.zeros((nx, nx))
-    A[:n0, :n0] = model.A
-    C = np.zeros((model.n_outputs, nx))
-    C[:, :n0] = model.C
-    keep = [i for i in range(len(names)) if not names[i].endswith(('_pos', '_vel'))]
-    N = np.zeros((nx, len(keep)))
-    M = np.zeros((model.n_outputs, len(keep)))
-    col = {i: j for j, i in enumerate(keep)}
-    for j, i in enumerate(keep):
-        N[:n0, j] = model.N[:, i]
-        M[:, j] = model.M[:, i]
-    state_names = list(model.state_names)
-    for g_i, (base, ip, iv, ia) in enumerate(groups):
-        sp, sv = n0 + 2 * g_i, n0 + 2 * g_i + 1
-        A[:n0, sp] = model.N[:, ip]
-        A[:n0, sv] = model.N[:, iv]
-        A[sp, sv] = 1.0
-        N[sv, col[ia]] = 1.0
-        C[:, sp] = model.M[:, ip]
-        C[:, sv] = model.M[:, iv]
-        state_names += [f'track.{base}.pos', f'track.{base}.vel']
-    meta = dict(model.meta, form='appendix-b', n_integrator_states=2 * ng)
-    B = np.zeros((nx, model.n_inputs))
-    B[:n0] = model.B
-    return NamedStateSpace.build(
-        A, B, N, C, model.D, M, state_names=state_names, input_names=model.input_names,
-        disturbance_names=[names[i] for i in keep], output_names=model.output_names,
-        input_units=model.input_units, disturbance_units=[model.disturbance_units[i] for i in keep],
-        output_units=model.output_units, meta=meta)

@@ -29,47 +29,21 @@ import math
 from typing import Sequence
 
 import numpy as np
+from scipy.interpolate import make_interp_spline
 
+from rail_core.model.forms import (FORMS, N_WHEELSETS, check_form, disturbance_names,
+                                   disturbance_units)
 from rail_core.track.irregularities import TWO_B0_M, TrackRecord, generate_track
 from rail_core.track.layout import Curve, Layout
 
 __all__ = ['disturbance_names', 'disturbance_units', 'wheelset_inputs', 'run_inputs',
            'WheelsetInputStream', 'FORMS']
 
-#: Disturbance forms: thesis eq. 4.3 (pos, vel, acc) and Appendix B (acc only).
-FORMS = ('eq43', 'appendix-b')
-_DIRS = (('lat', 'm'), ('vert', 'm'), ('roll', 'rad'))
-_N_WHEELSETS = 4
-
-
-def _form(form: str) -> str:
-    if form not in FORMS:
-        raise ValueError(f"form must be 'eq43' or 'appendix-b', got {form!r}")
-    return form
-
-
-def disturbance_names(form: str = 'eq43') -> tuple[str, ...]:
-    """Disturbance names in model order: 37 for ``'eq43'``, 13 for ``'appendix-b'``."""
-    kinds = ('pos', 'vel', 'acc') if _form(form) == 'eq43' else ('acc',)
-    names = [f'ws{k}_{d}_{q}' for k in range(1, _N_WHEELSETS + 1) for d, _ in _DIRS
-             for q in kinds]
-    return tuple(names) + ('qs_lateral_acc',)
-
-
-def disturbance_units(form: str = 'eq43') -> tuple[str, ...]:
-    """SI unit of each disturbance, aligned with :func:`disturbance_names`."""
-    suffix = {'pos': '', 'vel': '/s', 'acc': '/s^2'}
-    kinds = ('pos', 'vel', 'acc') if _form(form) == 'eq43' else ('acc',)
-    units = [u + suffix[q] for _ in range(_N_WHEELSETS) for _, u in _DIRS for q in kinds]
-    return tuple(units) + ('m/s^2',)
-
 
 class _ProfileSplines:
     """Quintic splines of (lateral, vertical, roll) along the track and their derivatives."""
 
     def __init__(self, track: TrackRecord, two_b0_m: float, periodic: bool):
-        from scipy.interpolate import make_interp_spline
-
         d = np.asarray(track.distance_m)
         y = np.column_stack([track.lateral_m, track.vertical_m,
                              np.asarray(track.cross_level_m) / two_b0_m])
@@ -147,8 +121,8 @@ class WheelsetInputStream:
         if not (math.isfinite(fs) and fs > 0):
             raise ValueError(f'fs_hz must be positive and finite, got {fs_hz!r}')
         x = np.asarray(axle_x_m, dtype=float)
-        if x.shape != (_N_WHEELSETS,):
-            raise ValueError(f'axle_x_m must hold the {_N_WHEELSETS} wheelset positions, '
+        if x.shape != (N_WHEELSETS,):
+            raise ValueError(f'axle_x_m must hold the {N_WHEELSETS} wheelset positions, '
                              f'got shape {x.shape}')
         if np.any(~np.isfinite(x)) or np.any(np.diff(x) >= 0):
             raise ValueError(f'axle_x_m must be finite and strictly decreasing (front '
@@ -161,11 +135,9 @@ class WheelsetInputStream:
         if loop and not track.meta.get('periodic', False):
             raise ValueError("loop=True needs a periodic record (meta['periodic'], as "
                              "generate_track makes); this one would jump at the seam")
-        self.form = _form(form)
+        self.form = check_form(form)
         self.names = disturbance_names(form)
-        self.units = disturbance_units(form)
         self.speed_mps, self.fs_hz, self.loop, self.layout = v, fs, bool(loop), layout
-        self.axle_x_m = x
         self._lag = x[0] - x                      # distance each wheelset trails ws1
         self._centre_lag = x[0] - float(np.mean(x))
         self._spl = _ProfileSplines(track, tb, self.loop)
@@ -182,21 +154,6 @@ class WheelsetInputStream:
         return len(self.names)
 
     @property
-    def sample_index(self) -> int:
-        """Index of the next sample (0 at the start)."""
-        return self._k
-
-    @property
-    def time_s(self) -> float:
-        """Time of the next sample (s)."""
-        return self._k / self.fs_hz
-
-    def front_position_m(self, k: int | None = None) -> float:
-        """Track position of the front wheelset at sample ``k`` (default: the next one)."""
-        k = self._k if k is None else k
-        return self.start_m + self.speed_mps * k / self.fs_hz
-
-    @property
     def total_samples(self) -> int | None:
         """Samples from t = 0 until the front wheelset passes the record end (None if looping)."""
         if self.loop:
@@ -209,10 +166,6 @@ class WheelsetInputStream:
         """Samples left with every wheelset on the record (None if looping)."""
         total = self.total_samples
         return None if total is None else max(0, total - self._k)
-
-    def reset(self) -> None:
-        """Back to t = 0."""
-        self._k = 0
 
     # ----------------------------------------------------------------- samples
     def samples(self, k0: int, n: int) -> np.ndarray:
