@@ -1,16 +1,14 @@
 """Compiled kernels of the 1 kHz hot paths (numba), each beside its numpy reference.
 
 The controller update and the plant step are a handful of small-vector operations. In
-numpy each is a separate call (about 1 us warm, 3-5 us when the process has just woken
-from sleeping between samples, as a 1 kHz loop does: cold caches and predictors), so a
-numpy controller step costs ~110 us in the loop although it is 20-45 us back-to-back. One
-compiled call does the same arithmetic in a few microseconds, but each call still costs
-~10 us paced, whatever it does. The whole step with its Python around it, paced at 1 kHz:
-47-49 us with two calls (``all_finite`` + ``lti_limits``), 35-45 us with one
-(``checked_lti_limits``); from the message bytes 65-70 us with the CDR parser before that
-call, 44-45 us with the read in the call (``frame_lti_limits``; back-to-back 8-12 us
-each). ``benchmarks/bench_controller_step.py`` and ``bench_plant_step.py`` print these,
-compiled against numpy.
+numpy each operation is a separate call with a fixed cost, which grows when the process
+has just woken from sleeping between samples (cold caches and predictors), as a 1 kHz
+loop does: the number of calls, not the arithmetic, sets the time of a step. A compiled
+kernel does a step's arithmetic in one call, and its variants fold in what the step does
+around it: the finiteness check of the measurement (``checked_lti_limits``) and its read
+from the message bytes (``frame_lti_limits``), so that the steady stream costs one call
+per sample. ``benchmarks/bench_controller_step.py`` and ``bench_plant_step.py`` measure
+the kernels against numpy, back-to-back and paced.
 
 Every kernel has a numpy twin with the same contract; :func:`get` returns the compiled one
 when numba is importable and ``RAIL_NUMBA`` is not ``0`` (and the caller does not ask for
@@ -123,14 +121,19 @@ REFERENCE = {'lti_limits': _lti_limits_np, 'all_finite': _all_finite_np,
 
 
 # ---------------------------------------------------------------------------- compiled
-def _compile():
+def _jit():
+    """numba's ``njit`` with the kernels' options (imports numba: ImportError without it)."""
     import numba
 
-    # nogil=False: the kernels are microseconds long, nothing gains from other threads
-    # meanwhile. (It was chosen when a SIGKILLed simulator stalled the others' DDS for
-    # 1-3 s with nogil=True, 2 runs of 2; those stalls turned out to be Fast DDS's 1 s
-    # shared-memory lock timeout, seen with either setting: runtime.record_stall.)
-    jit = numba.njit(cache=True, nogil=False, fastmath=False, boundscheck=False)
+    # nogil=False: a kernel is a few small loops; no other thread gains from the GIL
+    # being released meanwhile (and neither setting touches the DDS stalls a killed peer
+    # can cause: rail_controller_node.runtime.ControllerRuntime.record_stall). cache=True:
+    # compiled once per machine, then loaded.
+    return numba.njit(cache=True, nogil=False, fastmath=False, boundscheck=False)
+
+
+def _compile_controller(jit) -> dict:
+    """The controller kernels: ``lti_limits`` and its checked and from-bytes variants."""
 
     @jit
     def lti_limits(M, z, y, nx, u_prev, du, f, u_out):
@@ -169,8 +172,8 @@ def _compile():
 
     @jit
     def checked_lti_limits(M, z, y, nx, u_prev, du, f, u_out, y_keep):
-        # the measurement's finiteness check, its copy and the update in one call (one
-        # call after the loop's ~1 ms sleep costs ~10 us paced, whatever it does)
+        # the measurement's finiteness check, its copy and the update in one call: after
+        # the loop's sleep a call costs more than the arithmetic it does
         for i in range(y.shape[0]):
             if not np.isfinite(y[i]):
                 return -1                # nothing written
@@ -180,8 +183,8 @@ def _compile():
 
     @jit
     def frame_lti_limits(data, tmpl, at, stamp_ns, M, z, nx, u_prev, du, f, u_out, y_keep):
-        # one call instead of the parser's ~20 us paced and checked_lti_limits (little-
-        # endian host: the values are copied byte for byte into y_keep's float64)
+        # the message's parse and checked_lti_limits in one call (little-endian host: the
+        # values are copied byte for byte into y_keep's float64)
         nb = len(data)
         n8 = 8 * y_keep.shape[0]
         if nb != tmpl.shape[0] or at < 12 or at + n8 > nb:
@@ -209,6 +212,13 @@ def _compile():
         for i in range(n8):
             yb[i] = data[at + i]
         return checked_lti_limits(M, z, y_keep, nx, u_prev, du, f, u_out, y_keep)
+
+    return {'lti_limits': lti_limits, 'all_finite': all_finite,
+            'checked_lti_limits': checked_lti_limits, 'frame_lti_limits': frame_lti_limits}
+
+
+def _compile_plant(jit) -> dict:
+    """The plant kernels: ``plant_step`` and ``matvec2``."""
 
     @jit
     def plant_step(ABN, z, x, u, w, nu, f, du):
@@ -250,9 +260,13 @@ def _compile():
                 s += B[r, c] * w[c]
             out[r] = s
 
-    return {'lti_limits': lti_limits, 'all_finite': all_finite, 'plant_step': plant_step,
-            'matvec2': matvec2, 'checked_lti_limits': checked_lti_limits,
-            'frame_lti_limits': frame_lti_limits}
+    return {'plant_step': plant_step, 'matvec2': matvec2}
+
+
+def _compile() -> dict:
+    """Every kernel compiled (lazily, by numba), by name; ImportError without numba."""
+    jit = _jit()
+    return {**_compile_controller(jit), **_compile_plant(jit)}
 
 
 _compiled = None
