@@ -8,7 +8,7 @@ Built from physical elements with :mod:`rail_core.model.multibody` and the param
 with ``u`` the four actuator forces (thesis eq. 4.1 order), ``w`` the track inputs of eq. 4.3
 (lateral, vertical, roll x position, velocity, acceleration x 4 wheelsets, plus the
 quasi-static lateral acceleration ``qs_lateral_acc``) or the Appendix-B form (accelerations
-only, with integrator states), and ``y`` the eight measured signals (eq. 4.2 order) followed by
+only, with integrator states; both in :mod:`rail_core.model.forms`), and ``y`` the eight measured signals (eq. 4.2 order) followed by
 comfort-point accelerations, deflections, roll angles and element forces and velocities.
 
 This is OUR vehicle (Manchester Benchmark Vehicle 1 extended, see the parameter file), not
@@ -17,7 +17,7 @@ the thesis's Bombardier coach, whose model is not public.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -130,23 +130,49 @@ def _geometry(p: ParameterSet) -> Geometry:
 
 def build_assembly(config: VehicleConfig | None = None,
                    params: ParameterSet | None = None) -> tuple[Assembly, dict]:
-    """Bodies and elements of the vehicle; returns the assembly and a dict of extras."""
+    """Bodies and elements of the vehicle; returns the assembly and a dict of extras.
+
+    The parts are added in a fixed order (it is the order of the coordinates and states):
+    car body, bogie frames, wheelsets, then per axle the primary suspension and the
+    wheel-rail contact (with the track structure under it), the secondary suspension, the
+    actuators and the passengers.
+    """
     cfg = (config or VehicleConfig()).resolved()
     p = params or load_parameters(cfg.parameter_file)
     geo = _geometry(p)
     asm = Assembly(n_tracks=4)
-    g = p['environment.gravity']
+    payload = p['car_body.payload_full'] if cfg.payload == 'full' else 0.0
+    _add_car_body(asm, p, cfg, payload if cfg.passengers == 'rigid' else 0.0)
+    _add_bogies(asm, p, cfg, geo)
+    if cfg.wheelsets == 'contact':
+        _add_wheelsets(asm, p, cfg, geo)
+    for k, xw in enumerate(geo.axle_x, start=1):
+        _add_primary_suspension(asm, p, cfg, k, xw)
+        if cfg.wheelsets == 'contact':
+            _add_contact(asm, p, cfg, k, xw)
+    _add_secondary_suspension(asm, p, cfg, geo)
+    _add_actuators(asm, geo)
+    if payload > 0 and cfg.passengers == 'iso5982':
+        pax_bodies = _add_passengers(asm, p, payload, p['car_body.length'], geo.floor_z)
+        # the non-vibrating share of the passengers moves with the car body
+        rigid_share = sum(share for _, share in pax_bodies)
+        cb = asm.bodies['car_body']
+        scale = (cb.mass + rigid_share) / cb.mass
+        cb.mass += rigid_share
+        cb.inertia = tuple(np.array(cb.inertia) * scale)
+    extras = dict(config=cfg, params=p, geometry=geo, gravity=p['environment.gravity'])
+    return asm, extras
 
-    # ---------------------------------------------------------------- car body
+
+def _add_car_body(asm: Assembly, p: ParameterSet, cfg: VehicleConfig, rigid_payload: float):
+    """The car body with its free-free bending and torsion modes; a rigid payload is
+    spread like the car body's own mass (mass and inertia scaled alike)."""
     L = p['car_body.length']
     m_cb = p['car_body.mass']
     I_cb = np.array([p['car_body.Ixx'], p['car_body.Iyy'], p['car_body.Izz']])
-    payload = p['car_body.payload_full'] if cfg.payload == 'full' else 0.0
-    pax_bodies = []
-    if payload > 0 and cfg.passengers == 'rigid':
-        scale = (m_cb + payload) / m_cb     # payload spread like the car body (stated)
-        m_cb, I_cb = m_cb + payload, I_cb * scale
-    zc = p['car_body.cog_height']
+    if rigid_payload > 0:
+        scale = (m_cb + rigid_payload) / m_cb
+        m_cb, I_cb = m_cb + rigid_payload, I_cb * scale
     zeta = p['car_body.flex.damping_ratio']
     modes = []
     for i, f in enumerate(p['car_body.flex.vertical_bending_hz'][:cfg.flex_vertical]):
@@ -165,13 +191,14 @@ def build_assembly(config: VehicleConfig | None = None,
             cfg.flex_torsion > len(p['car_body.flex.torsion_hz']) or \
             cfg.flex_lateral > len(p['car_body.flex.lateral_bending_hz']):
         raise ValueError('more car-body modes asked for than the parameter file defines')
-    asm.add_body(Body('car_body', m_cb, tuple(I_cb), (0.0, 0.0, zc),
+    asm.add_body(Body('car_body', m_cb, tuple(I_cb), (0.0, 0.0, p['car_body.cog_height']),
                       ('y', 'z', 'roll', 'pitch', 'yaw'), modes, 'car body'))
 
-    # ---------------------------------------------------------------- bogies, wheelsets
+
+def _add_bogies(asm: Assembly, p: ParameterSet, cfg: VehicleConfig, geo: Geometry):
+    """The two bogie frames; with ``bogie_flex`` four frame modes each (two warps, two
+    bendings)."""
     zb = p['bogie.cog_height']
-    r0 = p['wheelset.wheel_radius']
-    b0 = p['wheelset.contact_semi_distance']
     for ib, xb in enumerate(geo.bogie_x, start=1):
         bmodes = []
         if cfg.bogie_flex:
@@ -194,95 +221,116 @@ def build_assembly(config: VehicleConfig | None = None,
         asm.add_body(Body(f'bogie{ib}', p['bogie.mass'],
                           (p['bogie.Ixx'], p['bogie.Iyy'], p['bogie.Izz']), (xb, 0.0, zb),
                           ('y', 'z', 'roll', 'pitch', 'yaw'), bmodes, f'bogie frame {ib}'))
-    for k, xw in enumerate(geo.axle_x, start=1):
-        if cfg.wheelsets == 'contact':
-            wmodes = []
-            if cfg.fidelity == 'high':
-                # first symmetric axle bending: wheels move against the axle centre
-                bend = lambda r, b0=b0: np.array([0.0, 0.0, 1.5 * ((r[1] / b0) ** 2 - 1 / 3)])
-                y = np.linspace(-b0, b0, 401)
-                wmodes = [FlexMode('axle_bend', p['wheelset.axle_bending_hz'],
-                                   p['wheelset.axle_bending_damping_ratio'], p['wheelset.mass'] *
-                                   float(np.mean((1.5 * ((y / b0) ** 2 - 1 / 3)) ** 2)), bend)]
-            asm.add_body(Body(f'ws{k}', p['wheelset.mass'],
-                              (p['wheelset.Ixx'], p['wheelset.Ixx'], p['wheelset.Izz']),
-                              (xw, 0.0, r0), ('y', 'z', 'roll', 'yaw'), wmodes, f'wheelset {k}'))
 
-    # ---------------------------------------------------------------- primary suspension
+
+def _add_wheelsets(asm: Assembly, p: ParameterSet, cfg: VehicleConfig, geo: Geometry):
+    """The four wheelsets as bodies (on the contact stiffness); high fidelity adds the
+    first symmetric axle bending mode."""
+    r0 = p['wheelset.wheel_radius']
+    b0 = p['wheelset.contact_semi_distance']
+    for k, xw in enumerate(geo.axle_x, start=1):
+        wmodes = []
+        if cfg.fidelity == 'high':
+            # first symmetric axle bending: wheels move against the axle centre
+            bend = lambda r, b0=b0: np.array([0.0, 0.0, 1.5 * ((r[1] / b0) ** 2 - 1 / 3)])
+            y = np.linspace(-b0, b0, 401)
+            wmodes = [FlexMode('axle_bend', p['wheelset.axle_bending_hz'],
+                               p['wheelset.axle_bending_damping_ratio'], p['wheelset.mass'] *
+                               float(np.mean((1.5 * ((y / b0) ** 2 - 1 / 3)) ** 2)), bend)]
+        asm.add_body(Body(f'ws{k}', p['wheelset.mass'],
+                          (p['wheelset.Ixx'], p['wheelset.Ixx'], p['wheelset.Izz']),
+                          (xw, 0.0, r0), ('y', 'z', 'roll', 'yaw'), wmodes, f'wheelset {k}'))
+
+
+def _add_primary_suspension(asm: Assembly, p: ParameterSet, cfg: VehicleConfig, k: int,
+                            xw: float):
+    """Primary springs and vertical dampers at both axle boxes of wheelset ``k``, between
+    the bogie frame and the wheelset (or the track, for wheelsets following it)."""
     yp = p['primary.semi_spacing']
-    for k, xw in enumerate(geo.axle_x, start=1):
-        ib = 1 if k <= 2 else 2
-        lower = f'ws{k}' if cfg.wheelsets == 'contact' else f'track:{k}'
-        for side, sgn in SIDES.items():
-            pt = (xw, sgn * yp, r0)
-            a, b = Point(f'bogie{ib}', pt), Point(lower, pt)
-            nm = f'prim_ws{k}_{side}'
-            hi = cfg.fidelity == 'high'
-            asm.add_link(Link(f'{nm}_spring_z', 'primary_spring', [(1.0, a, b)], (0, 0, 1),
-                              k=p['primary.vertical_stiffness'],
-                              ks=p['primary.rubber_maxwell_stiffness'] if hi else 0.0,
-                              cs=p['primary.rubber_maxwell_damping'] if hi else 0.0,
-                              group='primary'))
-            asm.add_link(Link(f'{nm}_damper_z', 'primary_damper', [(1.0, a, b)], (0, 0, 1),
-                              ks=p['primary.damper_series_stiffness'],
-                              cs=p['primary.vertical_damping'], group='primary'))
-            asm.add_link(Link(f'{nm}_spring_y', 'primary_spring', [(1.0, a, b)], (0, 1, 0),
-                              k=p['primary.lateral_stiffness'], group='primary'))
-            asm.add_link(Link(f'{nm}_spring_x', 'primary_spring', [(1.0, a, b)], (1, 0, 0),
-                              k=p['primary.longitudinal_stiffness'], group='primary'))
-        # wheel-rail contact
-        if cfg.wheelsets == 'contact':
-            for side, sgn in SIDES.items():
-                pt = (xw, sgn * b0, 0.0)
-                wheel = Point(f'ws{k}', pt)
-                if cfg.track_structure:
-                    rail = f'rail_ws{k}_{side}'
-                    slp = f'sleeper_ws{k}_{side}'
-                    bal = f'ballast_ws{k}_{side}'
-                    asm.add_body(Body(rail, p['track_structure.rail_mass'], (1.0, 1.0, 1.0),
-                                      pt, ('y', 'z'), [], 'rail share'))
-                    asm.add_body(Body(slp, p['track_structure.sleeper_mass'], (1.0, 1.0, 1.0),
-                                      (xw, sgn * b0, -0.2), ('z',), [], 'sleeper share'))
-                    asm.add_body(Body(bal, p['track_structure.ballast_mass'], (1.0, 1.0, 1.0),
-                                      (xw, sgn * b0, -0.5), ('z',), [], 'ballast'))
-                    top = Point(rail, pt)
-                    irr = [(-1.0, Point(f'track:{k}', pt), Point('ground', pt))]
-                    asm.add_link(Link(f'contact_ws{k}_{side}_z', 'contact',
-                                      [(1.0, wheel, top)] + irr, (0, 0, 1),
-                                      k=p['contact.vertical_stiffness'],
-                                      c=p['contact.vertical_damping'], group='contact'))
-                    asm.add_link(Link(f'contact_ws{k}_{side}_y', 'contact',
-                                      [(1.0, wheel, top)] + irr, (0, 1, 0),
-                                      k=p['contact.lateral_stiffness'],
-                                      c=p['contact.lateral_damping'], group='contact'))
-                    asm.add_link(Link(f'pad_ws{k}_{side}', 'track', [(1.0, top, Point(slp, pt))],
-                                      (0, 0, 1), k=p['track_structure.pad_stiffness'],
-                                      c=p['track_structure.pad_damping'], group='track'))
-                    asm.add_link(Link(f'sleeper_ws{k}_{side}', 'track',
-                                      [(1.0, Point(slp, pt), Point(bal, pt))], (0, 0, 1),
-                                      k=p['track_structure.sleeper_stiffness'],
-                                      c=p['track_structure.sleeper_damping'], group='track'))
-                    asm.add_link(Link(f'ballast_ws{k}_{side}', 'track',
-                                      [(1.0, Point(bal, pt), Point('ground', pt))], (0, 0, 1),
-                                      k=p['track_structure.ballast_stiffness'],
-                                      c=p['track_structure.ballast_damping'], group='track'))
-                    asm.add_link(Link(f'rail_lat_ws{k}_{side}', 'track',
-                                      [(1.0, top, Point('ground', pt))], (0, 1, 0),
-                                      k=p['track_structure.lateral_stiffness'],
-                                      c=p['track_structure.lateral_damping'], group='track'))
-                else:
-                    trk = Point(f'track:{k}', pt)
-                    asm.add_link(Link(f'contact_ws{k}_{side}_z', 'contact', [(1.0, wheel, trk)],
-                                      (0, 0, 1), k=p['contact.vertical_stiffness'],
-                                      c=p['contact.vertical_damping'], group='contact'))
-                    asm.add_link(Link(f'contact_ws{k}_{side}_y', 'contact', [(1.0, wheel, trk)],
-                                      (0, 1, 0), k=p['contact.lateral_stiffness'],
-                                      c=p['contact.lateral_damping'], group='contact'))
-                asm.add_link(Link(f'creep_ws{k}_{side}_x', 'contact',
-                                  [(1.0, wheel, Point('ground', pt))], (1, 0, 0),
-                                  c=p['contact.longitudinal_damping'], group='contact'))
+    r0 = p['wheelset.wheel_radius']
+    hi = cfg.fidelity == 'high'
+    ib = 1 if k <= 2 else 2
+    lower = f'ws{k}' if cfg.wheelsets == 'contact' else f'track:{k}'
+    for side, sgn in SIDES.items():
+        pt = (xw, sgn * yp, r0)
+        a, b = Point(f'bogie{ib}', pt), Point(lower, pt)
+        nm = f'prim_ws{k}_{side}'
+        asm.add_link(Link(f'{nm}_spring_z', 'primary_spring', [(1.0, a, b)], (0, 0, 1),
+                          k=p['primary.vertical_stiffness'],
+                          ks=p['primary.rubber_maxwell_stiffness'] if hi else 0.0,
+                          cs=p['primary.rubber_maxwell_damping'] if hi else 0.0,
+                          group='primary'))
+        asm.add_link(Link(f'{nm}_damper_z', 'primary_damper', [(1.0, a, b)], (0, 0, 1),
+                          ks=p['primary.damper_series_stiffness'],
+                          cs=p['primary.vertical_damping'], group='primary'))
+        asm.add_link(Link(f'{nm}_spring_y', 'primary_spring', [(1.0, a, b)], (0, 1, 0),
+                          k=p['primary.lateral_stiffness'], group='primary'))
+        asm.add_link(Link(f'{nm}_spring_x', 'primary_spring', [(1.0, a, b)], (1, 0, 0),
+                          k=p['primary.longitudinal_stiffness'], group='primary'))
 
-    # ---------------------------------------------------------------- secondary suspension
+
+def _add_contact(asm: Assembly, p: ParameterSet, cfg: VehicleConfig, k: int, xw: float):
+    """Wheel-rail contact of wheelset ``k``: vertical and lateral contact stiffness and
+    damping, longitudinal creep damping.  The track input acts at the contact point, or,
+    with ``track_structure``, at the ground under rail, sleeper and ballast."""
+    b0 = p['wheelset.contact_semi_distance']
+    for side, sgn in SIDES.items():
+        pt = (xw, sgn * b0, 0.0)
+        wheel = Point(f'ws{k}', pt)
+        track = Point(f'track:{k}', pt)
+        if cfg.track_structure:
+            # contact elongation: wheel - rail top - track irregularity
+            terms = [(1.0, wheel, Point(f'rail_ws{k}_{side}', pt)),
+                     (-1.0, track, Point('ground', pt))]
+        else:
+            terms = [(1.0, wheel, track)]
+        asm.add_link(Link(f'contact_ws{k}_{side}_z', 'contact', list(terms), (0, 0, 1),
+                          k=p['contact.vertical_stiffness'],
+                          c=p['contact.vertical_damping'], group='contact'))
+        asm.add_link(Link(f'contact_ws{k}_{side}_y', 'contact', list(terms), (0, 1, 0),
+                          k=p['contact.lateral_stiffness'],
+                          c=p['contact.lateral_damping'], group='contact'))
+        if cfg.track_structure:
+            _add_track_structure(asm, p, k, side, pt)
+        asm.add_link(Link(f'creep_ws{k}_{side}_x', 'contact',
+                          [(1.0, wheel, Point('ground', pt))], (1, 0, 0),
+                          c=p['contact.longitudinal_damping'], group='contact'))
+
+
+def _add_track_structure(asm: Assembly, p: ParameterSet, k: int, side: str, pt: tuple):
+    """Rail share, sleeper share and ballast under one wheel, on pad, sleeper and ballast
+    stiffness to the ground; the rail also on a lateral stiffness."""
+    xw, yw, _ = pt
+    rail, slp, bal = f'rail_ws{k}_{side}', f'sleeper_ws{k}_{side}', f'ballast_ws{k}_{side}'
+    asm.add_body(Body(rail, p['track_structure.rail_mass'], (1.0, 1.0, 1.0),
+                      pt, ('y', 'z'), [], 'rail share'))
+    asm.add_body(Body(slp, p['track_structure.sleeper_mass'], (1.0, 1.0, 1.0),
+                      (xw, yw, -0.2), ('z',), [], 'sleeper share'))
+    asm.add_body(Body(bal, p['track_structure.ballast_mass'], (1.0, 1.0, 1.0),
+                      (xw, yw, -0.5), ('z',), [], 'ballast'))
+    top = Point(rail, pt)
+    asm.add_link(Link(f'pad_ws{k}_{side}', 'track', [(1.0, top, Point(slp, pt))],
+                      (0, 0, 1), k=p['track_structure.pad_stiffness'],
+                      c=p['track_structure.pad_damping'], group='track'))
+    asm.add_link(Link(f'sleeper_ws{k}_{side}', 'track',
+                      [(1.0, Point(slp, pt), Point(bal, pt))], (0, 0, 1),
+                      k=p['track_structure.sleeper_stiffness'],
+                      c=p['track_structure.sleeper_damping'], group='track'))
+    asm.add_link(Link(f'ballast_ws{k}_{side}', 'track',
+                      [(1.0, Point(bal, pt), Point('ground', pt))], (0, 0, 1),
+                      k=p['track_structure.ballast_stiffness'],
+                      c=p['track_structure.ballast_damping'], group='track'))
+    asm.add_link(Link(f'rail_lat_ws{k}_{side}', 'track',
+                      [(1.0, top, Point('ground', pt))], (0, 1, 0),
+                      k=p['track_structure.lateral_stiffness'],
+                      c=p['track_structure.lateral_damping'], group='track'))
+
+
+def _add_secondary_suspension(asm: Assembly, p: ParameterSet, cfg: VehicleConfig,
+                              geo: Geometry):
+    """Air springs, yaw and lateral dampers of both bogies; in the passive scenario also
+    the secondary vertical dampers and the anti-roll bars (Scenario 1 removes them,
+    Section 5.2.1)."""
     ya = p['secondary.air_spring_semi_spacing']
     za = geo.act_z
     passive = cfg.scenario == 'passive'
@@ -334,25 +382,17 @@ def build_assembly(config: VehicleConfig | None = None,
             asm.add_link(Link(f'arb_b{ib}', 'anti_roll_bar', terms, (0, 0, 1),
                               k=p['secondary.anti_roll_bar_stiffness'], force_unit='N m',
                               group='secondary'))
-    # actuators at the secondary vertical damper positions (Section 4.1.2), u order eq. 4.1
+
+
+def _add_actuators(asm: Assembly, geo: Geometry):
+    """The four actuators at the secondary vertical damper positions (Section 4.1.2), in
+    the u order of eq. 4.1."""
     for name, pos in zip(ACTUATOR_INPUTS, POSITIONS):
         front, side = pos.split('_')
         xb = geo.bogie_x[0 if front == 'front' else 1]
-        pt = (xb, SIDES[side] * geo.act_y, za)
+        pt = (xb, SIDES[side] * geo.act_y, geo.act_z)
         asm.add_actuator(Actuator(name, Point('car_body', pt),
                                   Point(f'bogie{1 if front == "front" else 2}', pt), (0, 0, 1)))
-
-    # ---------------------------------------------------------------- passengers
-    if payload > 0 and cfg.passengers == 'iso5982':
-        pax_bodies = _add_passengers(asm, p, payload, L, geo.floor_z)
-        # the non-vibrating share of the passengers moves with the car body
-        rigid_share = sum(share for _, share in pax_bodies)
-        cb = asm.bodies['car_body']
-        scale = (cb.mass + rigid_share) / cb.mass
-        cb.mass += rigid_share
-        cb.inertia = tuple(np.array(cb.inertia) * scale)
-    extras = dict(config=cfg, params=p, geometry=geo, gravity=g)
-    return asm, extras
 
 
 def _add_passengers(asm: Assembly, p: ParameterSet, payload: float, L: float, floor_z: float):
@@ -416,13 +456,41 @@ def build_vehicle_model(config: VehicleConfig | None = None,
     sys2 = asm.assemble()
     A, Bu, Bpos, Bvel, Bg, Minv = to_first_order(sys2)
     n, ns = sys2.M.shape[0], len(sys2.ks)
-    nx = 2 * n + ns
     state_names = ([f'{c}.pos' for c in sys2.coordinate_names] +
                    [f'{c}.vel' for c in sys2.coordinate_names] + sys2.series_names)
-
-    # disturbances, eq. 4.3 order: per wheelset (lat, vert, roll) x (pos, vel, acc)
     wn, wu = disturbance_names('eq43'), disturbance_units('eq43')
-    nw = len(wn)
+    N = _disturbance_matrix(asm, Bpos, Bvel, Minv, 2 * n + ns, len(wn))
+
+    rows = _OutputRows(asm, A, Bu, N, n)
+    _measured_outputs(rows, geo)
+    _comfort_outputs(rows, geo)
+    _deflection_outputs(rows, geo, p)
+    _element_outputs(rows, asm, sys2.series_names, geo)
+    C, D, M = rows.matrices()
+    meta = dict(
+        description='Railway vehicle (Manchester Benchmark Vehicle 1 extended; not the '
+                    "thesis's Bombardier coach)",
+        config=dataclasses.asdict(cfg), parameter_origin=p.origin,
+        axle_x_m=list(geo.axle_x), bogie_x_m=list(geo.bogie_x),
+        speed_mps=cfg.speed_kmh / 3.6,
+        wheelset_delays_s=[(geo.axle_x[0] - x) / (cfg.speed_kmh / 3.6) for x in geo.axle_x],
+        n_coordinates=n, n_series_states=ns, gravity_state_input=Bg.tolist(),
+        gravity=extras['gravity'], form='eq43',
+        bodies={b.name: b.description for b in asm.bodies.values()})
+    model = NamedStateSpace.build(A, Bu, N, C, D, M, state_names=state_names,
+                                  input_names=ACTUATOR_INPUTS, disturbance_names=wn,
+                                  output_names=rows.names, input_units=['N'] * 4,
+                                  disturbance_units=wu, output_units=rows.units, meta=meta)
+    if cfg.form == 'appendix-b':
+        model = to_appendix_b(model)
+    return model
+
+
+def _disturbance_matrix(asm: Assembly, Bpos: np.ndarray, Bvel: np.ndarray, Minv: np.ndarray,
+                        nx: int, nw: int) -> np.ndarray:
+    """N of the eq. 4.3 form: per wheelset (lat, vert, roll) x (pos, vel, acc), then the
+    quasi-static lateral acceleration."""
+    n = Minv.shape[0]
     N = np.zeros((nx, nw))
     for k in range(4):
         for c in range(3):
@@ -440,98 +508,137 @@ def build_vehicle_model(config: VehicleConfig | None = None,
             f_lat[off + len(b.dofs):off + b.n] = 0.0
         off += b.n
     N[n:2 * n, nw - 1] = Minv @ f_lat
+    return N
 
-    # ------------------------------------------------------------ outputs
-    rows_C, rows_D, rows_M, onames, ounits = [], [], [], [], []
 
-    def add(name, unit, Crow, Drow=None, Mrow=None):
-        rows_C.append(Crow)
-        rows_D.append(np.zeros(Bu.shape[1]) if Drow is None else Drow)
-        rows_M.append(np.zeros(nw) if Mrow is None else Mrow)
-        onames.append(name)
-        ounits.append(unit)
+class _OutputRows:
+    """The output equation ``y = C x + D u + M w``, built one named row (with unit) at a time.
 
-    acc_rows = slice(n, 2 * n)
+    Rows come from the kinematics of the assembly: the acceleration of a point (the
+    acceleration rows of ``A, B, N`` projected on a direction), and the elongation of a set
+    of point pairs or its rate (position or velocity coordinates, with the track inputs'
+    position or velocity columns of ``M``).
+    """
 
-    def acc_of(point, direction):
-        Tq, _ = asm.point_map(point)
+    def __init__(self, asm: Assembly, A: np.ndarray, Bu: np.ndarray, N: np.ndarray, n: int):
+        self.asm, self.A, self.Bu, self.N, self.n = asm, A, Bu, N, n
+        self.nx, self.nu, self.nw = A.shape[0], Bu.shape[1], N.shape[1]
+        self._C, self._D, self._M = [], [], []
+        self.names: list[str] = []
+        self.units: list[str] = []
+
+    def add(self, name: str, unit: str, Crow, Drow=None, Mrow=None) -> None:
+        self._C.append(Crow)
+        self._D.append(np.zeros(self.nu) if Drow is None else Drow)
+        self._M.append(np.zeros(self.nw) if Mrow is None else Mrow)
+        self.names.append(name)
+        self.units.append(unit)
+
+    def acceleration(self, point: Point, direction) -> tuple[np.ndarray, ...]:
+        """Rows (C, D, M) of the acceleration of ``point`` along ``direction``."""
+        Tq, _ = self.asm.point_map(point)
         t = np.asarray(direction, float) @ Tq
-        return t @ A[acc_rows], t @ Bu[acc_rows], t @ N[acc_rows]
+        acc_rows = slice(self.n, 2 * self.n)
+        return t @ self.A[acc_rows], t @ self.Bu[acc_rows], t @ self.N[acc_rows]
 
-    def relative_of(pa, pb, direction=(0, 0, 1), terms=None, derivative=0):
+    def relative(self, pa, pb, direction=(0, 0, 1), terms=None,
+                 derivative: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Rows (C, M) of an elongation (derivative 0) or its rate (derivative 1)."""
-        gq, gw = asm.elongation_map(terms or [(1.0, pa, pb)], direction)
-        Crow = np.zeros(nx)
+        n = self.n
+        gq, gw = self.asm.elongation_map(terms or [(1.0, pa, pb)], direction)
+        Crow = np.zeros(self.nx)
         Crow[derivative * n:(derivative + 1) * n] = gq
-        Mrow = np.zeros(nw)
+        Mrow = np.zeros(self.nw)
         for k in range(4):
             for c in range(3):
                 Mrow[9 * k + 3 * c + derivative] = gw[3 * k + c]
         return Crow, Mrow
 
-    def defl_of(pa, pb, direction=(0, 0, 1), terms=None):
-        return relative_of(pa, pb, direction, terms, 0)
+    def deflection(self, pa, pb, direction=(0, 0, 1), terms=None):
+        return self.relative(pa, pb, direction, terms, 0)
 
-    def vel_of(pa, pb, direction=(0, 0, 1), terms=None):
-        return relative_of(pa, pb, direction, terms, 1)
+    def rate(self, pa, pb, direction=(0, 0, 1), terms=None):
+        return self.relative(pa, pb, direction, terms, 1)
 
-    def act_point(pos):
-        front, side = pos.split('_')
-        ib = 1 if front == 'front' else 2
-        pt = (geo.bogie_x[ib - 1], SIDES[side] * geo.act_y, geo.act_z)
-        return Point('car_body', pt), Point(f'bogie{ib}', pt)
+    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return np.array(self._C), np.array(self._D), np.array(self._M)
 
-    # measured y1..y8 (eq. 4.2)
+
+def _actuator_points(geo: Geometry, pos: str) -> tuple[Point, Point]:
+    """Car-body and bogie-frame points of the actuator (and sensors) at ``pos``."""
+    front, side = pos.split('_')
+    ib = 1 if front == 'front' else 2
+    pt = (geo.bogie_x[ib - 1], SIDES[side] * geo.act_y, geo.act_z)
+    return Point('car_body', pt), Point(f'bogie{ib}', pt)
+
+
+def _measured_outputs(rows: _OutputRows, geo: Geometry) -> None:
+    """y1..y8 (eq. 4.2), then the car-body vertical displacement and velocity at the
+    sensor points (the Chapter 6 checks)."""
     for name in MEASURED_OUTPUTS:
         kind, pos = name.split('_', 1)
-        a, b = act_point(pos)
+        a, b = _actuator_points(geo, pos)
         if kind == 'acc':
-            add(name, 'm/s^2', *acc_of(a, (0, 0, 1)))
+            rows.add(name, 'm/s^2', *rows.acceleration(a, (0, 0, 1)))
         else:
-            Crow, Mrow = defl_of(a, b)
-            add(name, 'm', Crow, None, Mrow)
-    # car-body vertical displacement and velocity at the sensor points (Chapter 6 checks)
+            Crow, Mrow = rows.deflection(a, b)
+            rows.add(name, 'm', Crow, None, Mrow)
+    n, nx = rows.n, rows.nx
     for pos in POSITIONS:
-        a, _ = act_point(pos)
-        Tq, _ = asm.point_map(a)
+        a, _ = _actuator_points(geo, pos)
+        Tq, _ = rows.asm.point_map(a)
         tz = Tq[2]
         Crow = np.zeros(nx)
         Crow[:n] = tz
-        add(f'disp_{pos}', 'm', Crow)
+        rows.add(f'disp_{pos}', 'm', Crow)
         Crow = np.zeros(nx)
         Crow[n:2 * n] = tz
-        add(f'velz_{pos}', 'm/s', Crow)
-    # comfort points (Appendix D.3), vertical and lateral, at floor level
+        rows.add(f'velz_{pos}', 'm/s', Crow)
+
+
+def _comfort_outputs(rows: _OutputRows, geo: Geometry) -> None:
+    """Vertical and lateral floor accelerations at the comfort points (Appendix D.3)."""
     cp_xy = {'B1_C': (geo.bogie_x[0], 0.0), 'C_C': (0.0, 0.0), 'B2_C': (geo.bogie_x[1], 0.0),
              'B1_R': (geo.bogie_x[0], -COMFORT_SIDE_OFFSET_M),
              'B1_L': (geo.bogie_x[0], COMFORT_SIDE_OFFSET_M)}
     for cp in COMFORT_POINTS:
         x, y = cp_xy[cp]
         pt = Point('car_body', (x, y, geo.floor_z))
-        add(f'acc_z_{cp}', 'm/s^2', *acc_of(pt, (0, 0, 1)))
-        add(f'acc_y_{cp}', 'm/s^2', *acc_of(pt, (0, 1, 0)))
-    # deflections: bogie centres and every air spring; roll angle car body - bogie
+        rows.add(f'acc_z_{cp}', 'm/s^2', *rows.acceleration(pt, (0, 0, 1)))
+        rows.add(f'acc_y_{cp}', 'm/s^2', *rows.acceleration(pt, (0, 1, 0)))
+
+
+def _deflection_outputs(rows: _OutputRows, geo: Geometry, p: ParameterSet) -> None:
+    """Secondary deflections at the bogie centres and every air spring, and the roll angle
+    car body - bogie over the air springs (Appendix D.4, D.5)."""
     for ib, xb in enumerate(geo.bogie_x, start=1):
         pc = (xb, 0.0, geo.act_z)
-        Crow, Mrow = defl_of(Point('car_body', pc), Point(f'bogie{ib}', pc))
-        add(f'defl_b{ib}_centre', 'm', Crow, None, Mrow)
+        Crow, Mrow = rows.deflection(Point('car_body', pc), Point(f'bogie{ib}', pc))
+        rows.add(f'defl_b{ib}_centre', 'm', Crow, None, Mrow)
         for side, sgn in SIDES.items():
             pt = (xb, sgn * p['secondary.air_spring_semi_spacing'], geo.act_z)
-            Crow, Mrow = defl_of(Point('car_body', pt), Point(f'bogie{ib}', pt))
-            add(f'defl_airspring_b{ib}_{side}', 'm', Crow, None, Mrow)
+            Crow, Mrow = rows.deflection(Point('car_body', pt), Point(f'bogie{ib}', pt))
+            rows.add(f'defl_airspring_b{ib}_{side}', 'm', Crow, None, Mrow)
         bl = p['secondary.air_spring_semi_spacing']
         lp, rp = (xb, bl, geo.act_z), (xb, -bl, geo.act_z)
         terms = [(1 / (2 * bl), Point('car_body', lp), Point(f'bogie{ib}', lp)),
                  (-1 / (2 * bl), Point('car_body', rp), Point(f'bogie{ib}', rp))]
-        Crow, Mrow = defl_of(None, None, terms=terms)
-        add(f'roll_b{ib}', 'rad', Crow, None, Mrow)
-    # element forces and relative velocities (force and power, Chapter 5 / Appendix D)
-    series_index = {nm: i for i, nm in enumerate(sys2.series_names)}
+        Crow, Mrow = rows.deflection(None, None, terms=terms)
+        rows.add(f'roll_b{ib}', 'rad', Crow, None, Mrow)
+
+
+def _element_outputs(rows: _OutputRows, asm: Assembly, series_names: list[str],
+                     geo: Geometry) -> None:
+    """Force and relative velocity of every secondary element (except the air springs'
+    lateral and longitudinal parts) and of the actuators: force and power, Chapter 5 /
+    Appendix D."""
+    n = rows.n
+    series_index = {nm: i for i, nm in enumerate(series_names)}
     for link in asm.links:
         if link.group not in ('secondary',) or link.kind == 'air_spring' and link.direction != (0, 0, 1):
             continue
-        Cd, Md = defl_of(None, None, link.direction, terms=link.terms)
-        Cv, Mv = vel_of(None, None, link.direction, terms=link.terms)
+        Cd, Md = rows.deflection(None, None, link.direction, terms=link.terms)
+        Cv, Mv = rows.rate(None, None, link.direction, terms=link.terms)
         Cf = link.k * Cd + link.c * Cv
         Mf = link.k * Md + link.c * Mv
         if link.has_series:
@@ -540,34 +647,12 @@ def build_vehicle_model(config: VehicleConfig | None = None,
             Cs[2 * n + i] -= 1.0
             Cf = Cf + link.ks * Cs
             Mf = Mf + link.ks * Md
-        add(f'force_{link.name}', link.force_unit, Cf, None, Mf)
-        add(f'vel_{link.name}', 'rad/s' if link.force_unit == 'N m' else 'm/s', Cv, None, Mv)
+        rows.add(f'force_{link.name}', link.force_unit, Cf, None, Mf)
+        rows.add(f'vel_{link.name}', 'rad/s' if link.force_unit == 'N m' else 'm/s', Cv, None, Mv)
     for j, (name, pos) in enumerate(zip(ACTUATOR_INPUTS, POSITIONS)):
-        a, b = act_point(pos)
-        Drow = np.zeros(Bu.shape[1])
+        a, b = _actuator_points(geo, pos)
+        Drow = np.zeros(rows.nu)
         Drow[j] = 1.0
-        add(f'force_{name}', 'N', np.zeros(nx), Drow, None)
-        Cv, Mv = vel_of(a, b)
-        add(f'vel_{name}', 'm/s', Cv, None, Mv)
-
-    C = np.array(rows_C)
-    D = np.array(rows_D)
-    M = np.array(rows_M)
-    meta = dict(
-        description='Railway vehicle (Manchester Benchmark Vehicle 1 extended; not the '
-                    "thesis's Bombardier coach)",
-        config=dataclasses.asdict(cfg), parameter_origin=p.origin,
-        axle_x_m=list(geo.axle_x), bogie_x_m=list(geo.bogie_x),
-        speed_mps=cfg.speed_kmh / 3.6,
-        wheelset_delays_s=[(geo.axle_x[0] - x) / (cfg.speed_kmh / 3.6) for x in geo.axle_x],
-        n_coordinates=n, n_series_states=ns, gravity_state_input=Bg.tolist(),
-        gravity=extras['gravity'], form='eq43',
-        bodies={b.name: b.description for b in asm.bodies.values()})
-    model = NamedStateSpace.build(A, Bu, N, C, D, M, state_names=state_names,
-                                  input_names=ACTUATOR_INPUTS, disturbance_names=wn,
-                                  output_names=onames, input_units=['N'] * 4,
-                                  disturbance_units=wu, output_units=ounits, meta=meta)
-    if cfg.form == 'appendix-b':
-        model = to_appendix_b(model)
-    return model
-
+        rows.add(f'force_{name}', 'N', np.zeros(rows.nx), Drow, None)
+        Cv, Mv = rows.rate(a, b)
+        rows.add(f'vel_{name}', 'm/s', Cv, None, Mv)
