@@ -28,9 +28,12 @@ from pathlib import Path
 import numpy as np
 
 from rail_core.signals import ACTUATOR_CHANNELS, MEASUREMENT_CHANNELS, MEASUREMENT_UNITS
+from rail_core.sim.simulation import closed_loop, discretize
+from rail_core.statespace import NamedStateSpace
 
 __all__ = ['Controller', 'ControllerFileError', 'load_controller', 'save_controller',
-           'FORMAT', 'VERSION', 'zero_controller', 'static_gain_controller']
+           'check_closed_loop_stability', 'FORMAT', 'VERSION', 'zero_controller',
+           'static_gain_controller']
 
 FORMAT = 'rail-controller'
 VERSION = 1
@@ -47,6 +50,48 @@ class ControllerFileError(ValueError):
 
 @dataclass
 class Controller:
+    """A discrete LTI controller with its rate, channels, limits and provenance.
+
+    ``x_c[k+1] = Ac x_c[k] + Bc y_m[k]``, ``u[k] = Cc x_c[k] + Dc y_m[k]`` at ``rate_hz``
+    (see the module docstring).  Construction validates everything (as
+    :func:`load_controller` does for a file), converts the matrices to float arrays and
+    the channel lists to tuples.
+
+    Parameters
+    ----------
+    Ac, Bc, Cc, Dc : array_like
+        ``nx x nx``, ``nx x ny``, ``nu x nx``, ``nu x ny``; finite.  ``nx = 0`` is a
+        static gain (empty ``Ac``, ``Bc``, ``Cc``).
+    rate_hz : float
+        Sample rate, 1 Hz .. 100 kHz.
+    input_names, input_units : sequence of str
+        The ``ny`` measured channels ``y_m`` and their SI units (default: the eight
+        measurements of thesis eq. 4.2).
+    output_names, output_units : sequence of str
+        The ``nu`` actuator force channels ``u`` (default: the four of eq. 4.1, in N).
+    force_limit_n, rate_limit_n_per_s : float
+        Limits the runtime applies to the command (positive).
+    provenance : dict
+        How the controller was made (method, options, design model); JSON-able.
+        ``allow_unstable_controller: True`` admits an ``Ac`` with spectral radius >= 1.
+
+    Raises
+    ------
+    ControllerFileError
+        A shape, value, rate, channel name or limit is wrong, or ``Ac`` is unstable
+        without ``allow_unstable_controller``.
+
+    See Also
+    --------
+    load_controller, save_controller : the controller file.
+    zero_controller, static_gain_controller : controllers without dynamics.
+
+    Examples
+    --------
+    >>> c = static_gain_controller(np.zeros((4, 8)))
+    >>> c.n_states, c.dt, c.output_names[0]
+    (0, 0.001, 'act_front_right')
+    """
     Ac: np.ndarray
     Bc: np.ndarray
     Cc: np.ndarray
@@ -65,13 +110,16 @@ class Controller:
 
     @property
     def n_states(self) -> int:
+        """Number of controller states ``nx``."""
         return self.Ac.shape[0]
 
     @property
     def dt(self) -> float:
+        """Sample time (s)."""
         return 1.0 / self.rate_hz
 
     def to_json(self) -> dict:
+        """The file's JSON object (see the module docstring)."""
         return dict(format=FORMAT, version=VERSION, rate_hz=self.rate_hz,
                     input_names=list(self.input_names), input_units=list(self.input_units),
                     output_names=list(self.output_names), output_units=list(self.output_units),
@@ -81,8 +129,8 @@ class Controller:
                                 rate_limit_n_per_s=self.rate_limit_n_per_s),
                     provenance=self.provenance)
 
-    def as_statespace(self):
-        from rail_core.statespace import NamedStateSpace
+    def as_statespace(self) -> NamedStateSpace:
+        """The controller as a discrete :class:`NamedStateSpace` (provenance in ``meta``)."""
         return NamedStateSpace.build(self.Ac, self.Bc, None, self.Cc, self.Dc, None,
                                      input_names=self.input_names, output_names=self.output_names,
                                      input_units=self.input_units, output_units=self.output_units,
@@ -142,6 +190,38 @@ def _validate(c: Controller, where: str) -> None:
 
 
 def save_controller(controller: Controller, path: str | Path) -> Path:
+    """Write a controller file atomically.
+
+    Parameters
+    ----------
+    controller : Controller
+    path : str or Path
+        Destination; missing parent directories are created.  The file is written beside
+        it and renamed into place, so a reader never sees half a file.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    OSError
+        The file cannot be written.
+    TypeError
+        ``controller.provenance`` holds a value JSON cannot represent.
+
+    See Also
+    --------
+    load_controller : read it back.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> p = save_controller(zero_controller(), Path(tempfile.mkdtemp()) / 'zero.json')
+    >>> load_controller(p).provenance['method']
+    'zero'
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + '.tmp')
@@ -153,9 +233,39 @@ def save_controller(controller: Controller, path: str | Path) -> Path:
 def load_controller(path: str | Path, design_model=None) -> Controller:
     """Read and validate a controller file.
 
-    ``design_model`` (a continuous or discrete :class:`NamedStateSpace` with the controller's
-    input names among its outputs and output names as its inputs) adds the check that the
-    closed loop is stable on it.
+    Parameters
+    ----------
+    path : str or Path
+        A ``rail-controller`` JSON file of version :data:`VERSION`.
+    design_model : NamedStateSpace, optional
+        Continuous or discrete, with the controller's input names among its outputs and its
+        output names as its inputs: adds the check that the closed loop on it is stable
+        (:func:`check_closed_loop_stability`).
+
+    Returns
+    -------
+    Controller
+        Missing ``input_units`` default to ``''``, ``output_units`` to ``'N'``, limits to
+        37 kN and 2 MN/s.
+
+    Raises
+    ------
+    ControllerFileError
+        The file is missing, unreadable, not JSON, not a controller file, of another
+        version, lacks a field, fails the validation of :class:`Controller`, or (with
+        ``design_model``) closes an unstable loop; the message names the file and the fault.
+
+    See Also
+    --------
+    save_controller : write one.
+    Controller : the fields and their checks.
+
+    Examples
+    --------
+    >>> load_controller('/nonexistent.json')
+    Traceback (most recent call last):
+    ...
+    rail_core.control.controller_file.ControllerFileError: /nonexistent.json: no such controller file
     """
     path = Path(path)
     where = str(path)
@@ -196,8 +306,13 @@ def load_controller(path: str | Path, design_model=None) -> Controller:
 
 
 def check_closed_loop_stability(c: Controller, model, where: str = 'controller') -> float:
-    """Spectral radius of the sampled closed loop on ``model``; raises if >= 1."""
-    from rail_core.sim.simulation import closed_loop, discretize
+    """Spectral radius of the sampled closed loop on ``model``; raises if >= 1.
+
+    A continuous ``model`` is sampled (ZOH) at the controller's rate; a discrete one must
+    have the controller's sample time.  ``ControllerFileError`` (prefixed ``where``) when
+    the rates differ, ``model`` lacks an output the controller reads, or the loop is
+    unstable.
+    """
     dmodel = model if model.is_discrete else discretize(model, c.dt)
     if abs(dmodel.dt - c.dt) > 1e-12:
         raise ControllerFileError(f'{where}: controller rate {c.rate_hz} Hz does not match the '

@@ -19,12 +19,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rail_core.model.actuator import ActuatorModel, SensorNoise, with_actuator_dynamics, with_sensor_noise
+from rail_core.comfort import ride_index_wz
 from rail_core.control.controller_file import Controller
+from rail_core.model.actuator import (ActuatorModel, SensorNoise, with_actuator_dynamics,
+                                      with_sensor_noise)
+from rail_core.model.vehicle import build_vehicle_model
 from rail_core.signals import COMFORT_POINT_LABELS as COMFORT_POINTS
 from rail_core.signals import POSITIONS
+from rail_core.sim.simulation import closed_loop, discretize, simulate
 from rail_core.statespace import NamedStateSpace
 from rail_core.track.inputs import run_inputs
+from rail_core.track.layout import thesis_case
 
 __all__ = ['EvalSpec', 'evaluate', 'POSITIONS', 'COMFORT_POINTS', 'TARGETS',
            'passive_run', 'criteria_margin']
@@ -33,7 +38,7 @@ __all__ = ['EvalSpec', 'evaluate', 'POSITIONS', 'COMFORT_POINTS', 'TARGETS',
 _CP_DEFL = {'B1_C': ('defl_b1_centre',), 'C_C': ('defl_b1_centre', 'defl_b2_centre'),
             'B2_C': ('defl_b2_centre',), 'B1_R': ('defl_airspring_b1_right',),
             'B1_L': ('defl_airspring_b1_left',)}
-#: issue targets: Wz ratio at the actuator positions, at the comfort points, deflection ratio
+#: targets: Wz ratio at the actuator positions, at the comfort points, deflection ratio
 TARGETS = dict(wz_ratio_positions=0.80, wz_ratio_comfort_points=0.85, deflection_ratio=1.0)
 SCENARIOS = {'parallel': 'passive', '1': 'scenario1', 'scenario1': 'scenario1'}
 
@@ -64,7 +69,8 @@ class EvalSpec:
 
     @classmethod
     def for_case(cls, case: int, **kw) -> 'EvalSpec':
-        from rail_core.track.layout import thesis_case
+        """The run of thesis case ``case`` (1-5: speed, track quality, payload, curve);
+        ``kw`` overrides any field."""
         c = thesis_case(case)
         base = dict(speed_kmh=c['speed_kmh'], irregularity_factor=c['irregularity_factor'],
                     payload='full' if c['payload'] == 'full' else 'empty',
@@ -75,7 +81,6 @@ class EvalSpec:
 
 @functools.lru_cache(maxsize=16)
 def _vehicle(fidelity, scenario, payload, speed_kmh):
-    from rail_core.model.vehicle import build_vehicle_model
     return build_vehicle_model(fidelity=fidelity, scenario=scenario, payload=payload,
                                speed_kmh=speed_kmh, form='eq43')
 
@@ -91,7 +96,6 @@ def _outputs_of_interest(model) -> list[str]:
 
 @functools.lru_cache(maxsize=8)
 def _passive_cached(spec: EvalSpec, fs_hz: float):
-    from rail_core.sim.simulation import discretize, simulate
     model = _vehicle(spec.fidelity, 'passive', spec.payload, spec.speed_kmh)
     t, W, names = run_inputs(spec.spectrum, spec.seed, spec.length_m,
                              spec.irregularity_factor, spec.track_file, spec.speed_kmh,
@@ -156,25 +160,60 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
              progress=None, keep_signals: bool = False) -> dict:
     """Active run of ``controller`` on the full model against the passive reference.
 
-    ``keep_signals=True`` adds ``signals = {'active': {...}, 'passive': {...}, 'forces': U}``
-    (arrays, not JSON-able) for plots and diagnosis.
+    The truth plant (:func:`active_plant`: full vehicle, actuator model, sensor noise) in
+    closed loop with ``controller`` at its rate, on the track of ``spec``; the passive
+    vehicle on the same track is the reference (:func:`passive_run`).  The run is linear
+    unless it would exceed the force or rate limit (the smaller of the actuator's and the
+    controller's), in which case it is repeated step by step with the limits applied.
+
+    Parameters
+    ----------
+    controller : Controller
+        Its inputs are measured outputs of the plant or, for a perfect-knowledge bound,
+        track inputs (fed from the generated track).
+    spec : EvalSpec, optional
+        The run (default ``EvalSpec()``: 200 km/h, ERRI high, 2 km, seed 1).
+    progress : callable, optional
+        Called with a short text at each stage.
+    keep_signals : bool
+        Add ``signals = {'active': {...}, 'passive': {...}, 'forces': U, 'fs_hz': fs}``
+        (arrays, not JSON-able) for plots and diagnosis.
+
+    Returns
+    -------
+    dict
+        JSON-able: ``positions`` (per actuator position and comfort point: Wz active,
+        passive and ratio, max deflections and their ratio; lateral Wz ratio at the comfort
+        points), force and power statistics, ``criteria`` (:func:`criteria_margin`),
+        ``limits_applied``, ``saturated_samples``, ``spec``, ``controller``, ``notes``.
+
+    Raises
+    ------
+    ValueError
+        A controller input is neither a plant output nor a track input, the closed loop is
+        unstable on the full model, or a controller reading track inputs reaches the limits
+        (the step-by-step run does not feed them).
+
+    See Also
+    --------
+    criteria_margin : the targets and their margins.
+    rail_core.control.tuning.tune : a search on these criteria.
+
+    Examples
+    --------
+    The passive vehicle against itself (ratios 1 to rounding)::
+
+        from rail_core.control.controller_file import zero_controller
+        r = evaluate(zero_controller(), EvalSpec(length_m=500.0))
+        r['positions']['front_right']['wz_ratio']      # 1.0000000000003
     """
-    from rail_core.comfort import ride_index_wz
-    from rail_core.sim.simulation import closed_loop, discretize, simulate
     spec = spec or EvalSpec()
     fs = controller.rate_hz
     say = progress or (lambda msg: None)
     say('passive reference')
     ref = passive_run(spec, fs)
     plant = active_plant(spec, controller)
-    measured = [n for n in controller.input_names if n in plant.output_names]
-    # track-input channels (perfect feed-forward bounds): fed as controller disturbances
-    preview = [n for n in controller.input_names
-               if n not in plant.output_names and n in plant.disturbance_names]
-    missing = [n for n in controller.input_names if n not in measured and n not in preview]
-    if missing:
-        raise ValueError(f'controller inputs {missing} are neither outputs nor track inputs '
-                         f'of the vehicle model')
+    measured, preview = _controller_channels(controller, plant)
     t, W, names = run_inputs(spec.spectrum, spec.seed, spec.length_m,
                              spec.irregularity_factor, spec.track_file, spec.speed_kmh,
                              spec.radius_m, spec.cant_m, tuple(plant.meta['axle_x_m']), fs)
@@ -182,14 +221,7 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
         W = np.hstack([W, _noise(spec, measured, W.shape[0])])
     say('discretising the truth plant')
     dplant = discretize(plant, 1.0 / fs)
-    dctrl = controller.as_statespace()
-    if preview:
-        im = [controller.input_names.index(n) for n in measured]
-        ip = [controller.input_names.index(n) for n in preview]
-        dctrl = NamedStateSpace.build(controller.Ac, controller.Bc[:, im], controller.Bc[:, ip],
-                                      controller.Cc, controller.Dc[:, im], controller.Dc[:, ip],
-                                      input_names=measured, disturbance_names=preview,
-                                      output_names=controller.output_names, dt=controller.dt)
+    dctrl = _controller_statespace(controller, measured, preview)
     outs = _outputs_of_interest(plant)
     say('closed loop')
     seen = [f'noisy_{n}' for n in measured] if spec.noise is not None else measured
@@ -213,7 +245,57 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
         Y, U, n_sat = _simulate_limited(dplant, dctrl, seen, W, lim, rlim, outs)
         limited = True
     act = {n: Y[:, i] for i, n in enumerate(outs)}
+    positions = _positions_table(act, ref, fs)
+    P = U * np.column_stack([act[f'vel_act_{p}'] for p in POSITIONS])
+    result = dict(
+        controller=dict(method=controller.provenance.get('method'),
+                        rate_hz=controller.rate_hz, states=controller.n_states),
+        spec=dataclasses.asdict(spec), plant_states=plant.n_states,
+        design_model_states=controller.provenance.get('design_model_states'),
+        positions=positions,
+        max_force_n=float(np.abs(U).max()), rms_force_n=float(np.sqrt(np.mean(U ** 2))),
+        mean_power_w=float(np.mean(np.abs(P))), max_power_w=float(np.abs(P).max()),
+        mean_net_power_w=float(np.mean(P.sum(axis=1))),
+        force_limit_n=lim, limits_applied=limited, saturated_samples=n_sat,
+        duration_s=float(t[-1] - t[0] + 1 / fs))
+    result['criteria'] = criteria_margin(result)
+    if keep_signals:
+        result['signals'] = dict(active=act, passive=ref, forces=U, fs_hz=fs)
+    result['notes'] = [
+        "Truth plant: our full vehicle model (MBV1 extended), not the thesis's coach.",
+        f"Track: generated {spec.spectrum} (seed {spec.seed}) unless a file was given.",
+        'Passive reference: the original passive vehicle on the same track and seed.']
+    return result
 
+
+def _controller_channels(controller: Controller, plant: NamedStateSpace):
+    """``(measured, preview)``: the controller inputs that are plant outputs, and those
+    that are track inputs (perfect feed-forward bounds: fed as controller disturbances)."""
+    measured = [n for n in controller.input_names if n in plant.output_names]
+    preview = [n for n in controller.input_names
+               if n not in plant.output_names and n in plant.disturbance_names]
+    missing = [n for n in controller.input_names if n not in measured and n not in preview]
+    if missing:
+        raise ValueError(f'controller inputs {missing} are neither outputs nor track inputs '
+                         f'of the vehicle model')
+    return measured, preview
+
+
+def _controller_statespace(controller: Controller, measured, preview) -> NamedStateSpace:
+    """The controller as a discrete model, its track-input channels as disturbances."""
+    if not preview:
+        return controller.as_statespace()
+    im = [controller.input_names.index(n) for n in measured]
+    ip = [controller.input_names.index(n) for n in preview]
+    return NamedStateSpace.build(controller.Ac, controller.Bc[:, im], controller.Bc[:, ip],
+                                 controller.Cc, controller.Dc[:, im], controller.Dc[:, ip],
+                                 input_names=measured, disturbance_names=preview,
+                                 output_names=controller.output_names, dt=controller.dt)
+
+
+def _positions_table(act: dict, ref: dict, fs: float) -> dict:
+    """Wz and max deflection, active against passive, per actuator position and comfort
+    point (Table 9.2 layout)."""
     def wz(sig, direction='z'):
         return ride_index_wz(sig, fs, direction)
 
@@ -232,30 +314,15 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
         positions[c] = dict(wz_active=wa, wz_passive=wp, wz_ratio=wa / wp,
                             wz_y_ratio=ya / yp, defl_max_active_m=da, defl_max_passive_m=dp,
                             deflection_ratio=da / dp, kind='comfort point')
-    P = U * np.column_stack([act[f'vel_act_{p}'] for p in POSITIONS])
-    result = dict(
-        controller=dict(method=controller.provenance.get('method'),
-                        rate_hz=controller.rate_hz, states=controller.n_states),
-        spec=_spec_dict(spec), plant_states=plant.n_states,
-        design_model_states=controller.provenance.get('design_model_states'),
-        positions=positions,
-        max_force_n=float(np.abs(U).max()), rms_force_n=float(np.sqrt(np.mean(U ** 2))),
-        mean_power_w=float(np.mean(np.abs(P))), max_power_w=float(np.abs(P).max()),
-        mean_net_power_w=float(np.mean(P.sum(axis=1))),
-        force_limit_n=lim, limits_applied=limited, saturated_samples=n_sat,
-        duration_s=float(t[-1] - t[0] + 1 / fs))
-    result['criteria'] = criteria_margin(result)
-    if keep_signals:
-        result['signals'] = dict(active=act, passive=ref, forces=U, fs_hz=fs)
-    result['notes'] = [
-        "Truth plant: our full vehicle model (MBV1 extended), not the thesis's coach.",
-        f"Track: generated {spec.spectrum} (seed {spec.seed}) unless a file was given.",
-        'Passive reference: the original passive vehicle on the same track and seed.']
-    return result
+    return positions
 
 
 def criteria_margin(result: dict) -> dict:
-    """Targets of the issue and how far each is met (``worst`` <= 0 means all met)."""
+    """The :data:`TARGETS` and the force limit, and how far each is met.
+
+    ``margins`` holds, per criterion, the worst value minus its target (<= 0: met);
+    ``all_met`` is True when every margin is.
+    """
     pos = result['positions']
     wz_pos = max(pos[p]['wz_ratio'] for p in POSITIONS)
     wz_cp = max(pos[c]['wz_ratio'] for c in COMFORT_POINTS)
@@ -268,7 +335,3 @@ def criteria_margin(result: dict) -> dict:
                 max_deflection_ratio=defl, force_utilisation=force, margins=margins,
                 all_met=bool(all(v <= 0 for v in margins.values())))
 
-
-def _spec_dict(spec: EvalSpec) -> dict:
-    d = dataclasses.asdict(spec)
-    return d

@@ -47,9 +47,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
+from rail_core.control.controller_file import (DEFAULT_INPUT_UNITS, DEFAULT_INPUTS,
+                                               DEFAULT_OUTPUTS, Controller)
 from rail_core.model.actuator import SensorNoise
-from rail_core.control.controller_file import DEFAULT_OUTPUTS, Controller
+from rail_core.model.forms import disturbance_names as eq43_disturbance_names
 from rail_core.statespace import NamedStateSpace
+from rail_core.track.irregularities import spectrum as track_spectrum
 
 __all__ = ['shaping_filter', 'track_disturbance_model', 'augment_with_disturbance_model',
            'van_loan_noise', 'KalmanFilter', 'kalman_filter', 'observer_compensator',
@@ -118,7 +121,6 @@ def shaping_filter(spectrum: str = 'erri-high', channel: str = 'vertical_m', *,
         velocity ``C_vel x`` of the irregularity; the output PSD equals the spectrum's
         one-sided time-domain PSD ``S(omega / v) / v``.
     """
-    from rail_core.track.irregularities import spectrum as track_spectrum
     if not (isinstance(speed_mps, (int, float)) and math.isfinite(speed_mps) and speed_mps > 0):
         raise ValueError(f'speed_mps must be a positive number, got {speed_mps!r}')
     if not (math.isfinite(irregularity_factor) and irregularity_factor >= 0):
@@ -199,81 +201,134 @@ def track_disturbance_model(speed_mps: float, spectrum: str = 'erri-high', *,
         No control input; disturbances = the white noises (unit intensity); outputs = the
         track inputs named as the plant disturbances.
     """
-    from rail_core.model.forms import disturbance_names as eq43_names
     if disturbance_names is None:
-        disturbance_names = eq43_names('eq43')
+        disturbance_names = eq43_disturbance_names('eq43')
     disturbance_names = list(disturbance_names)
     if preview:
-        if delays_s is None or len(delays_s) != 4:
-            raise ValueError('delays_s must give the 4 wheelset delays for preview=True')
-        d = np.asarray(delays_s, float)
-        if not (np.all(np.isfinite(d)) and d[0] == 0 and np.all(np.diff(d) >= 0)):
-            raise ValueError(f'delays_s must start at 0 and increase, got {list(delays_s)}')
-        if not (math.isfinite(pade_section_s) and pade_section_s > 0):
-            raise ValueError(f'pade_section_s must be positive, got {pade_section_s!r}')
-    filt = {kind: shaping_filter(spectrum, 'vertical_m' if kind == 'vert' else 'roll',
-                                 speed_mps=speed_mps, irregularity_factor=irregularity_factor)
-            for kind in ('vert', 'roll')}
-    state_names = []
+        _check_delays(delays_s, pade_section_s)
     xi_names = ([f'xi_ws{k}_{kind}' for k in range(1, 5) for kind in ('vert', 'roll')]
                 if not preview else ['xi_vert', 'xi_roll'])
-    n_xi = len(xi_names)
-    pieces = []   # (A_block, B_block (n_b x n_xi), rows {name: row over block})
+    pieces = []
+    for kind in ('vert', 'roll'):
+        filt = shaping_filter(spectrum, 'vertical_m' if kind == 'vert' else 'roll',
+                              speed_mps=speed_mps, irregularity_factor=irregularity_factor)
+        if preview:
+            pieces += _preview_pieces(kind, filt, xi_names, delays_s, pade_section_s,
+                                      chain_index=len(pieces))
+        else:
+            pieces += _independent_pieces(kind, filt, xi_names)
+    A, Bxi, C, state_names = _assemble(pieces, disturbance_names, len(xi_names))
+    return NamedStateSpace.build(
+        A, None, Bxi, C, None, None, state_names=state_names, disturbance_names=xi_names,
+        output_names=disturbance_names,
+        meta=dict(kind='track_disturbance_model', spectrum=spectrum, speed_mps=speed_mps,
+                  preview=bool(preview), pade_section_s=pade_section_s if preview else None,
+                  delays_s=None if delays_s is None else [float(x) for x in delays_s],
+                  irregularity_factor=irregularity_factor,
+                  note='ERRI shaping filters (vertical 2nd order, roll 3rd order); lateral '
+                       'inputs not modelled; white-noise intensity 1'))
 
-    for kind_i, kind in enumerate(('vert', 'roll')):
-        A, B, Cp, Cv = filt[kind]
-        nf = A.shape[0]
-        if not preview:
-            for k in range(1, 5):
-                Bb = np.zeros((nf, n_xi))
-                Bb[:, xi_names.index(f'xi_ws{k}_{kind}')] = B[:, 0]
-                pieces.append((A, Bb, {f'ws{k}_{kind}_pos': Cp[0], f'ws{k}_{kind}_vel': Cv[0]},
-                               [f'track.ws{k}_{kind}.x{i + 1}' for i in range(nf)]))
-            continue
-        # preview: chain xi -> pade(tau2) -> pade(tau3-tau2) -> pade(tau4-tau3)
-        nsec = [int(math.ceil(round((delays_s[k] - delays_s[k - 1]) / pade_section_s, 9)))
-                for k in (1, 2, 3)]
-        secs = [((delays_s[k + 1] - delays_s[k]) / n if n else 0.0) for k, n in enumerate(nsec)]
-        # build the chain as one block whose "taps" are the inputs of wheelsets 2..4
-        nchain = sum(nsec)
-        Ach = np.zeros((nchain, nchain))
-        Bch = np.zeros((nchain, 1))
-        taps = []   # (c_row over chain, d) of the signal feeding wheelset k = 1..4
-        c_in, d_in = np.zeros(nchain), 1.0
+
+def _check_delays(delays_s, pade_section_s) -> None:
+    """The wheelset delays and Pade section length a preview model needs, or ValueError."""
+    if delays_s is None or len(delays_s) != 4:
+        raise ValueError('delays_s must give the 4 wheelset delays for preview=True')
+    d = np.asarray(delays_s, float)
+    if not (np.all(np.isfinite(d)) and d[0] == 0 and np.all(np.diff(d) >= 0)):
+        raise ValueError(f'delays_s must start at 0 and increase, got {list(delays_s)}')
+    if not (math.isfinite(pade_section_s) and pade_section_s > 0):
+        raise ValueError(f'pade_section_s must be positive, got {pade_section_s!r}')
+
+
+# A piece of the track model is a block of states: (A_block, B_block (n_b x n_xi),
+# {track input name: output row over the block}, state names[, (index of the piece
+# driving this one, coupling matrix)]).
+def _wheelset_rows(kind: str, k: int, Cp, Cv) -> dict:
+    return {f'ws{k}_{kind}_pos': Cp[0], f'ws{k}_{kind}_vel': Cv[0]}
+
+
+def _wheelset_states(kind: str, k: int, nf: int) -> list[str]:
+    return [f'track.ws{k}_{kind}.x{i + 1}' for i in range(nf)]
+
+
+def _independent_pieces(kind: str, filt, xi_names) -> list[tuple]:
+    """One shaping filter per wheelset, each driven by its own white noise."""
+    A, B, Cp, Cv = filt
+    nf = A.shape[0]
+    pieces = []
+    for k in range(1, 5):
+        Bb = np.zeros((nf, len(xi_names)))
+        Bb[:, xi_names.index(f'xi_ws{k}_{kind}')] = B[:, 0]
+        pieces.append((A, Bb, _wheelset_rows(kind, k, Cp, Cv), _wheelset_states(kind, k, nf)))
+    return pieces
+
+
+def _delay_chain(delays_s, pade_section_s):
+    """The delay line xi -> pade(tau2) -> pade(tau3 - tau2) -> pade(tau4 - tau3) as one block.
+
+    Returns ``(A, B, taps)``: the chain's state matrices and, per wheelset 1..4, the
+    ``(c_row over the chain, d)`` of the delayed noise that feeds it.
+    """
+    nsec = [int(math.ceil(round((delays_s[k] - delays_s[k - 1]) / pade_section_s, 9)))
+            for k in (1, 2, 3)]
+    secs = [((delays_s[k + 1] - delays_s[k]) / n if n else 0.0) for k, n in enumerate(nsec)]
+    nchain = sum(nsec)
+    Ach = np.zeros((nchain, nchain))
+    Bch = np.zeros((nchain, 1))
+    taps = []
+    c_in, d_in = np.zeros(nchain), 1.0
+    taps.append((c_in.copy(), d_in))
+    pos = 0
+    for n, h in zip(nsec, secs):
+        if n:
+            As, Bs, cs, ds, _ = _pade_chain(n, h, 'x')
+            sl = slice(pos, pos + n)
+            Ach[sl, sl] = As
+            Ach[sl] += Bs @ c_in[None, :]
+            Bch[sl] += Bs * d_in
+            c_out = np.zeros(nchain)
+            c_out[sl] = cs
+            c_out += ds * c_in
+            c_in, d_in = c_out, ds * d_in
+            pos += n
         taps.append((c_in.copy(), d_in))
-        pos = 0
-        for j, (n, h) in enumerate(zip(nsec, secs)):
-            if n:
-                As, Bs, cs, ds, _ = _pade_chain(n, h, 'x')
-                sl = slice(pos, pos + n)
-                Ach[sl, sl] = As
-                Ach[sl] += Bs @ c_in[None, :]
-                Bch[sl] += Bs * d_in
-                c_out = np.zeros(nchain)
-                c_out[sl] = cs
-                c_out += ds * c_in
-                c_in, d_in = c_out, ds * d_in
-                pos += n
-            taps.append((c_in.copy(), d_in))
-        chain_names = [f'track.delay_{kind}.pade{j + 1}' for j in range(nchain)]
-        Bb = np.zeros((nchain, n_xi))
-        Bb[:, kind_i] = Bch[:, 0]
-        pieces.append((Ach, Bb, {}, chain_names))
-        chain_index = len(pieces) - 1
-        for k in range(1, 5):
-            c_tap, d_tap = taps[k - 1]
-            # filter of wheelset k: x_f' = A x_f + B (c_tap x_chain + d_tap xi)
-            Bb = np.zeros((nf, n_xi))
-            Bb[:, kind_i] = B[:, 0] * d_tap
-            pieces.append((A, Bb, {f'ws{k}_{kind}_pos': Cp[0], f'ws{k}_{kind}_vel': Cv[0]},
-                           [f'track.ws{k}_{kind}.x{i + 1}' for i in range(nf)],
-                           (chain_index, B[:, 0:1] @ c_tap[None, :])))
+    return Ach, Bch, taps
+
+
+def _preview_pieces(kind: str, filt, xi_names, delays_s, pade_section_s,
+                    chain_index: int) -> list[tuple]:
+    """The delay line of the front wheelset's noise and the four filters it feeds.
+
+    ``chain_index`` is the index the delay line's piece gets in the list of all pieces.
+    """
+    A, B, Cp, Cv = filt
+    nf = A.shape[0]
+    n_xi = len(xi_names)
+    kind_i = xi_names.index(f'xi_{kind}')
+    Ach, Bch, taps = _delay_chain(delays_s, pade_section_s)
+    nchain = Ach.shape[0]
+    Bb = np.zeros((nchain, n_xi))
+    Bb[:, kind_i] = Bch[:, 0]
+    pieces = [(Ach, Bb, {}, [f'track.delay_{kind}.pade{j + 1}' for j in range(nchain)])]
+    for k in range(1, 5):
+        c_tap, d_tap = taps[k - 1]
+        # filter of wheelset k: x_f' = A x_f + B (c_tap x_chain + d_tap xi)
+        Bb = np.zeros((nf, n_xi))
+        Bb[:, kind_i] = B[:, 0] * d_tap
+        pieces.append((A, Bb, _wheelset_rows(kind, k, Cp, Cv), _wheelset_states(kind, k, nf),
+                       (chain_index, B[:, 0:1] @ c_tap[None, :])))
+    return pieces
+
+
+def _assemble(pieces, disturbance_names, n_xi):
+    """Block-diagonal state matrices of the pieces, their couplings and output rows."""
     sizes = [p[0].shape[0] for p in pieces]
     starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
     n = int(starts[-1])
     A = np.zeros((n, n))
     Bxi = np.zeros((n, n_xi))
     C = np.zeros((len(disturbance_names), n))
+    state_names = []
     for i, p in enumerate(pieces):
         sl = slice(starts[i], starts[i + 1])
         A[sl, sl] = p[0]
@@ -285,15 +340,7 @@ def track_disturbance_model(speed_mps: float, spectrum: str = 'erri-high', *,
             if wname in disturbance_names:
                 C[disturbance_names.index(wname), sl] = row
         state_names += p[3]
-    return NamedStateSpace.build(
-        A, None, Bxi, C, None, None, state_names=state_names, disturbance_names=xi_names,
-        output_names=disturbance_names,
-        meta=dict(kind='track_disturbance_model', spectrum=spectrum, speed_mps=speed_mps,
-                  preview=bool(preview), pade_section_s=pade_section_s if preview else None,
-                  delays_s=None if delays_s is None else [float(x) for x in delays_s],
-                  irregularity_factor=irregularity_factor,
-                  note='ERRI shaping filters (vertical 2nd order, roll 3rd order); lateral '
-                       'inputs not modelled; white-noise intensity 1'))
+    return A, Bxi, C, state_names
 
 
 def augment_with_disturbance_model(plant: NamedStateSpace, dist: NamedStateSpace,
@@ -447,9 +494,8 @@ def observer_compensator(kf: KalmanFilter, L: np.ndarray, rate_hz: float, *,
         u[k]      = -L (x^ + K_f (y - C x^ - D u))          (solved for u)
         x^[k+1]   = A (x^ + K_f (y - C x^ - D u)) + B u
 
-    ``L`` has one row per plant input of the design model; rows for actuators the design does
-    not use are zero in the returned 4-output controller when ``L`` has fewer rows (the
-    caller maps them).  The inputs of the controller are ``kf.measured``.
+    ``L`` has one row per control input of the filter's model (a design that leaves an
+    actuator unused gives it a zero row).  The inputs of the controller are ``kf.measured``.
     """
     L = np.asarray(L, float)
     A, B, C, D, K = kf.A, kf.B, kf.C, kf.D, kf.K_f
@@ -471,7 +517,6 @@ def observer_compensator(kf: KalmanFilter, L: np.ndarray, rate_hz: float, *,
     prov['controller_spectral_radius'] = rho
     if rho >= 1.0:
         prov['allow_unstable_controller'] = True
-    from rail_core.control.controller_file import DEFAULT_INPUTS, DEFAULT_INPUT_UNITS
     if input_units is None:
         units = dict(zip(DEFAULT_INPUTS, DEFAULT_INPUT_UNITS))
         input_units = tuple(units.get(mm, 'm' if mm.endswith('_pos') and 'vert' in mm

@@ -1,8 +1,9 @@
 """Tune a controller's weights against the real criteria, not against the LQ cost.
 
-The criterion is what the issue judges: every Wz ratio at the actuator positions (target
-0.80) and at the comfort points (0.85), every max-deflection ratio (1.0) and the force
-limit, evaluated in closed loop on the FULL model (:func:`rail_core.control.evaluation.evaluate`),
+The criterion is the one a controller is judged by: every Wz ratio at the actuator
+positions (target 0.80) and at the comfort points (0.85), every max-deflection ratio (1.0)
+and the force limit (:data:`rail_core.control.evaluation.TARGETS`), evaluated in closed
+loop on the FULL model (:func:`rail_core.control.evaluation.evaluate`),
 averaged over the evaluation specs given (e.g. several seeds or speeds).  The search
 minimises the worst margin (plus a small share of the others, so that improvements below
 the worst still count) with Nelder-Mead from a starting design, with an initial simplex
@@ -11,13 +12,15 @@ scaled to each parameter.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
 from scipy.optimize import minimize
 
+from rail_core.control.controller_file import Controller
 from rail_core.control.evaluation import EvalSpec, evaluate
+from rail_core.control.skyhook import SkyhookGains, design_skyhook
 
 __all__ = ['Parameterisation', 'TuneResult', 'objective_from_results', 'tune',
            'skyhook_parameterisation']
@@ -29,14 +32,21 @@ class Parameterisation:
     names: list[str]
     x0: np.ndarray
     step: np.ndarray
-    build: Callable[[np.ndarray], object]
+    build: Callable[[np.ndarray], Controller]
     describe: Callable[[np.ndarray], dict]
 
 
 @dataclass
 class TuneResult:
+    """The best point of a :func:`tune` search.
+
+    ``x`` and ``controller`` are the best parameter vector and its controller,
+    ``objective`` its :func:`objective_from_results`, ``results`` its evaluations (one per
+    spec), ``evaluations`` the number of evaluated points, ``seconds`` the wall time and
+    ``history`` the objective of every evaluated point in order.
+    """
     x: np.ndarray
-    controller: object
+    controller: Controller
     objective: float
     results: list[dict]
     evaluations: int
@@ -59,6 +69,48 @@ def objective_from_results(results: Sequence[dict]) -> float:
 
 def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: int = 300,
          progress: Callable[[str], None] | None = None) -> TuneResult:
+    """Search a parameterised design for the best :func:`objective_from_results`.
+
+    Nelder-Mead (adaptive) from ``param.x0`` with an initial simplex of one step
+    ``param.step[i]`` along each parameter.  A point whose controller cannot be built or
+    evaluated (``ValueError``, ``LinAlgError``: e.g. an unstable closed loop) or gives a
+    non-finite force scores 10 (a margin no usable controller has).
+
+    Parameters
+    ----------
+    param : Parameterisation
+        The parameter vector and how it becomes a controller.
+    specs : sequence of EvalSpec
+        The runs every point is evaluated on (e.g. several seeds or speeds); the objective
+        takes the worst over them.
+    max_evaluations : int
+        Budget of objective evaluations (Nelder-Mead ``maxfev``).
+    progress : callable, optional
+        Called with a line of text at every improvement.
+
+    Returns
+    -------
+    TuneResult
+        The best point seen (not necessarily the optimiser's last).
+
+    Raises
+    ------
+    ValueError
+        No evaluated point gave an evaluable controller.
+
+    See Also
+    --------
+    skyhook_parameterisation : the parameterisation behind ``rail tune``.
+    rail_core.control.evaluation.evaluate : one evaluation.
+
+    Examples
+    --------
+    A two-evaluation search of the skyhook gains (slow: each evaluation simulates the
+    full model)::
+
+        res = tune(skyhook_parameterisation(), [EvalSpec(length_m=500.0)], 2)
+        res.objective, res.controller.provenance['method']
+    """
     say = progress or (lambda s: None)
     best = {'j': np.inf}
     history = []
@@ -100,7 +152,6 @@ def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: in
 def skyhook_parameterisation(start=None, rate_hz: float = 1000.0,
                              scenario: str = 'parallel') -> Parameterisation:
     """Skyhook gains: log-scaled skyhook/flex gains, linear relative terms, log corners."""
-    from rail_core.control.skyhook import SkyhookGains, design_skyhook
     g0 = start or default_skyhook_start(scenario)
     names = ([f'log_c_sky_{m}' for m in ('bounce', 'pitch', 'roll', 'warp')] +
              [f'c_rel_{m}' for m in ('bounce', 'pitch', 'roll', 'warp')] +
@@ -128,15 +179,13 @@ def skyhook_parameterisation(start=None, rate_hz: float = 1000.0,
         return design_skyhook(gains(x), rate_hz=rate_hz, tuned_for_scenario=scenario)
 
     def describe(x):
-        from dataclasses import asdict
         return asdict(gains(x))
 
     return Parameterisation(names, x0, step, build, describe)
 
 
 def default_skyhook_start(scenario: str = 'parallel'):
-    """Hand-tuned starting points (see the issue notes)."""
-    from rail_core.control.skyhook import SkyhookGains
+    """Hand-tuned starting gains for ``scenario`` ('parallel' or '1')."""
     if scenario == 'parallel':
         return SkyhookGains(c_sky=(7.1e5, 5.0e5, 2.0e6, 4.1e6), hp_hz=0.19, c_flex=1e6,
                             c_hf=(-6e4, -6e4, 0.0, 0.0), hf_hz=3.0)
