@@ -34,23 +34,12 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
+from scipy.optimize import brentq
 
 from rail_core.model.parameters import ParameterSet, load_parameters
-
-try:  # eq. 5.1 lives with the track layout; one implementation only
-    from rail_core.track.layout import speed_limit_mps
-except ImportError:  # pragma: no cover - only if track_layout is absent
-    def speed_limit_mps(radius_m, cant_m, a_y_max: float = 0.98, two_b0: float = 1.5,
-                        g: float = 9.81):
-        """Maximum curving speed, eq. 5.1: ``v = sqrt(R (a_y,max + g h_t / (2 b0)))``."""
-        R = np.asarray(radius_m, dtype=float)
-        h = np.asarray(cant_m, dtype=float)
-        if np.any(~np.isfinite(R)) or np.any(R <= 0):
-            raise ValueError(f'radius_m must be positive and finite, got {radius_m!r}')
-        if np.any(~np.isfinite(h)) or np.any(h < 0):
-            raise ValueError(f'cant_m must be non-negative and finite, got {cant_m!r}')
-        v = np.sqrt(R * (a_y_max + g * h / two_b0))
-        return float(v) if v.ndim == 0 else v
+from rail_core.model.vehicle import VehicleConfig, build_assembly, build_vehicle_model
+from rail_core.statespace import NamedStateSpace
+from rail_core.track.layout import speed_limit_mps
 
 __all__ = ['speed_limit_mps', 'load_control_force_n', 'parallel_roll_equilibrium',
            'parallel_roll_inputs', 'fit_cog_height_to_force', 'passive_quasi_static',
@@ -245,42 +234,9 @@ def parallel_roll_equilibrium(m_kg: float, h_m: float, e_m: float, d_m: float, f
 
     g_tot = math.hypot(g_z, a)                              # eq. 5.2
     theta0 = math.asin(a / g_z)                             # eq. 5.14
-    theta = theta0
-    history = [theta]
-
-    def forces(th):
-        F_s = m * g_tot * math.cos(th) / 2.0                 # eq. 5.4
-        F_ar = m * g_tot * h * math.sin(th) / (2.0 * e)      # eq. 5.7
-        F_al = -F_ar                                         # eq. 5.5
-        # primary, eq. 5.8-5.9: F_pl + F_pr = sum; moment about the left primary spring
-        F_pr = (F_s * (f - d) + F_al * (f - e) + F_ar * (f + e) + F_s * (f + d)) / (2.0 * f)
-        F_pl = 2.0 * F_s + F_al + F_ar - F_pr
-        if math.isinf(k_p):
-            x_l = x_r = 0.0
-        else:
-            x_l, x_r = F_pl / k_p, F_pr / k_p                # eq. 5.10-5.11
-        alpha = math.atan((x_r - x_l) / (2.0 * f))           # eq. 5.12
-        return F_s, F_al, F_ar, F_pl, F_pr, x_l, x_r, alpha
-
-    converged = False
-    it = 0
-    for it in range(1, int(max_iter) + 1):
-        *_, alpha = forces(theta)
-        new = theta0 + alpha                                 # eq. 5.13
-        history.append(new)
-        step = abs(new - theta)
-        theta = new
-        if not math.isfinite(theta) or abs(theta) >= math.pi / 2:
-            break
-        if step <= tol * max(1.0, abs(theta)):
-            converged = True
-            break
-    if not converged:
-        raise RuntimeError(
-            f'eq. 5.2-5.14 iteration did not converge in {it} steps (theta = {theta!r} rad): '
-            f'the primary roll stiffness 2 f^2 k_p = {2 * f * f * k_p:.4g} N m/rad is too small '
-            f'for the overturning moment m g h = {m * g_tot * h:.4g} N m')
-    F_s, F_al, F_ar, F_pl, F_pr, x_l, x_r, alpha = forces(theta)
+    geometry = (m, g_tot, h, e, d, f, k_p)
+    theta, history, it = _iterate_parallel_roll(theta0, geometry, tol, int(max_iter))
+    F_s, F_al, F_ar, F_pl, F_pr, x_l, x_r, alpha = _parallel_roll_forces(theta, *geometry)
     F_sl = F_sr = F_s
     w = m * g_tot
     residuals = {
@@ -294,10 +250,58 @@ def parallel_roll_equilibrium(m_kg: float, h_m: float, e_m: float, d_m: float, f
     }
     return dict(theta0_rad=theta0, theta_rad=theta, alpha_rad=alpha, g_tot_mps2=g_tot,
                 F_sl_n=F_sl, F_sr_n=F_sr, F_al_n=F_al, F_ar_n=F_ar, F_pl_n=F_pl, F_pr_n=F_pr,
-                x_l_m=x_l, x_r_m=x_r, iterations=it, converged=converged,
+                x_l_m=x_l, x_r_m=x_r, iterations=it, converged=True,
                 theta_history_rad=history, residuals=residuals,
                 inputs=dict(m_kg=m, h_m=h, e_m=e, d_m=d, f_m=f, k_p_npm=k_p, a_mps2=a,
                             g_z_mps2=g_z))
+
+
+def _iterate_parallel_roll(theta0: float, geometry: tuple, tol: float,
+                           max_iter: int) -> tuple[float, list[float], int]:
+    """The force <-> angle loop of eq. 5.13: ``theta = theta0 + alpha(theta)`` until the
+    step is below ``tol``; returns the angle, its history and the iterations taken."""
+    theta = theta0
+    history = [theta]
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        *_, alpha = _parallel_roll_forces(theta, *geometry)
+        new = theta0 + alpha                                 # eq. 5.13
+        history.append(new)
+        step = abs(new - theta)
+        theta = new
+        if not math.isfinite(theta) or abs(theta) >= math.pi / 2:
+            break
+        if step <= tol * max(1.0, abs(theta)):
+            converged = True
+            break
+    if not converged:
+        m, g_tot, h, _, _, f, k_p = geometry
+        raise RuntimeError(
+            f'eq. 5.2-5.14 iteration did not converge in {it} steps (theta = {theta!r} rad): '
+            f'the primary roll stiffness 2 f^2 k_p = {2 * f * f * k_p:.4g} N m/rad is too small '
+            f'for the overturning moment m g h = {m * g_tot * h:.4g} N m')
+    return theta, history, it
+
+
+def _parallel_roll_forces(th: float, m: float, g_tot: float, h: float, e: float, d: float,
+                          f: float, k_p: float) -> tuple[float, ...]:
+    """Forces of the Figure 5.1 model at the angle ``th`` and the bogie tilt they cause.
+
+    Returns ``F_s, F_al, F_ar, F_pl, F_pr, x_l, x_r, alpha`` (eq. 5.4-5.12).
+    """
+    F_s = m * g_tot * math.cos(th) / 2.0                 # eq. 5.4
+    F_ar = m * g_tot * h * math.sin(th) / (2.0 * e)      # eq. 5.7
+    F_al = -F_ar                                         # eq. 5.5
+    # primary, eq. 5.8-5.9: F_pl + F_pr = sum; moment about the left primary spring
+    F_pr = (F_s * (f - d) + F_al * (f - e) + F_ar * (f + e) + F_s * (f + d)) / (2.0 * f)
+    F_pl = 2.0 * F_s + F_al + F_ar - F_pr
+    if math.isinf(k_p):
+        x_l = x_r = 0.0
+    else:
+        x_l, x_r = F_pl / k_p, F_pr / k_p                # eq. 5.10-5.11
+    alpha = math.atan((x_r - x_l) / (2.0 * f))           # eq. 5.12
+    return F_s, F_al, F_ar, F_pl, F_pr, x_l, x_r, alpha
 
 
 def parallel_roll_inputs(params: ParameterSet | None = None,
@@ -345,7 +349,6 @@ def fit_cog_height_to_force(target_force_n: float, m_kg: float, e_m: float, d_m:
 
     Used to infer the thesis's (unpublished) centre-of-gravity height from its 39.3 kN.
     """
-    from scipy.optimize import brentq
     target = _positive('target_force_n', target_force_n)
 
     def resid(h):
@@ -415,7 +418,6 @@ def passive_quasi_static(model, lateral_acc_mps2: float = A_Y_MAX_MPS2,
         ``deflection_m`` and ``deflection_change_m``, and ``roll_moment_balance``
         (lateral load moment about the secondary plane vs the suspension moments).
     """
-    from rail_core.statespace import NamedStateSpace
     if not isinstance(model, NamedStateSpace):
         raise ValueError(f'model must be a NamedStateSpace, got {type(model).__name__}')
     a_y = _finite('lateral_acc_mps2', lateral_acc_mps2)
@@ -476,7 +478,6 @@ def passive_quasi_static(model, lateral_acc_mps2: float = A_Y_MAX_MPS2,
 
 def _roll_moment_balance(model, params, a_y, g_z, T, air_moment) -> dict | None:
     """Moment about +x through the secondary plane of everything above the secondary."""
-    from rail_core.model.vehicle import VehicleConfig, build_assembly
     cfg = model.meta.get('config')
     try:
         vc = VehicleConfig(**cfg)
@@ -617,6 +618,32 @@ def element_statistics(signals: Mapping[str, Any], fs: float, arb_link_semi_spac
     l_arb = _positive('arb_link_semi_spacing_m', arb_link_semi_spacing_m)
     if arb_power not in ('auto', 'split', 'link'):
         raise ValueError(f"arb_power must be 'auto', 'split' or 'link', got {arb_power!r}")
+    arr, n_samples = _checked_signals(signals)
+    elements, series = {}, {}
+    methods = set()
+    for ib in (1, 2):
+        method = _bogie_elements(arr, ib, fs, l_arb, arb_power, elements, series)
+        if method is not None:
+            methods.add(method)
+    positions = {}
+    for pos, parts in series.items():
+        F = sum(p[0] for p in parts)
+        P = sum(p[1] for p in parts)
+        positions[pos] = _force_power_stats(F, P, fs)
+    overall = {}
+    for k in ('F_mean_n', 'F_max_n', 'P_mean_w', 'P_max_w'):
+        vals = [(v[k], nm) for nm, v in list(elements.items()) + list(positions.items())]
+        if vals:
+            best = max(vals)
+            overall[k] = best[0]
+            overall[k + '_where'] = best[1]
+    return dict(elements=elements, positions=positions, overall=overall,
+                duration_s=(n_samples or 0) / fs, n_samples=n_samples or 0,
+                arb_power_method=sorted(methods)[0] if len(methods) == 1 else sorted(methods))
+
+
+def _checked_signals(signals: Mapping[str, Any]) -> tuple[dict[str, np.ndarray], int | None]:
+    """The signals as float arrays of one length, each force with its velocity."""
     if not isinstance(signals, Mapping):
         raise ValueError('signals must be a mapping name -> array')
     arr: dict[str, np.ndarray] = {}
@@ -635,60 +662,54 @@ def element_statistics(signals: Mapping[str, Any], fs: float, arb_link_semi_spac
     for name in arr:
         if name.startswith('force_') and ('vel_' + name[6:]) not in arr:
             raise ValueError(f'signal {name!r} has no velocity {"vel_" + name[6:]!r}')
+    return arr, n_samples
 
-    def stats(F, P):
-        return dict(F_mean_n=float(np.mean(np.abs(F))), F_max_n=float(np.max(np.abs(F))),
-                    P_mean_w=float(np.mean(np.abs(P))), P_max_w=float(np.max(np.abs(P))),
-                    P_net_w=float(np.mean(P)), E_abs_j=float(np.sum(np.abs(P)) / fs))
 
-    elements, positions, series = {}, {}, {}
-    methods = set()
-    act_pos = {'B1_R': 'front_right', 'B1_L': 'front_left', 'B2_R': 'rear_right',
-               'B2_L': 'rear_left'}
-    for ib in (1, 2):
-        sides = _side_names(ib)
-        vd = {s: (arr.get(f'force_vdamper_{nm}'), arr.get(f'vel_vdamper_{nm}'))
-              for s, nm in sides.items()}
-        T, om = arr.get(f'force_arb_b{ib}'), arr.get(f'vel_arb_b{ib}')
-        if T is not None:
-            have_vd = all(vd[s][1] is not None for s in 'RL')
-            method = arb_power if arb_power != 'auto' else ('link' if have_vd else 'split')
-            if method == 'link' and not have_vd:
-                raise ValueError(f"arb_power='link' needs vel_vdamper_b{ib}_right/left")
-            methods.add(method)
-            vc = 0.5 * (vd['R'][1] + vd['L'][1]) if method == 'link' else None
-            for s, sgn in (('L', 1.0), ('R', -1.0)):
-                F = sgn * T / (2 * l_arb)
-                if method == 'link':
-                    P = F * (vc + sgn * l_arb * om)
-                else:
-                    P = T * om / 2.0
-                elements[f'ARB_B{ib}_{s}'] = stats(F, P)
-                series.setdefault(f'B{ib}_{s}', []).append((F, P))
-        for s in 'RL':
-            F, v = vd[s]
-            if F is not None:
-                elements[f'VD_B{ib}_{s}'] = stats(F, F * v)
-                series.setdefault(f'B{ib}_{s}', []).append((F, F * v))
-            an = act_pos[f'B{ib}_{s}']
-            Fa, va = arr.get(f'force_act_{an}'), arr.get(f'vel_act_{an}')
-            if Fa is not None:
-                # u > 0 pushes the points apart: P = F v > 0 is power delivered by it
-                elements[f'ACT_B{ib}_{s}'] = stats(Fa, Fa * va)
-    for pos, parts in series.items():
-        F = sum(p[0] for p in parts)
-        P = sum(p[1] for p in parts)
-        positions[pos] = stats(F, P)
-    overall = {}
-    for k in ('F_mean_n', 'F_max_n', 'P_mean_w', 'P_max_w'):
-        vals = [(v[k], nm) for nm, v in list(elements.items()) + list(positions.items())]
-        if vals:
-            best = max(vals)
-            overall[k] = best[0]
-            overall[k + '_where'] = best[1]
-    return dict(elements=elements, positions=positions, overall=overall,
-                duration_s=(n_samples or 0) / fs, n_samples=n_samples or 0,
-                arb_power_method=sorted(methods)[0] if len(methods) == 1 else sorted(methods))
+def _force_power_stats(F: np.ndarray, P: np.ndarray, fs: float) -> dict:
+    return dict(F_mean_n=float(np.mean(np.abs(F))), F_max_n=float(np.max(np.abs(F))),
+                P_mean_w=float(np.mean(np.abs(P))), P_max_w=float(np.max(np.abs(P))),
+                P_net_w=float(np.mean(P)), E_abs_j=float(np.sum(np.abs(P)) / fs))
+
+
+_ACTUATOR_AT = {'B1_R': 'front_right', 'B1_L': 'front_left', 'B2_R': 'rear_right',
+                'B2_L': 'rear_left'}
+
+
+def _bogie_elements(arr: dict[str, np.ndarray], ib: int, fs: float, l_arb: float,
+                    arb_power: str, elements: dict, series: dict) -> str | None:
+    """Statistics of the anti-roll-bar links, vertical dampers and actuators of bogie
+    ``ib`` into ``elements``; their signed (F, P) per position into ``series``.  Returns the
+    anti-roll-bar power method used (None without a bar)."""
+    sides = _side_names(ib)
+    vd = {s: (arr.get(f'force_vdamper_{nm}'), arr.get(f'vel_vdamper_{nm}'))
+          for s, nm in sides.items()}
+    T, om = arr.get(f'force_arb_b{ib}'), arr.get(f'vel_arb_b{ib}')
+    method = None
+    if T is not None:
+        have_vd = all(vd[s][1] is not None for s in 'RL')
+        method = arb_power if arb_power != 'auto' else ('link' if have_vd else 'split')
+        if method == 'link' and not have_vd:
+            raise ValueError(f"arb_power='link' needs vel_vdamper_b{ib}_right/left")
+        vc = 0.5 * (vd['R'][1] + vd['L'][1]) if method == 'link' else None
+        for s, sgn in (('L', 1.0), ('R', -1.0)):
+            F = sgn * T / (2 * l_arb)
+            if method == 'link':
+                P = F * (vc + sgn * l_arb * om)
+            else:
+                P = T * om / 2.0
+            elements[f'ARB_B{ib}_{s}'] = _force_power_stats(F, P, fs)
+            series.setdefault(f'B{ib}_{s}', []).append((F, P))
+    for s in 'RL':
+        F, v = vd[s]
+        if F is not None:
+            elements[f'VD_B{ib}_{s}'] = _force_power_stats(F, F * v, fs)
+            series.setdefault(f'B{ib}_{s}', []).append((F, F * v))
+        an = _ACTUATOR_AT[f'B{ib}_{s}']
+        Fa, va = arr.get(f'force_act_{an}'), arr.get(f'vel_act_{an}')
+        if Fa is not None:
+            # u > 0 pushes the points apart: P = F v > 0 is power delivered by it
+            elements[f'ACT_B{ib}_{s}'] = _force_power_stats(Fa, Fa * va, fs)
+    return method
 
 
 # ================================================================ the report
@@ -717,25 +738,10 @@ def requirements_report(model_or_config=None, overrides: Mapping[str, Any] | Non
         ``scenario3``, ``summary`` (force per actuator per scenario), ``feasibility`` (rows),
         ``thesis`` (its numbers), ``notes``.  Forces in N, per actuator.
     """
-    from rail_core.statespace import NamedStateSpace
-    from rail_core.model.vehicle import VehicleConfig, build_vehicle_model
     ov = dict(overrides or {})
-    if rating is None:
-        rating = ActuatorRating()
-    elif isinstance(rating, Mapping):
-        rating = ActuatorRating(**rating)
-    elif not isinstance(rating, ActuatorRating):
-        raise ValueError(f'rating must be an ActuatorRating or a dict, got {type(rating).__name__}')
+    rating = _rating(rating)
     notes: list[str] = []
-    model = None
-    if isinstance(model_or_config, NamedStateSpace):
-        model = model_or_config
-        cfg = VehicleConfig(**model.meta.get('config', {}))
-    elif model_or_config is None or isinstance(model_or_config, VehicleConfig):
-        cfg = model_or_config or VehicleConfig()
-    else:
-        raise ValueError('model_or_config must be a NamedStateSpace, a VehicleConfig or None, '
-                         f'got {type(model_or_config).__name__}')
+    model, cfg = _model_and_config(model_or_config)
     base = load_parameters(cfg.parameter_file)
     p = _apply_overrides(base, ov)
     a = _finite('lateral_acc_mps2', ov.get('lateral_acc_mps2', A_Y_MAX_MPS2))
@@ -745,62 +751,8 @@ def requirements_report(model_or_config=None, overrides: Mapping[str, Any] | Non
     n_act = ov.get('n_actuators', 4)
     g_z_cases = {'gravity_tilted': math.sqrt(g * g - a * a), 'centripetal': g}
 
-    # ---------------------------------------------------------- Scenario 1, passive
-    s1p: dict[str, Any] = {}
-    quoted = ov.get('passive_force_per_actuator_n')
-    if quoted is not None:
-        qv = _positive('passive_force_per_actuator_n', quoted)
-        s1p = dict(method='quoted', force_per_actuator_n=qv,
-                   source='passive_force_per_actuator_n (thesis 5.2.2: 32.3 kN per anti-roll '
-                          'bar, from its Simpack model)')
-        notes.append('Scenario 1 (passive) is the quoted value, not computed: the thesis\'s '
-                     'vehicle model is not public.')
-    else:
-        vehicle_ov = any(k in ov for k in OVERRIDE_KEYS)
-        if model is None or vehicle_ov:
-            cfg_b = dataclasses.replace(cfg, scenario='passive', payload='full')
-            if model is not None:
-                notes.append('model rebuilt from its configuration with the overridden '
-                             'vehicle quantities')
-            model = build_vehicle_model(cfg_b, p)
-        mc = model.meta.get('config', {})
-        if mc.get('payload') != 'full':
-            notes.append(f"the given model has payload {mc.get('payload')!r}, not 'full' "
-                         '(Section 5.2.2 asks for AW3)')
-        cases = {}
-        for nm, gz in g_z_cases.items():
-            cases[nm] = passive_quasi_static(model, a, gz, params=p)
-        worst = max(cases, key=lambda k: max(cases[k]['arb_force_at_actuators_n'].values()))
-        w = cases[worst]
-        s1p = dict(method='linear model static equilibrium (fictitious skewed gravity)',
-                   cases=cases, worst_case=worst,
-                   arb_torque_nm=max(abs(v) for v in w['arb_torque_nm'].values()),
-                   arb_link_force_n=max(w['arb_link_force_n'].values()),
-                   force_per_actuator_n=max(w['arb_force_at_actuators_n'].values()),
-                   airspring_force_at_actuators_n=max(w['airspring_force_at_actuators_n'].values()))
-        notes.append('Scenario 1 (passive): the force per actuator is the anti-roll bar moment '
-                     'moved to the actuator lever, T / (2 e); the link force T / (2 l) is what '
-                     'the thesis quotes (its 32.3 kN).  The air springs\' share of the roll '
-                     'moment stays with the air springs (thesis 5.2.2).')
-
-    # ---------------------------------------------------------- Scenario 1, parallel
-    pin = parallel_roll_inputs(p, {k: ov[k] for k in ('actuators_per_side_2d',) if k in ov})
-    per_side = pin.pop('actuators_per_side_2d')
-    par_cases = {}
-    for nm, gz in g_z_cases.items():
-        r = parallel_roll_equilibrium(a_mps2=abs(a), g_z_mps2=gz, **pin)
-        r['force_per_actuator_n'] = abs(r['F_ar_n']) / per_side
-        par_cases[nm] = r
-    worst_p = max(par_cases, key=lambda k: par_cases[k]['force_per_actuator_n'])
-    s1c = dict(inputs=dict(pin, actuators_per_side_2d=per_side), cases=par_cases,
-               worst_case=worst_p,
-               force_per_actuator_n=par_cases[worst_p]['force_per_actuator_n'],
-               mapping='m = car body + payload; h = cog height - secondary height; e = actuator '
-                       '(damper) semi-spacing; d = air-spring semi-spacing; f = primary semi-'
-                       'spacing; k_p = 4 axle boxes per side; force per actuator = F_ar / '
-                       'actuators_per_side_2d')
-
-    # ---------------------------------------------------------- Scenarios 2, 3
+    s1p = _scenario1_passive(model, cfg, p, ov, a, g_z_cases, notes)
+    s1c = _scenario1_parallel(p, ov, a, g_z_cases)
     m_load = p['car_body.payload_full']
     f2 = load_control_force_n(m_load, g, n_act)
     s2 = dict(payload_mass_kg=m_load, n_actuators=n_act, force_per_actuator_n=f2)
@@ -832,21 +784,103 @@ def requirements_report(model_or_config=None, overrides: Mapping[str, Any] | Non
         primary_stiffness_per_box_npm=p['primary.vertical_stiffness'],
         gravity_mps2=g, lateral_acc_mps2=a, g_z_cases_mps2=g_z_cases, n_actuators=n_act,
         overrides=sorted(ov))
-    ours = ("our vehicle (Manchester Benchmark Vehicle 1 extended; not the thesis's "
-            'Bombardier coach)')
-    if all(k in ov for k in THESIS_INPUTS):
-        extra = sorted(k for k in ov if ov[k] != THESIS_INPUTS.get(k))
-        vehicle = 'thesis inputs (read, inferred or fitted: see thesis_input_sources)' + (
-            f'; changed: {", ".join(extra)}' if extra else '')
-    elif ov:
-        vehicle = ours + '; overridden: ' + ', '.join(sorted(ov))
-    else:
-        vehicle = ours
     return dict(
-        vehicle=vehicle,
+        vehicle=_vehicle_label(ov),
         inputs=inputs, rating=dataclasses.asdict(rating),
         context=dict(case2_speed_limit_kmh=speed_limit_mps(300.0, 0.150, a_y_max=abs(a),
                                                            g=g) * 3.6),
         scenario1_passive=s1p, scenario1_parallel=s1c, scenario2=s2, scenario3=s3,
         summary=summary, feasibility=feas, thesis=dict(THESIS_RESULTS),
         thesis_input_sources=dict(THESIS_INPUT_SOURCES), notes=notes)
+
+
+def _rating(rating) -> ActuatorRating:
+    if rating is None:
+        return ActuatorRating()
+    if isinstance(rating, Mapping):
+        return ActuatorRating(**rating)
+    if not isinstance(rating, ActuatorRating):
+        raise ValueError(f'rating must be an ActuatorRating or a dict, got {type(rating).__name__}')
+    return rating
+
+
+def _model_and_config(model_or_config) -> tuple[NamedStateSpace | None, VehicleConfig]:
+    """The given model (or None) and its configuration."""
+    if isinstance(model_or_config, NamedStateSpace):
+        return model_or_config, VehicleConfig(**model_or_config.meta.get('config', {}))
+    if model_or_config is None or isinstance(model_or_config, VehicleConfig):
+        return None, model_or_config or VehicleConfig()
+    raise ValueError('model_or_config must be a NamedStateSpace, a VehicleConfig or None, '
+                     f'got {type(model_or_config).__name__}')
+
+
+def _scenario1_passive(model: NamedStateSpace | None, cfg: VehicleConfig, p: ParameterSet,
+                       ov: dict, a: float, g_z_cases: dict, notes: list[str]) -> dict:
+    """Section 5.2.2: the quoted force, or the anti-roll bar moment of the passive model
+    (built at full payload unless given and not overridden) under skewed gravity."""
+    quoted = ov.get('passive_force_per_actuator_n')
+    if quoted is not None:
+        qv = _positive('passive_force_per_actuator_n', quoted)
+        notes.append('Scenario 1 (passive) is the quoted value, not computed: the thesis\'s '
+                     'vehicle model is not public.')
+        return dict(method='quoted', force_per_actuator_n=qv,
+                    source='passive_force_per_actuator_n (thesis 5.2.2: 32.3 kN per anti-roll '
+                           'bar, from its Simpack model)')
+    vehicle_ov = any(k in ov for k in OVERRIDE_KEYS)
+    if model is None or vehicle_ov:
+        cfg_b = dataclasses.replace(cfg, scenario='passive', payload='full')
+        if model is not None:
+            notes.append('model rebuilt from its configuration with the overridden '
+                         'vehicle quantities')
+        model = build_vehicle_model(cfg_b, p)
+    mc = model.meta.get('config', {})
+    if mc.get('payload') != 'full':
+        notes.append(f"the given model has payload {mc.get('payload')!r}, not 'full' "
+                     '(Section 5.2.2 asks for AW3)')
+    cases = {}
+    for nm, gz in g_z_cases.items():
+        cases[nm] = passive_quasi_static(model, a, gz, params=p)
+    worst = max(cases, key=lambda k: max(cases[k]['arb_force_at_actuators_n'].values()))
+    w = cases[worst]
+    notes.append('Scenario 1 (passive): the force per actuator is the anti-roll bar moment '
+                 'moved to the actuator lever, T / (2 e); the link force T / (2 l) is what '
+                 'the thesis quotes (its 32.3 kN).  The air springs\' share of the roll '
+                 'moment stays with the air springs (thesis 5.2.2).')
+    return dict(method='linear model static equilibrium (fictitious skewed gravity)',
+                cases=cases, worst_case=worst,
+                arb_torque_nm=max(abs(v) for v in w['arb_torque_nm'].values()),
+                arb_link_force_n=max(w['arb_link_force_n'].values()),
+                force_per_actuator_n=max(w['arb_force_at_actuators_n'].values()),
+                airspring_force_at_actuators_n=max(w['airspring_force_at_actuators_n'].values()))
+
+
+def _scenario1_parallel(p: ParameterSet, ov: dict, a: float, g_z_cases: dict) -> dict:
+    """Section 5.2.3: the Figure 5.1 model with the vehicle's inputs, per g_z case."""
+    pin = parallel_roll_inputs(p, {k: ov[k] for k in ('actuators_per_side_2d',) if k in ov})
+    per_side = pin.pop('actuators_per_side_2d')
+    par_cases = {}
+    for nm, gz in g_z_cases.items():
+        r = parallel_roll_equilibrium(a_mps2=abs(a), g_z_mps2=gz, **pin)
+        r['force_per_actuator_n'] = abs(r['F_ar_n']) / per_side
+        par_cases[nm] = r
+    worst_p = max(par_cases, key=lambda k: par_cases[k]['force_per_actuator_n'])
+    return dict(inputs=dict(pin, actuators_per_side_2d=per_side), cases=par_cases,
+                worst_case=worst_p,
+                force_per_actuator_n=par_cases[worst_p]['force_per_actuator_n'],
+                mapping='m = car body + payload; h = cog height - secondary height; e = actuator '
+                        '(damper) semi-spacing; d = air-spring semi-spacing; f = primary semi-'
+                        'spacing; k_p = 4 axle boxes per side; force per actuator = F_ar / '
+                        'actuators_per_side_2d')
+
+
+def _vehicle_label(ov: dict) -> str:
+    """Which vehicle the report is for: ours, ours overridden, or the thesis's inputs."""
+    ours = ("our vehicle (Manchester Benchmark Vehicle 1 extended; not the thesis's "
+            'Bombardier coach)')
+    if all(k in ov for k in THESIS_INPUTS):
+        extra = sorted(k for k in ov if ov[k] != THESIS_INPUTS.get(k))
+        return 'thesis inputs (read, inferred or fitted: see thesis_input_sources)' + (
+            f'; changed: {", ".join(extra)}' if extra else '')
+    if ov:
+        return ours + '; overridden: ' + ', '.join(sorted(ov))
+    return ours
