@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
+from scipy import signal
 
 __all__ = [
     'CHANNELS', 'CSV_COLUMNS', 'TWO_B0_M', 'TrackFileError', 'TrackRecord',
@@ -557,22 +558,7 @@ def generate_track(spectrum_spec, length_m: float, dx_m: float = 0.5, seed: int 
         raise ValueError(f'wavelength_band_m {wavelength_band_m!r}: the longest wavelength '
                          f'is shorter than the Nyquist wavelength 2*dx_m = {2 * dx_m} m')
 
-    if isinstance(spectrum_spec, str):
-        name = spectrum_spec
-        psds = {c: spectrum(name, c) for c in spectrum_channels(name)}
-    elif isinstance(spectrum_spec, TrackSpectrum):
-        name = spectrum_spec.name
-        psds = {spectrum_spec.channel: spectrum_spec}
-    elif isinstance(spectrum_spec, Mapping):
-        psds = {_channel_key(c): f for c, f in spectrum_spec.items()}
-        for c, f in psds.items():
-            if not callable(f):
-                raise ValueError(f'spectrum for {c} must be callable psd(n), got {f!r}')
-        names = {getattr(f, 'name', 'custom') for f in psds.values()}
-        name = names.pop() if len(names) == 1 else 'custom'
-    else:
-        raise ValueError('spectrum_spec must be a spectrum name, a TrackSpectrum or a '
-                         f'{{channel: psd}} mapping, got {type(spectrum_spec).__name__}')
+    name, psds = _channel_spectra(spectrum_spec)
 
     n = int(round(length_m / dx_m)) + 1
     freqs = np.fft.rfftfreq(n, dx_m)
@@ -590,17 +576,7 @@ def generate_track(spectrum_spec, length_m: float, dx_m: float = 0.5, seed: int 
         if vals.shape != (int(in_band.sum()),) or np.any(~np.isfinite(vals)) or np.any(vals < 0):
             raise ValueError(f'psd for {c} must return finite non-negative values in the band')
         s[in_band] = vals
-        phase = rng.uniform(0.0, 2.0 * np.pi, freqs.size)
-        if random_amplitude:
-            amp = np.sqrt(s * df) * np.abs(rng.standard_normal(freqs.size)
-                                          + 1j * rng.standard_normal(freqs.size))
-        else:
-            amp = np.sqrt(2.0 * s * df)
-        spec = 0.5 * n * amp * np.exp(1j * phase)
-        if n % 2 == 0:  # Nyquist bin is real: a cos(phi) (-1)^j with variance S df
-            spec[-1] = n * np.sqrt(s[-1] * df) * np.sign(np.cos(phase[-1]) or 1.0)
-        spec[0] = 0.0
-        out[c] = np.fft.irfft(spec, n=n)
+        out[c] = _harmonic_sum(s, df, n, rng, random_amplitude)
     zero = [c for c in CHANNELS if c not in psds]
     info = {
         'spectrum': name, 'seed': int(seed), 'dx_m': dx_m,
@@ -617,6 +593,41 @@ def generate_track(spectrum_spec, length_m: float, dx_m: float = 0.5, seed: int 
     info.update(dict(meta or {}))
     distance = start_m + dx_m * np.arange(n)
     return TrackRecord(distance, *(out[c] for c in CHANNELS), meta=info)
+
+
+def _channel_spectra(spectrum_spec) -> tuple[str, dict[str, Callable]]:
+    """The spectrum name and ``{channel: psd}`` of a :func:`generate_track` spectrum spec."""
+    if isinstance(spectrum_spec, str):
+        name = spectrum_spec
+        return name, {c: spectrum(name, c) for c in spectrum_channels(name)}
+    if isinstance(spectrum_spec, TrackSpectrum):
+        return spectrum_spec.name, {spectrum_spec.channel: spectrum_spec}
+    if isinstance(spectrum_spec, Mapping):
+        psds = {_channel_key(c): f for c, f in spectrum_spec.items()}
+        for c, f in psds.items():
+            if not callable(f):
+                raise ValueError(f'spectrum for {c} must be callable psd(n), got {f!r}')
+        names = {getattr(f, 'name', 'custom') for f in psds.values()}
+        return (names.pop() if len(names) == 1 else 'custom'), psds
+    raise ValueError('spectrum_spec must be a spectrum name, a TrackSpectrum or a '
+                     f'{{channel: psd}} mapping, got {type(spectrum_spec).__name__}')
+
+
+def _harmonic_sum(s: np.ndarray, df: float, n: int, rng: np.random.Generator,
+                  random_amplitude: bool) -> np.ndarray:
+    """``n`` samples of the harmonics of one-sided PSD ``s`` (on the rfft bins, spacing
+    ``df``) with random phases, by the inverse real FFT."""
+    phase = rng.uniform(0.0, 2.0 * np.pi, s.size)
+    if random_amplitude:
+        amp = np.sqrt(s * df) * np.abs(rng.standard_normal(s.size)
+                                      + 1j * rng.standard_normal(s.size))
+    else:
+        amp = np.sqrt(2.0 * s * df)
+    spec = 0.5 * n * amp * np.exp(1j * phase)
+    if n % 2 == 0:  # Nyquist bin is real: a cos(phi) (-1)^j with variance S df
+        spec[-1] = n * np.sqrt(s[-1] * df) * np.sign(np.cos(phase[-1]) or 1.0)
+    spec[0] = 0.0
+    return np.fft.irfft(spec, n=n)
 
 
 # ================================================================================ Welch
@@ -636,8 +647,6 @@ def welch_psd(track: TrackRecord, channel: str, *, sections: int = 8,
     psd : ndarray
         One-sided PSD in m^2/(cycle/m).
     """
-    from scipy import signal
-
     if not isinstance(track, TrackRecord):
         raise ValueError(f'track must be a TrackRecord, got {type(track).__name__}')
     x = track.channel(channel)
