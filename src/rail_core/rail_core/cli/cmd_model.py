@@ -6,6 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
+from rail_core.cli import CliError
+from rail_core.model.modes import modal_analysis, static_deflection
+from rail_core.model.parameters import ParameterError
+from rail_core.model.vehicle import VehicleConfig, build_assembly, build_vehicle_model
 from rail_core.report import format_table, print_json
 
 NOT_THESIS = ("Vehicle: Manchester Benchmark Vehicle 1 extended with public/representative "
@@ -32,7 +36,6 @@ def add_vehicle_options(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args):
-    from rail_core.model.vehicle import VehicleConfig
     return VehicleConfig(fidelity=args.fidelity, scenario=args.scenario, payload=args.payload,
                          passengers=args.passengers, wheelsets=args.wheelsets,
                          speed_kmh=args.speed, parameter_file=args.params,
@@ -40,9 +43,6 @@ def config_from_args(args):
 
 
 def build_from_args(args):
-    from rail_core.cli import CliError
-    from rail_core.model.parameters import ParameterError
-    from rail_core.model.vehicle import build_vehicle_model
     try:
         return build_vehicle_model(config_from_args(args))
     except (ParameterError, ValueError) as exc:
@@ -72,8 +72,6 @@ def register(sub) -> None:
 
 
 def model_summary(model, max_freq_hz: float = 40.0) -> dict:
-    from rail_core.model.modes import modal_analysis, static_deflection
-    from rail_core.model.vehicle import build_assembly
     asm, _ = build_assembly(_config_of(model))
     mass_diag = np.diag(asm.assemble().M)
     modes = modal_analysis(model, mass_diag)
@@ -98,14 +96,12 @@ def model_summary(model, max_freq_hz: float = 40.0) -> dict:
 
 
 def _config_of(model):
-    from rail_core.model.vehicle import VehicleConfig
     cfg = dict(model.meta['config'])
     return VehicleConfig(**cfg)
 
 
 def _primary_static(model) -> float | None:
     """Static compression of the primary suspension (bogie minus wheelset at the axle box)."""
-    from rail_core.model.modes import static_deflection
     _, x = static_deflection(model)
     names = list(model.state_names)
     try:
@@ -149,7 +145,6 @@ def _info(args) -> int:
 
 
 def _export(args) -> int:
-    from rail_core.cli import CliError
     out = Path(args.out)
     if out.suffix not in ('.mat', '.npz'):
         raise CliError(f'--out must end in .mat or .npz, got {out.name!r}')

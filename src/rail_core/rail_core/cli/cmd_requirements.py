@@ -3,7 +3,11 @@ from __future__ import annotations
 
 import argparse
 
+from rail_core.cli import CliError
+from rail_core.model.parameters import ParameterError
+from rail_core.model.vehicle import VehicleConfig
 from rail_core.report import format_table, print_json
+from rail_core.sim.requirements import THESIS_INPUTS, ActuatorRating, requirements_report
 
 
 def register(sub) -> None:
@@ -41,7 +45,6 @@ def register(sub) -> None:
 
 
 def _overrides(args) -> dict:
-    from rail_core.sim.requirements import THESIS_INPUTS
     ov = dict(THESIS_INPUTS) if args.thesis_inputs else {}
     for opt, key in (('payload_mass', 'payload_mass_kg'), ('car_body_mass', 'car_body_mass_kg'),
                      ('cog_height', 'cog_height_m'), ('lateral_acc', 'lateral_acc_mps2'),
@@ -53,10 +56,6 @@ def _overrides(args) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rail_core.cli import CliError
-    from rail_core.model.parameters import ParameterError
-    from rail_core.sim.requirements import ActuatorRating, requirements_report
-    from rail_core.model.vehicle import VehicleConfig
     try:
         rating = ActuatorRating(args.rated_force, args.peak_force, args.rated_power)
         rep = requirements_report(VehicleConfig(parameter_file=args.params), _overrides(args),

@@ -7,8 +7,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.signal import welch
 
+from rail_core.cli import CliError
 from rail_core.report import format_table, print_json
+from rail_core.sim.cases import RunSpec, appendix_d_tables, case_spec, run_passive
+from rail_core.track.irregularities import TrackFileError
 
 
 def register(sub) -> None:
@@ -32,8 +36,6 @@ def register(sub) -> None:
 
 
 def _spec_from_args(args):
-    from rail_core.sim.cases import RunSpec, case_spec
-    from rail_core.cli import CliError
     over = {k: v for k, v in dict(spectrum=args.spectrum, seed=args.seed, length_m=args.length,
                                   fs_hz=args.fs).items()}
     if args.factor is not None:
@@ -81,7 +83,6 @@ def write_plots(run, out: Path) -> list[Path]:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    from scipy.signal import welch
     files = []
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     for nm in ('acc_z_B1_C', 'acc_z_C_C', 'acc_z_B2_C'):
@@ -120,9 +121,6 @@ def write_plots(run, out: Path) -> list[Path]:
 
 
 def _run(args) -> int:
-    from rail_core.sim.cases import appendix_d_tables, run_passive
-    from rail_core.cli import CliError
-    from rail_core.track.irregularities import TrackFileError
     spec = _spec_from_args(args)
     print(f'[rail simulate] {spec.name}: building model and track ...', file=sys.stderr)
     try:

@@ -9,8 +9,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from rail_core.cli import CliError
 from rail_core.report import format_table, print_json
+from rail_core.track import irregularities as T
 
 __all__ = ['register']
 
@@ -56,8 +59,6 @@ def register(subparsers) -> None:
 
 
 def _generate(args) -> int:
-    from rail_core.track import irregularities as T
-
     try:
         rec = T.generate_track(args.spectrum, args.length, args.dx, args.seed,
                                (args.band_min, args.band_max),
@@ -93,8 +94,6 @@ def _generate(args) -> int:
 
 
 def _psd(args) -> int:
-    from rail_core.track import irregularities as T
-
     try:
         rec = T.TrackRecord.from_csv(args.file, check_units=not args.no_unit_check)
     except T.TrackFileError as exc:
@@ -152,7 +151,6 @@ def _plot(png: Path, curves: dict, band, name, title: str) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    import numpy as np
 
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
     for ax, (c, (f, p, target)) in zip(axes.flat, curves.items()):

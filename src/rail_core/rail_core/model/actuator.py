@@ -1,4 +1,4 @@
-"""Actuator and sensor models around the vehicle model (issue: control design).
+"""Actuator and sensor models around the vehicle model (for control design).
 
 The vehicle model's ``u`` are ideal forces.  Real actuators follow their command with a
 first-order force bandwidth (default 20 Hz), saturate at a force limit (default 37 kN peak,
@@ -6,8 +6,8 @@ Kjellqvist 2002 via thesis Section 5.1.2) and a rate limit.  Sensors add noise.
 
 - :func:`with_actuator_dynamics`: plant whose inputs are force *commands*; the applied
   forces are first-order-lagged states (named ``act.<input>``) and extra outputs
-  ``applied_<input>``.  Output rows that fed through ``D`` now read the lagged force states,
-  so ``D`` becomes zero and a sampled loop has no algebraic loop.
+  ``applied_<input>``.  Output rows that feed through ``D`` in the ideal model read the
+  lagged force states instead, so ``D`` is zero and a sampled loop has no algebraic loop.
 - :func:`with_sensor_noise`: appends noisy copies of the measured outputs, each with its own
   noise disturbance: sensor noise travels the same fast LTI path as the track, and only the
   controller sees it.

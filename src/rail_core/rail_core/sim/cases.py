@@ -15,13 +15,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rail_core.comfort import crest_factor, ride_index_wz
+from rail_core.model.parameters import load_parameters
+from rail_core.model.vehicle import VehicleConfig, build_vehicle_model
 from rail_core.signals import COMFORT_POINT_LABELS as COMFORT_POINTS
+from rail_core.signals import POSITIONS
+from rail_core.sim.requirements import element_statistics
+from rail_core.sim.simulation import closed_loop, discretize, simulate
 from rail_core.statespace import NamedStateSpace
 from rail_core.track.inputs import run_inputs
+from rail_core.track.layout import thesis_case
 
 __all__ = ['RunSpec', 'RunRecord', 'case_spec', 'run_passive', 'appendix_d_tables',
            'COMFORT_POINTS']
-
 
 
 @dataclass(frozen=True)
@@ -42,15 +48,13 @@ class RunSpec:
     friction: float | None = None
     fidelity: str = 'default'
 
-    def vehicle_config(self):
-        from rail_core.model.vehicle import VehicleConfig
+    def vehicle_config(self) -> VehicleConfig:
         return VehicleConfig(fidelity=self.fidelity, scenario=self.scenario,
                              payload=self.payload, speed_kmh=self.speed_kmh)
 
 
 def case_spec(case: int, **overrides) -> RunSpec:
     """The thesis Section 5.3.1 case ``case`` (1..5) with our generated track."""
-    from rail_core.track.layout import thesis_case
     c = thesis_case(case)
     spec = RunSpec(name=f'case {case} ({c["description"]})', speed_kmh=c['speed_kmh'],
                    irregularity_factor=c['irregularity_factor'],
@@ -80,8 +84,6 @@ class RunRecord:
 def run_passive(spec: RunSpec, model: NamedStateSpace | None = None, controller=None,
                 outputs: list[str] | None = None) -> RunRecord:
     """Simulate ``spec`` on the (continuous) vehicle model, passive or with a controller file."""
-    from rail_core.sim.simulation import closed_loop, discretize, simulate
-    from rail_core.model.vehicle import build_vehicle_model
     model = model or build_vehicle_model(spec.vehicle_config())
     if model.meta.get('form') != 'eq43':
         raise ValueError('run_passive needs the eq. 4.3 form of the model (position, velocity '
@@ -111,9 +113,6 @@ def run_passive(spec: RunSpec, model: NamedStateSpace | None = None, controller=
 
 def appendix_d_tables(run: RunRecord, arb_link_semi_spacing_m: float | None = None) -> dict:
     """Appendix D tables of a run (SI units: N, W, m, rad; the report converts)."""
-    from rail_core.comfort import crest_factor, ride_index_wz
-    from rail_core.model.parameters import load_parameters
-    from rail_core.sim.requirements import element_statistics
     fs = run.fs_hz
     b = arb_link_semi_spacing_m or load_parameters()['secondary.anti_roll_bar_link_semi_spacing']
     stats = element_statistics(run.signals, fs, b)
@@ -124,7 +123,7 @@ def appendix_d_tables(run: RunRecord, arb_link_semi_spacing_m: float | None = No
             a = run[f'acc_{axis}_{cp}']
             d3[f'{axis}_{cp}'] = dict(wz=ride_index_wz(a, fs, axis if axis == 'z' else 'y'),
                                       crest=crest_factor(a, fs, axis if axis == 'z' else 'y'))
-    for pos in ('front_right', 'front_left', 'rear_right', 'rear_left'):
+    for pos in POSITIONS:
         a = run[f'acc_{pos}']
         d3[f'z_{pos}'] = dict(wz=ride_index_wz(a, fs, 'z'), crest=crest_factor(a, fs, 'z'))
     d4 = {}

@@ -313,13 +313,13 @@ def _units_problem(rec: TrackRecord) -> str | None:
 #   low level       4.032e-7        2.119e-7         0.532e-7
 #   high level     10.80e-7         6.125e-7         1.032e-7
 # Sources: ERRI B176/DT 290 (1993), as tabulated in Claus & Schiehlen, Veh. Syst. Dyn. 29
-# suppl. (1998), and Haigermoser et al., Veh. Syst. Dyn. 53(7) (2015).  Values checked
-# against public implementations found with the `search` tool: a ballast-track spectral
-# script labelled "ERRI DSP formulation" (Fc 0.8246, Fr 0.0206, Ay 2.119e-7/6.125e-7,
-# Az 4.032e-7/1.08e-6) and a "German spectrum" module with the cross-level and gauge
-# forms above (Omega_s 0.438, b 0.75, A_g 5.32e-8/1.032e-7).  Only cross level carries
-# 1/b^2 in those sources: it is the PSD of the cross-level *angle* Delta h / (2b); the
-# record stores Delta h, so the cross_level_m PSD is (2b)^2 times it = 4 A_v ... (below).
+# suppl. (1998), and Haigermoser et al., Veh. Syst. Dyn. 53(7) (2015).  Values agree
+# with public implementations: a ballast-track spectral script labelled "ERRI DSP
+# formulation" (Fc 0.8246, Fr 0.0206, Ay 2.119e-7/6.125e-7, Az 4.032e-7/1.08e-6) and a
+# "German spectrum" module with the cross-level and gauge forms above (Omega_s 0.438,
+# b 0.75, A_g 5.32e-8/1.032e-7).  Only cross level carries 1/b^2 in those sources: it is
+# the PSD of the cross-level *angle* Delta h / (2b); the record stores Delta h, so the
+# cross_level_m PSD is (2b)^2 times it = 4 A_v ... (below).
 # At short wavelengths this gives S_cross = 4 S_vertical, the same ratio as the FRA forms.
 _ERRI = {
     'omega_c': 0.8246, 'omega_r': 0.0206, 'omega_s': 0.4380, 'b_m': 0.75,
@@ -340,12 +340,12 @@ _ERRI = {
 #     4    0.5376   0.3027   1.1312    0.8245
 #     5    0.2095   0.0762   0.8209    0.8245
 #     6    0.0339   0.0339   0.4380    0.8245
-# Class 6 is the best track.  A_v and Omega_c (0.8245 for every class) and k = 0.25 were
-# checked against a public implementation found with the `search` tool (A_v
-# 1.2107e-4 ... 0.0339e-4 m^2 rad/m, wc 0.8245, S = 0.25 Av wc^2 / (w^2 (w^2 + wc^2))).
-# A_a and Omega_s are quoted from the literature tables above and could not be
-# cross-checked in this session; the gauge form is the cross-level form (as tabulated),
-# which is why ``fra-*`` gauge is flagged ``verified=False`` in the spectrum parameters.
+# Class 6 is the best track.  A_v and Omega_c (0.8245 for every class) and k = 0.25 agree
+# with a public implementation (A_v 1.2107e-4 ... 0.0339e-4 m^2 rad/m, wc 0.8245,
+# S = 0.25 Av wc^2 / (w^2 (w^2 + wc^2))).  A_a and Omega_s are quoted from the literature
+# tables above without a second source, and the gauge form is the cross-level form (as
+# tabulated); so only the ``fra-*`` vertical spectrum is flagged ``verified=True`` in the
+# spectrum parameters.
 _FRA_K = 0.25
 _FRA_OMEGA_C = 0.8245
 _FRA = {  # class: (A_v, A_a, Omega_s), A in cm^2 rad/m
