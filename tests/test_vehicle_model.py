@@ -1,8 +1,10 @@
-"""Physics of the vehicle model (issue: full linear vehicle model).
+"""Physics of the full linear vehicle model.
 
 Every test checks a physical law or a published range, not plumbing.
 """
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,8 +12,11 @@ import pytest
 from rail_core.model.modes import modal_analysis, static_deflection
 from rail_core.model.parameters import ParameterError, load_parameters
 from rail_core.statespace import NamedStateSpace
-from rail_core.model.vehicle import (ACTUATOR_INPUTS, MEASURED_OUTPUTS, VehicleConfig, build_assembly,
-                               build_vehicle_model, to_appendix_b)
+from rail_core.model.vehicle import (ACTUATOR_INPUTS, MEASURED_OUTPUTS, VehicleConfig,
+                                     build_assembly, build_vehicle_model, to_appendix_b)
+
+sys.path.insert(0, str(Path(__file__).parent))
+from lti_helpers import assert_lti_close  # noqa: E402
 
 
 @pytest.fixture(scope='module')
@@ -108,22 +113,59 @@ def test_acceleration_is_s_squared_times_displacement(model):
             assert np.allclose(vel, s[:, None] * disp, atol=1e-9 * np.abs(vel).max() + 1e-300)
 
 
-def test_appendix_b_form_equals_eq43_with_integrated_inputs(model):
+def test_appendix_b_form_is_eq43_model_plus_exact_integrators(model):
+    """Appendix B: the eq. 4.3 model unchanged, plus per physical disturbance the states
+    p' = v, v' = a (exact unit entries), the position and velocity columns of N and M
+    moved into A and C."""
     mb = to_appendix_b(model)
-    assert mb.n_states == model.n_states + 24
+    n0, names = model.n_states, list(model.disturbance_names)
+    bases = [nm[:-4] for nm in names if nm.endswith('_pos')]
+    assert mb.n_states == n0 + 2 * len(bases) == n0 + 24
+    assert mb.state_names[:n0] == model.state_names
+    assert mb.disturbance_names == tuple(nm for nm in names if not nm.endswith(('_pos', '_vel')))
+    kept = [names.index(nm) for nm in mb.disturbance_names]
+    assert np.array_equal(mb.A[:n0, :n0], model.A)
+    assert np.array_equal(mb.B[:n0], model.B) and not mb.B[n0:].any()
+    assert np.array_equal(mb.N[:n0], model.N[:, kept])
+    assert np.array_equal(mb.C[:, :n0], model.C)
+    assert np.array_equal(mb.D, model.D)
+    assert np.array_equal(mb.M, model.M[:, kept])
+    for base in bases:
+        sp, sv = (mb.state_names.index(f'track.{base}.{q}') for q in ('pos', 'vel'))
+        ip, iv = names.index(base + '_pos'), names.index(base + '_vel')
+        unit_v = np.zeros(mb.n_states)
+        unit_v[sv] = 1.0
+        unit_a = np.zeros(mb.n_disturbances)
+        unit_a[mb.disturbance_names.index(base + '_acc')] = 1.0
+        assert np.array_equal(mb.A[sp], unit_v)                 # p' = v
+        assert not mb.A[sv].any()                               # v' = a (from N only)
+        assert not mb.N[sp].any() and np.array_equal(mb.N[sv], unit_a)
+        assert np.array_equal(mb.A[:n0, sp], model.N[:, ip])
+        assert np.array_equal(mb.A[:n0, sv], model.N[:, iv])
+        assert np.array_equal(mb.C[:, sp], model.M[:, ip])
+        assert np.array_equal(mb.C[:, sv], model.M[:, iv])
+
+
+def test_appendix_b_form_equals_eq43_with_integrated_inputs(model):
+    """The response to an acceleration input equals the eq. 4.3 responses to its position,
+    velocity and acceleration, G_pos / s^2 + G_vel / s + G_acc, to within roundoff."""
+    mb = to_appendix_b(model)
     f = np.array([0.5, 2.0, 8.0, 30.0])
     s = 2j * np.pi * f
     Ga = model.freqresp(f, inputs='w')
     Gb = mb.freqresp(f, inputs='w')
+    ref = np.empty_like(Gb)
+    terms = np.empty(Gb.shape)
     for j, name in enumerate(mb.disturbance_names):
         if name == 'qs_lateral_acc':
-            ref = Ga[:, :, model.disturbance_index(name)[0]]
+            parts = [Ga[:, :, model.disturbance_index(name)[0]]]
         else:
             base = name[:-4]
             ip, iv, ia = model.disturbance_index([base + '_pos', base + '_vel', base + '_acc'])
-            ref = (Ga[:, :, ip] / s[:, None] ** 2 + Ga[:, :, iv] / s[:, None] + Ga[:, :, ia])
-        scale = np.abs(ref).max() + 1e-30
-        assert np.allclose(Gb[:, :, j], ref, atol=1e-9 * scale)
+            parts = [Ga[:, :, ip] / s[:, None] ** 2, Ga[:, :, iv] / s[:, None], Ga[:, :, ia]]
+        ref[:, :, j] = sum(parts)
+        terms[:, :, j] = sum(np.abs(p) for p in parts)
+    assert_lti_close(Gb, ref, (model.A, mb.A), s, terms=terms, output_names=mb.output_names)
 
 
 def test_rank_of_D_three_with_rigid_car_body_four_with_torsion():
