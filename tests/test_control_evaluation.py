@@ -94,7 +94,7 @@ def test_criteria_margin_and_objective():
 @pytest.mark.parametrize('name, scenario', [('best-parallel', 'parallel'),
                                             ('best-scenario1', '1')])
 def test_shipped_best_controllers_meet_every_target_at_the_defaults(name, scenario):
-    """The issue's targets on the full model at rail evaluate's defaults (200 km/h, ERRI
+    """The targets on the full model at rail evaluate's defaults (200 km/h, ERRI
     high, empty car, seed 1): Wz ratio <= 0.80 at the actuator positions, <= 0.85 at the
     comfort points, max-deflection ratio <= 1.0, peak force within the limit."""
     ctrl = load_controller(f'ros2_ws/controllers/{name}.json')

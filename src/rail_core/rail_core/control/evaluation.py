@@ -9,7 +9,7 @@ power statistics.  Ratios below 1 are improvements.
 
 The closed loop is linear as long as no limit is reached, and is then simulated with the
 fast LTI path; if the linear run would exceed the force or rate limit, the run is repeated
-step by step with the limits applied (and the report says so).
+step by step with the limits applied (``limits_applied`` in the result says so).
 """
 from __future__ import annotations
 
@@ -225,25 +225,10 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
     outs = _outputs_of_interest(plant)
     say('closed loop')
     seen = [f'noisy_{n}' for n in measured] if spec.noise is not None else measured
-    cl = closed_loop(dplant, dctrl, seen)
-    rho = float(np.max(np.abs(np.linalg.eigvals(cl.A))))
-    if rho >= 1.0:
-        raise ValueError(f'the closed loop is unstable on the full model (spectral radius '
-                         f'{rho:.6f} >= 1 at {fs:g} Hz): the controller cannot be evaluated')
-    res = simulate(cl, w=W, outputs=outs + list(plant.input_names))
-    Y = res.y[:, :len(outs)]
-    U = res.y[:, len(outs):]
-    limited = False
-    n_sat = 0
     lim, rlim = min(spec.actuator.force_limit_n, controller.force_limit_n), \
         min(spec.actuator.rate_limit_n_per_s, controller.rate_limit_n_per_s)
-    if np.abs(U).max() > lim or np.abs(np.diff(U, axis=0)).max() * fs > rlim:
-        if preview:
-            raise ValueError('the linear run exceeds the force/rate limits and the step-by-step '
-                             'limited simulation does not feed track inputs to a controller')
-        say('limits reached: repeating step by step with force and rate limits')
-        Y, U, n_sat = _simulate_limited(dplant, dctrl, seen, W, lim, rlim, outs)
-        limited = True
+    Y, U, limited, n_sat = _closed_loop_run(dplant, dctrl, seen, W, outs, fs, lim, rlim,
+                                            bool(preview), say)
     act = {n: Y[:, i] for i, n in enumerate(outs)}
     positions = _positions_table(act, ref, fs)
     P = U * np.column_stack([act[f'vel_act_{p}'] for p in POSITIONS])
@@ -266,6 +251,28 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
         f"Track: generated {spec.spectrum} (seed {spec.seed}) unless a file was given.",
         'Passive reference: the original passive vehicle on the same track and seed.']
     return result
+
+
+def _closed_loop_run(dplant, dctrl, seen, W, outs, fs, lim, rlim, preview: bool, say):
+    """``(Y, U, limited, n_saturated)``: the outputs ``outs`` and the forces of the closed
+    loop at ``fs``, linear unless that run exceeds the force limit ``lim`` or the rate limit
+    ``rlim``; then step by step with both applied."""
+    cl = closed_loop(dplant, dctrl, seen)
+    rho = float(np.max(np.abs(np.linalg.eigvals(cl.A))))
+    if rho >= 1.0:
+        raise ValueError(f'the closed loop is unstable on the full model (spectral radius '
+                         f'{rho:.6f} >= 1 at {fs:g} Hz): the controller cannot be evaluated')
+    res = simulate(cl, w=W, outputs=outs + list(dplant.input_names))
+    Y = res.y[:, :len(outs)]
+    U = res.y[:, len(outs):]
+    if np.abs(U).max() > lim or np.abs(np.diff(U, axis=0)).max() * fs > rlim:
+        if preview:
+            raise ValueError('the linear run exceeds the force/rate limits and the step-by-step '
+                             'limited simulation does not feed track inputs to a controller')
+        say('limits reached: repeating step by step with force and rate limits')
+        Y, U, n_sat = _simulate_limited(dplant, dctrl, seen, W, lim, rlim, outs)
+        return Y, U, True, n_sat
+    return Y, U, False, 0
 
 
 def _controller_channels(controller: Controller, plant: NamedStateSpace):
