@@ -2,11 +2,9 @@
 from __future__ import annotations
 
 import csv
-import dataclasses
 import sys
 from pathlib import Path
 
-import numpy as np
 from scipy.signal import welch
 
 from rail_core.cli import CliError

@@ -33,7 +33,7 @@ dissipation ``q'Cq' + cs s'^2`` (used by the energy-balance test).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 

@@ -44,7 +44,7 @@ runs.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Iterator, Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 import scipy.linalg as sla
