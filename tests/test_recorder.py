@@ -392,7 +392,7 @@ def test_recorder_takes_in_batches_in_time_order_with_the_receive_time(
         rec.destroy_node()
         for p in pubs:
             ros_node.node.destroy_publisher(p)
-    from rail_core.bag.reader import bag_info
+    from rail_core.bag.info import bag_info
     assert {t['topic']: t['lost'] for t in bag_info(out)['topics']} == {t: 0 for t in names}
     with open(out, 'rb') as f:
         reader = make_reader(f)
@@ -458,7 +458,7 @@ def test_recorder_counts_what_its_full_queue_dropped(tmp_path, ros_node):
         for p in (pub, *pubs2):
             ros_node.node.destroy_publisher(p)
     # the bag says so too (rail bag info: the 'lost' column and a warning)
-    from rail_core.bag.reader import bag_info
+    from rail_core.bag.info import bag_info
     info = bag_info(tmp_path / 'lost.mcap')
     assert {t['topic']: t['lost'] for t in info['topics']} == {one: 45, two: 'unknown'}
     assert f'{one}: 45 message(s) lost by the recorder before it took them' in \
@@ -580,3 +580,35 @@ def test_typed_topic_without_publisher_still_gets_an_empty_channel(tmp_path, ros
     _, conns = _read_all(out)
     assert conns['/test_empty/none'].msgtype == 'std_msgs/msg/Float64MultiArray'
     assert conns['/test_empty/none'].msgcount == 0
+
+
+@pytest.mark.ros
+def test_recorder_declares_exactly_its_schema(tmp_path, ros_node):
+    """In process: the recorder declares its schema and nothing else (besides what rclpy
+    declares on every node): names, types, descriptions, read-only flags; a set at run
+    time is refused (all are read-only), a refused value at start names its reason."""
+    from rclpy.parameter import Parameter
+    from rail_recorder.recorder_node import SCHEMA, RecorderNode
+    kinds = {'bool': 1, 'integer': 2, 'double': 3, 'string': 4, 'string_array': 9}
+    overrides = [Parameter('output', value=str(tmp_path / 'schema.mcap')),
+                 Parameter('topics', value=['/test_schema/none']), Parameter('nice', value=0)]
+    node = RecorderNode('rec_schema', context=ros_node.context, parameter_overrides=overrides)
+    try:
+        rclpys_own = set(ros_node.node.list_parameters([], 0).names)
+        assert set(node.list_parameters([], 0).names) == set(SCHEMA.names) | rclpys_own
+        for p in SCHEMA:
+            d = node.describe_parameter(p.name)
+            assert d.type == kinds[p.kind] and d.read_only == p.read_only, p.name
+            assert d.description == p.description != '', p.name
+        r = node.set_parameters([Parameter('queue_depth', value=10)])[0]
+        assert not r.successful and r.reason == 'Trying to set a read-only parameter: queue_depth.'
+    finally:
+        node.destroy_node()
+    for name, value, reason in (('nice', 25, 'nice: must be an integer 0..19, got 25'),
+                                ('compression', 'gzip', "compression must be one of 'lz4', "
+                                 "'none' or 'zstd', got 'gzip'"),
+                                ('chunk_size', 1.5, 'chunk_size must be an integer, got 1.5'),
+                                ('topics', [], 'topics: no topic to record')):
+        with pytest.raises(ValueError, match=re.escape(reason)):
+            RecorderNode('rec_schema_bad', context=ros_node.context,
+                         parameter_overrides=overrides + [Parameter(name, value=value)])

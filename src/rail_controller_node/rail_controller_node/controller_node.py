@@ -6,7 +6,7 @@ it has a subscriber (real hardware behind a ``forward_command_controller``, a re
 asked for it), on ``/rail/actuator_forces`` (Float64MultiArray, ros2_control forward
 command); ``/diagnostics`` (~2 Hz, see :meth:`ControllerRuntime.status`).
 
-Parameters
+Parameters (:data:`rail_controller_node.params.SCHEMA`, all read-only)
     ``controller_file`` (str, required): the controller (:func:`load_controller`); a
     missing, corrupt or invalid file stops the node at start with the reason on stderr
     and exit code 2.
@@ -38,14 +38,12 @@ from typing import List, Optional
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
 from rclpy.exceptions import ParameterException
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from rail_core import compiled
-from rail_core.control.controller_file import ControllerFileError, load_controller
+from rail_core.control.controller_file import Controller, ControllerFileError, load_controller
 from rail_msgs_py import channels as ch
 from rail_msgs_py import topics as tp
 from rail_msgs_py.convert import (CommandWriter, JointStateParser, JointStateWriter,
@@ -54,13 +52,27 @@ from rail_msgs_py.executor import run_loop_node
 from rail_msgs_py.node import RailNode
 from rail_msgs_py.qos import qos_for
 
+from .params import SCHEMA
 from .runtime import LOOP_STALL_S, ControllerRuntime, WatchdogState
 
-__all__ = ['ControllerNode', 'main']
+__all__ = ['ControllerNode', 'load_node_controller', 'main']
 
 
-def _fr(lo, hi):
-    return [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+def load_node_controller(path: str) -> Controller:
+    """The controller file ``path``, checked to be wired as the node wires it: the 8
+    measurements in, the 4 actuator forces out (ControllerFileError with the reason)."""
+    if not path:
+        raise ControllerFileError('no controller_file parameter given (use -p '
+                                  'controller_file:=<file.json>)')
+    c = load_controller(path)
+    if tuple(c.input_names) != ch.MEASUREMENT_CHANNELS:
+        raise ControllerFileError(
+            f'{path}: controller inputs {list(c.input_names)} are not the 8 measurements '
+            f'{list(ch.MEASUREMENT_CHANNELS)} (preview inputs are not wired online)')
+    if tuple(c.output_names) != ch.ACTUATOR_CHANNELS:
+        raise ControllerFileError(f'{path}: controller outputs {list(c.output_names)} are '
+                                  f'not the actuators {list(ch.ACTUATOR_CHANNELS)}')
+    return c
 
 
 class ControllerNode(RailNode):
@@ -68,70 +80,49 @@ class ControllerNode(RailNode):
 
     def __init__(self, node_name: str = 'rail_controller', **kwargs):
         super().__init__(node_name, **kwargs)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        ro = dict(read_only=True)
-        self.declare_parameter('controller_file', '', ParameterDescriptor(
-            description='controller file (.json, rail-controller format)', **ro))
-        self.declare_parameter('mode', 'realtime', ParameterDescriptor(
-            description="'realtime' (wall clock, see trigger) or 'lockstep' (one update per "
-                        'measurement)', additional_constraints="one of ['realtime', "
-                        "'lockstep']", **ro))
-        self.declare_parameter('trigger', 'measurement', ParameterDescriptor(
-            description="realtime: 'measurement' (update when a sample arrives) or 'timer' "
-                        "(update on the node's own timer)",
-            additional_constraints="one of ['measurement', 'timer']", **ro))
-        self.declare_parameter('stale_timeout_s', 0.05, ParameterDescriptor(
-            description='measurement age that trips the watchdog (s)',
-            floating_point_range=_fr(1e-4, 60.0), **ro))
-        self.declare_parameter('lockstep_stale_timeout_s', 2.0, ParameterDescriptor(
-            description='lock-step: measurement age (wall) that trips the watchdog (s); '
-                        'larger than stale_timeout_s since a lock-step run may pause',
-            floating_point_range=_fr(1e-3, 3600.0), **ro))
-        self.declare_parameter('ramp_time_s', 0.02, ParameterDescriptor(
-            description='ramp to zero force after a trip (s)',
-            floating_point_range=_fr(0.0, 60.0), **ro))
-        self.declare_parameter('force_limit_n', 0.0, ParameterDescriptor(
-            description="force limit (N); 0 = the controller file's",
-            floating_point_range=_fr(0.0, 1e7), **ro))
-        self.declare_parameter('rate_limit_n_per_s', 0.0, ParameterDescriptor(
-            description="force rate limit (N/s); 0 = the controller file's",
-            floating_point_range=_fr(0.0, 1e10), **ro))
-        self.declare_parameter('diagnostics_period_s', 0.5, ParameterDescriptor(
-            description='/diagnostics period (s)', floating_point_range=_fr(0.05, 60.0), **ro))
-        self.declare_parameter('rt_priority', 0, ParameterDescriptor(
-            description='SCHED_FIFO priority of all threads of the node (1..99, as for a HIL '
-                        'loop process; needs CAP_SYS_NICE); 0 = normal scheduler',
-            integer_range=[IntegerRange(from_value=0, to_value=99, step=1)], **ro))
-        self.declare_parameter('cpu_affinity', '', ParameterDescriptor(
-            description="CPUs to pin all threads of the node to, as for taskset -c ('1', "
-                        "'2-3'; a HIL machine gives the loop processes cores of their own, "
-                        "isolcpus); '' = not pinned", **ro))
-        self.declare_parameter('timing_log', '', ParameterDescriptor(
-            description="write loop timing samples (.npz) at exit; '' = none", **ro))
-        self.warn_undeclared_overrides()
-        g = lambda n: self.get_parameter(n).value  # noqa: E731
-        path = g('controller_file')
-        if not path:
-            raise ControllerFileError('no controller_file parameter given (use -p '
-                                      'controller_file:=<file.json>)')
-        self.controller = load_controller(path)
+        p = self.declare_schema(SCHEMA)
+        self.mode = p['mode']
+        self.trigger = p['trigger'] if self.mode == 'realtime' else 'measurement'
+        self.controller = load_node_controller(p['controller_file'])
+        self.rt = self._make_runtime(p)
+        self._init_state(p)
+        self._create_interfaces(p)
         c = self.controller
-        if tuple(c.input_names) != ch.MEASUREMENT_CHANNELS:
-            raise ControllerFileError(
-                f'{path}: controller inputs {list(c.input_names)} are not the 8 measurements '
-                f'{list(ch.MEASUREMENT_CHANNELS)} (preview inputs are not wired online yet)')
-        if tuple(c.output_names) != ch.ACTUATOR_CHANNELS:
-            raise ControllerFileError(f'{path}: controller outputs {list(c.output_names)} are '
-                                      f'not the actuators {list(ch.ACTUATOR_CHANNELS)}')
-        self.mode = g('mode')
-        self.trigger = g('trigger') if self.mode == 'realtime' else 'measurement'
-        stale = g('stale_timeout_s') if self.mode == 'realtime' else \
-            g('lockstep_stale_timeout_s')
-        self.rt = ControllerRuntime(c, stale_timeout_s=stale,
-                                    ramp_time_s=g('ramp_time_s'),
-                                    force_limit_n=g('force_limit_n'),
-                                    rate_limit_n_per_s=g('rate_limit_n_per_s'),
-                                    deadlines=self.mode == 'realtime')
+        self.get_logger().info(
+            f"controller {p['controller_file']}: {c.n_states} states, {c.rate_hz:g} Hz, "
+            f"method {c.provenance.get('method', '?')}, limits {self.rt.force_limit_n:g} N / "
+            f'{self.rt.rate_limit_n_per_s:g} N/s, mode {self.mode}'
+            + (f', trigger {self.trigger}' if self.mode == 'realtime' else '')
+            + f', kernels {compiled.status()}')
+
+    def _make_runtime(self, p: dict) -> ControllerRuntime:
+        """The runtime of the loaded controller with the node's watchdog and limits (the
+        realtime or the lock-step watchdog timeout; deadlines in realtime only)."""
+        realtime = self.mode == 'realtime'
+        return ControllerRuntime(
+            self.controller,
+            stale_timeout_s=p['stale_timeout_s'] if realtime else p['lockstep_stale_timeout_s'],
+            ramp_time_s=p['ramp_time_s'], force_limit_n=p['force_limit_n'],
+            rate_limit_n_per_s=p['rate_limit_n_per_s'], deadlines=realtime)
+
+    def _init_state(self, p: dict) -> None:
+        self._last_answer: Optional[tuple] = None
+        self._timing_log = p['timing_log']
+        self._tick_log: List[float] = []
+        self._compute_log: List[float] = []
+        self._read_log: List[float] = []       # of compute: reading the CDR bytes
+        self._publish_log: List[float] = []
+        self._answer_log: List[tuple] = []     # (stamp, arrival, answer sent) monotonic
+        self._stamp_warned = False
+        # the layout of the stream's last accepted message, its names exactly the channels
+        # in position (measurement trigger): the next sample in it takes rt.step_frame
+        self._frame = None
+        self._last_periodic: Optional[float] = None
+        self._zero_logged = 0
+
+    def _create_interfaces(self, p: dict) -> None:
+        """Publishers, the measurement subscription, the loop's and the diagnostics'
+        timers."""
         q = lambda t: qos_for(t, self.mode)  # noqa: E731
         self.pub_cmd = self.create_publisher(Float64MultiArray, tp.ACTUATOR_FORCES,
                                              q(tp.ACTUATOR_FORCES))
@@ -139,78 +130,29 @@ class ControllerNode(RailNode):
                                             q(tp.ACTUATOR_FORCES_STAMPED))
         self.pub_diag = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS,
                                               q(tp.DIAGNOSTICS))
+        self.w_cmd = CommandWriter()
+        self.w_st = JointStateWriter(ch.ACTUATOR_CHANNELS, 'effort')
         # raw: the CDR bytes are read by JointStateParser (a fraction of rclpy's
         # deserialization: rail_msgs_py.convert, benchmarks/bench_cdr_read.py); a malformed
         # message is rejected as 'malformed'
         self._parse = JointStateParser()
         self.create_subscription(JointState, tp.MEASUREMENTS, self._on_measurement,
                                  q(tp.MEASUREMENTS), raw=True)
-        self.w_cmd = CommandWriter()
-        self.w_st = JointStateWriter(ch.ACTUATOR_CHANNELS, 'effort')
-        self._last_answer: Optional[tuple] = None
-        self._timing_log = g('timing_log')
-        self._tick_log: List[float] = []
-        self._compute_log: List[float] = []
-        self._read_log: List[float] = []       # of compute: reading the CDR bytes
-        self._publish_log: List[float] = []
-        self._answer_log: List[tuple] = []     # (stamp, arrival, answer sent) monotonic
-        self._stamp_warned = False
-        self._channels = tuple(ch.MEASUREMENT_CHANNELS)
-        self._names_ok: Optional[tuple] = None      # a name tuple known to be _channels
-        # the layout of the stream's last accepted message, its names exactly _channels in
-        # position (measurement trigger): the next sample in it takes rt.step_frame
-        self._frame = None
-        self._last_periodic: Optional[float] = None
-        self._zero_logged = 0
         if self.trigger == 'timer':
-            self._period = c.dt
+            self._period = self.controller.dt
             self.create_timer(self._period, self._tick)
         else:
             self._period = 0.01
             self.create_timer(self._period, self._watchdog)
-        self.create_timer(g('diagnostics_period_s'), self._publish_diagnostics)
-        self.get_logger().info(
-            f"controller {path}: {c.n_states} states, {c.rate_hz:g} Hz, method "
-            f"{c.provenance.get('method', '?')}, limits {self.rt.force_limit_n:g} N / "
-            f'{self.rt.rate_limit_n_per_s:g} N/s, mode {self.mode}'
-            + (f', trigger {self.trigger}' if self.mode == 'realtime' else '')
-            + f', kernels {compiled.status()}')
-
-    def _on_set_parameters(self, parameters) -> SetParametersResult:
-        for prm in parameters:
-            if prm.name == 'mode' and prm.value not in ('realtime', 'lockstep'):
-                return SetParametersResult(successful=False, reason=(
-                    f"mode must be 'realtime' or 'lockstep', got {prm.value!r}"))
-            if prm.name == 'trigger' and prm.value not in ('measurement', 'timer'):
-                return SetParametersResult(successful=False, reason=(
-                    f"trigger must be 'measurement' or 'timer', got {prm.value!r}"))
-            if prm.name == 'controller_file' and not isinstance(prm.value, str):
-                return SetParametersResult(successful=False,
-                                           reason='controller_file must be a string')
-        return SetParametersResult(successful=True)
+        self.create_timer(p['diagnostics_period_s'], self._publish_diagnostics)
 
     # ------------------------------------------------------------------ io
     def _values(self, msg):
         """The measurement's values in channel order, or None after counting why the
         message was rejected (the runtime checks the values themselves)."""
-        n = len(ch.MEASUREMENT_CHANNELS)
-        y = msg.position
-        # the parser hands out one name tuple per stream: compared once, then by identity
-        if msg.name is not self._names_ok and msg.name == self._channels:
-            self._names_ok = msg.name
-        elif msg.name is not self._names_ok:
-            if len(y) != n or len(msg.name) != n:
-                kind = 'wrong_length'
-                reason = (f'measurement has {len(y)} values for {len(msg.name)} names, '
-                          f'expected {n}')
-            elif sorted(msg.name) == sorted(ch.MEASUREMENT_CHANNELS):
-                idx = [list(msg.name).index(c) for c in ch.MEASUREMENT_CHANNELS]
-                y, kind = y[idx], None
-            else:
-                kind, reason = 'wrong_channels', f'measurement channels {list(msg.name)}'
-            if kind:
-                self._rejected(self.rt.reject(kind, reason))
-                return None
+        y = self.rt.in_channel_order(msg.name, msg.position)
+        if y is None:
+            self._rejected(self.rt.last_reject_reason)
         return y
 
     def _rejected(self, reason: str) -> None:
@@ -221,8 +163,8 @@ class ControllerNode(RailNode):
         try:
             self.pub_st.publish(self.w_st.fill_serialized(u, stamp_ns))
             # the unstamped forward command only when something subscribes to it (real
-            # hardware, a recorder told to record it): asking costs ~4 us, a publish
-            # nobody receives 30-100 us (the simulator reads the stamped copy)
+            # hardware, a recorder told to record it): asking is cheap, a publish nobody
+            # receives is not (the simulator reads the stamped copy)
             if self.pub_cmd.get_subscription_count():
                 self.pub_cmd.publish(self.w_cmd.fill_serialized(u))
         except MessageError as exc:          # cannot happen with finite u; never publish junk
@@ -289,41 +231,19 @@ class ControllerNode(RailNode):
         y = self._values(msg)
         if y is None:
             return
-        prev = self.rt.y_stamp_ns
-        gap = 1
-        if prev is not None and stamp_ns - prev != self.rt.dt_ns:   # not the next sample
-            gap = (stamp_ns - prev) / self.rt.dt_ns
-            if abs(gap - round(gap)) > 1e-3 and not self._stamp_warned and gap > 0:
-                self._stamp_warned = True
-                self.get_logger().warning(
-                    f'measurement period {(stamp_ns - prev) / 1e9:g} s is not a multiple '
-                    f'of the controller period {self.controller.dt:g} s')
-            gap = int(round(gap))
-        if self.mode == 'realtime' and 1 < gap <= self.rt.max_bridge and \
-                self.rt.state == WatchdogState.RUNNING:
-            # lost samples (best-effort transport): bridge the gap on the held sample, so
-            # the controller's discrete time stays that of the plant; a long gap is a
-            # watchdog matter (the fresh start after it has no gap to bridge)
-            y_prev = self.rt.y              # accept() binds a new array: this one stays
-            reason = self.rt.accept(y, stamp_ns, now)
-            if reason is not None:
-                self._rejected(reason)
-                return
-            self.rt.tick(now)
-            self.rt.bridge(y_prev, gap - 1)
-            u = self.rt.update_once()
-        else:
-            # checks, copy and update in one compiled call
-            u = self.rt.step(y, stamp_ns, now)
-            if u is None:
-                self._rejected(self.rt.last_reject_reason)
-                return
-            if self.mode == 'realtime':
-                self.rt.tick(now)           # a loop period: between accepted samples
+        if not self._stamp_warned and self.rt.off_grid(stamp_ns):
+            self._stamp_warned = True
+            self.get_logger().warning(
+                f'measurement period {(stamp_ns - self.rt.y_stamp_ns) / 1e9:g} s is not a '
+                f'multiple of the controller period {self.controller.dt:g} s')
+        u = self.rt.step_sample(y, stamp_ns, now, realtime=self.mode == 'realtime')
+        if u is None:
+            self._rejected(self.rt.last_reject_reason)
+            return
         # the layout for the next samples: only one whose names were taken as they are (a
         # reordered stream is read through the reordering); the message was accepted, so
         # its position holds n_in values, and a frame (one non-empty array) is that array
-        self._frame = self._parse.frame if msg.name is self._names_ok else None
+        self._frame = self._parse.frame if self.rt.channel_order.in_order(msg.name) else None
         self._answer(u, stamp_ns, now, t0, t_read)
 
     def _answer(self, u: np.ndarray, stamp_ns: int, now: float, t0: float,

@@ -13,7 +13,17 @@ model enforces its own limits again).  The same convention as
 whenever no limit is active.
 
 Inputs are checked at the door (:meth:`ControllerRuntime.accept`): wrong length or
-non-finite values are rejected with a reason and counted, never used.  Watchdog: when the
+non-finite values are rejected with a reason and counted, never used. A named measurement
+(a ``JointState``) is put into the controller's channel order first
+(:meth:`ControllerRuntime.in_channel_order`, :class:`ChannelOrder`): reordered names are
+taken in order, wrong names or counts rejected.
+
+Sample clock (:meth:`ControllerRuntime.step_sample`, the measurement-triggered loop): the
+measurement stamps are ``k * dt``; in realtime a gap of ``n`` sample periods since the
+newest accepted stamp (samples lost in a best-effort transport) is bridged with ``n - 1``
+updates on the held measurement (:meth:`ControllerRuntime.bridge`, up to
+:attr:`ControllerRuntime.max_bridge`), so the controller's discrete time stays locked to
+the plant's.  Watchdog: when the
 newest accepted measurement is older than ``stale_timeout_s`` the runtime is ``STALE``
 (ERROR): the controller state is reset and the output ramps linearly to zero over
 ``ramp_time_s`` (a time-based ramp, the same in both clock modes), then stays zero.
@@ -38,7 +48,8 @@ import numpy as np
 
 from rail_core import compiled
 
-__all__ = ['ControllerRuntime', 'WatchdogState', 'OK', 'WARN', 'ERROR', 'LOOP_STALL_S']
+__all__ = ['ChannelOrder', 'ControllerRuntime', 'WatchdogState', 'OK', 'WARN', 'ERROR',
+           'LOOP_STALL_S']
 
 OK, WARN, ERROR = 0, 1, 2          # diagnostic_msgs/DiagnosticStatus levels
 LOOP_STALL_S = 0.05                # the loop's callback later than this: a stall (s)
@@ -46,6 +57,41 @@ LOOP_STALL_S = 0.05                # the loop's callback later than this: a stal
 
 _F64 = np.dtype(np.float64)
 _LITTLE_ENDIAN = sys.byteorder == 'little'     # step_frame copies the value bytes as they are
+
+
+class ChannelOrder:
+    """A named measurement's values in the order of ``channels``.
+
+    :meth:`__call__` gives ``(values, None, None)`` in channel order, or ``(None, kind,
+    reason)`` for a message that cannot be put in it (``'wrong_length'``: not one value per
+    channel, ``'wrong_channels'``: other names). A name tuple found equal to ``channels``
+    is remembered and known again by identity (:meth:`in_order`): a message parser hands
+    out one name tuple per stream, so the steady stream costs no comparison.
+    """
+
+    def __init__(self, channels):
+        self.channels = tuple(channels)
+        self._sorted = sorted(self.channels)
+        self._names_ok: tuple | None = None     # a name tuple known to be ``channels``
+
+    def in_order(self, names) -> bool:
+        """Whether ``names`` is the name tuple last found to be ``channels`` as they are."""
+        return names is self._names_ok
+
+    def __call__(self, names, values):
+        if names is self._names_ok:
+            return values, None, None
+        if names == self.channels:
+            self._names_ok = names
+            return values, None, None
+        n = len(self.channels)
+        if len(values) != n or len(names) != n:
+            return None, 'wrong_length', (f'measurement has {len(values)} values for '
+                                          f'{len(names)} names, expected {n}')
+        if sorted(names) == self._sorted:
+            names = list(names)
+            return np.asarray(values)[[names.index(c) for c in self.channels]], None, None
+        return None, 'wrong_channels', f'measurement channels {list(names)}'
 
 
 class WatchdogState:
@@ -102,6 +148,7 @@ class ControllerRuntime:
         self._k_finite = compiled.get('all_finite', compiled_kernels)
         self._k_step = compiled.get('checked_lti_limits', compiled_kernels)
         self._k_frame = compiled.get('frame_lti_limits', compiled_kernels)
+        self.channel_order = ChannelOrder(controller.input_names)
         self.dt_ns = int(round(self.dt * 1e9))          # the sample period of the stamps
         self._du = self.rate_limit_n_per_s * self.dt   # largest force change per update (N)
         self.u = np.zeros(self.n_out)          # last output (after limits)
@@ -189,6 +236,15 @@ class ControllerRuntime:
         self.y_stamp_ns = stamp_ns
         self.y_time_s = now_s
         self.state = WatchdogState.RUNNING
+
+    def in_channel_order(self, names, values):
+        """``values`` (one per name of ``names``) in the controller's input order, or None
+        after counting why they cannot be (:class:`ChannelOrder`; the values themselves
+        are checked when they are accepted)."""
+        y, kind, reason = self.channel_order(names, values)
+        if kind is not None:
+            self.reject(kind, reason)
+        return y
 
     def reject(self, kind: str, reason: str) -> str:
         """Count a rejected input of ``kind`` (message-layer errors come here too)."""
@@ -293,6 +349,48 @@ class ControllerRuntime:
     #: longest run of lost samples :meth:`bridge` fills in (longer gaps: watchdog / restart)
     max_bridge = 20
 
+    def sample_gap(self, stamp_ns: int) -> int:
+        """Sample periods from the newest accepted stamp to ``stamp_ns``, rounded (1: the
+        next sample, or no sample accepted yet)."""
+        prev = self.y_stamp_ns
+        if prev is None or stamp_ns - prev == self.dt_ns:
+            return 1
+        return int(round((stamp_ns - prev) / self.dt_ns))
+
+    def off_grid(self, stamp_ns: int) -> bool:
+        """Whether ``stamp_ns`` is later than the newest accepted stamp by no whole number
+        of controller periods (the measurements come at another rate)."""
+        prev = self.y_stamp_ns
+        if prev is None or stamp_ns - prev == self.dt_ns:
+            return False
+        gap = (stamp_ns - prev) / self.dt_ns
+        return gap > 0 and abs(gap - round(gap)) > 1e-3
+
+    def step_sample(self, y, stamp_ns: int, now_s: float, realtime: bool = True
+                    ) -> np.ndarray | None:
+        """The measurement-triggered loop's update for the sample stamped ``stamp_ns``:
+        :meth:`step`; in realtime, while running, a gap of ``1 < n <= max_bridge`` sample
+        periods first takes the sample (:meth:`accept`) and bridges the lost ones with
+        ``n - 1`` updates on the held measurement (:meth:`bridge`); a longer gap is a
+        watchdog matter (the fresh start after it has no gap to bridge). In realtime an
+        accepted sample ends a loop period (:meth:`tick`).
+
+        Returns the forces, or None when the measurement was rejected (the reason counted
+        and in ``last_reject_reason``).
+        """
+        gap = self.sample_gap(stamp_ns)
+        if realtime and 1 < gap <= self.max_bridge and self.state == WatchdogState.RUNNING:
+            y_held = self.y                 # accept() binds a new array: this one stays
+            if self.accept(y, stamp_ns, now_s) is not None:
+                return None
+            self.tick(now_s)
+            self.bridge(y_held, gap - 1)
+            return self.update_once()
+        u = self.step(y, stamp_ns, now_s)      # checks, copy and update in one call
+        if u is not None and realtime:
+            self.tick(now_s)                # a loop period: between accepted samples
+        return u
+
     def bridge(self, y_held, n: int) -> np.ndarray:
         """``n`` updates on the held measurement ``y_held`` (samples lost in transport), so
         the controller's discrete time stays locked to the sample clock; counted in
@@ -358,9 +456,9 @@ class ControllerRuntime:
         """How late the loop's periodic callback came (s, measured by the caller); True
         and counted if the loop stalled (later than ``LOOP_STALL_S``). Fast DDS's
         shared-memory transport waits 1 s (its compiled-in interprocess lock timeout) on a
-        lock left held by a peer that died: after a SIGKILLed simulator the controller's
-        loop stalled 1 s in ~1 run in 10 here (in its publish, or elsewhere in rclpy),
-        once 1 s and then 2 s."""
+        lock left held by a peer that died, so after a SIGKILLed simulator the
+        controller's loop can stall for a second or more (in its publish, or elsewhere in
+        rclpy)."""
         if not late_s > LOOP_STALL_S:
             return False
         self.loop_stalls += 1

@@ -2,16 +2,14 @@
 
 ``rclpy.experimental.EventsExecutor`` driven by ``spin_once()`` in a loop (default), or the
 classic ``SingleThreadedExecutor`` (``RAIL_EXECUTOR=single`` in the environment, for
-comparison). Measured on this stack (Jazzy rclpy 7.1, Fast DDS, loopback, 2-core machine,
-``benchmarks/bench_executor.py``): the events executor dispatches a callback in a few tens
-of microseconds where the single-threaded one needs ~300 us (it rebuilds its wait set in
-Python on every spin); a 1 kHz timer costs 11 % of a core instead of 54-64 %; a two-process
-ping-pong makes 2 500-5 700 instead of 930-1 500 round trips per second. The period p99 of
-that timer is not better (1079-2350 us against 1152-1243 us in two runs).
+comparison). The events executor dispatches a callback at a fraction of the single-threaded
+one's cost, which rebuilds its wait set in Python on every spin: a 1 kHz timer and a
+two-process round trip cost much less CPU, though the timer's period jitter is no better
+(``benchmarks/bench_executor.py`` measures both executors).
 
-Never ``EventsExecutor.spin()``: here it delivered no messages from another process, burnt
-a whole core and ignored SIGINT/SIGTERM; ``spin_once()`` in a loop delivers everything and
-returns to Python often enough for signals and stop conditions.
+Never ``EventsExecutor.spin()`` (Jazzy's rclpy 7.1): it delivers no messages from another
+process, burns a whole core and ignores SIGINT/SIGTERM; ``spin_once()`` in a loop delivers
+everything and returns to Python often enough for signals and stop conditions.
 """
 from __future__ import annotations
 
@@ -24,6 +22,7 @@ from typing import Callable, Optional, Sequence, Tuple, Type
 
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.signals import SignalHandlerOptions
 
 __all__ = ['EXECUTORS', 'executor_kind', 'make_executor', 'freeze_heap',
@@ -45,7 +44,6 @@ def executor_kind(kind: Optional[str] = None) -> str:
 def make_executor(kind: Optional[str] = None, context=None) -> Executor:
     """A new executor of :func:`executor_kind` ``kind``."""
     if executor_kind(kind) == 'events':
-        from rclpy.experimental import EventsExecutor
         return EventsExecutor(context=context)
     return SingleThreadedExecutor(context=context)
 
@@ -170,8 +168,8 @@ class StopRequests:
     loop polls :attr:`count`, so a stop is never an exception inside library code.
 
     rclpy's own handlers shut the context down from the signal: a stop during start-up
-    then broke whatever the constructor was creating (an ``RCLError`` traceback and exit
-    code 1, numba's "no compiled object yet" when a compilation was cut, "rcl_shutdown
+    would break whatever the constructor is creating (an ``RCLError`` traceback and exit
+    code 1, numba's "no compiled object yet" when a compilation is cut, "rcl_shutdown
     already called" at clean-up). With this one the node finishes starting, sees the
     request and stops cleanly. ``raise_on`` (e.g. 2): that request raises
     ``KeyboardInterrupt`` instead, so an impatient second Ctrl-C still breaks off a long

@@ -18,8 +18,8 @@ Choices
     be reliable too. The loop waits for the controller only: another subscriber (the
     recorder at niceness 10, a Python monitor) may fall behind, and a reliable keep-last
     writer drops the oldest sample a reader has not yet acknowledged once it is ``depth``
-    samples behind. The depth covers 1 s of lock-step at 1 kHz (at depth 100 a test's
-    Python subscriber lost 100 samples on a host loaded with three busy processes).
+    samples behind. The depth covers 1 s of lock-step at 1 kHz (a Python subscriber on a
+    loaded host falls a hundred samples behind).
     Note: a reliable subscriber does NOT match a best-effort publisher (the reverse works),
     so both sides of a topic must use the profile of the same mode.
 ``CLOCK_QOS``

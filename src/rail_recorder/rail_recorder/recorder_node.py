@@ -5,7 +5,8 @@ Usage::
     ros2 run rail_recorder recorder --ros-args -p output:=bags/run1.mcap \\
         -p topics:="['/rail/measurements', '/rail/actuator_forces']"
 
-Parameters (all read-only after start; a bad value stops the node with a reason)
+Parameters (:data:`SCHEMA`; all read-only after start; a bad value stops the node with a
+reason)
     ``output`` (str, '')            bag file; '' = ``<bag_directory>/<run_name>_<stamp>.mcap``
     ``bag_directory`` (str, '')     '' = ``$RAIL_ROOT/bags`` if set, else ``./bags``
     ``run_name`` (str, 'run')
@@ -43,11 +44,10 @@ Taking messages: in batches, not one callback per message. The subscriptions are
 of the executor (:func:`_detach`); a timer takes everything each holds every
 ``take_period_s`` and writes it in receive order, with DDS's receive time stamp as the
 message's ``log_time`` (what a callback would have read from the clock, less the wait).
-A message costs the recorder process about two thirds of what a callback per message
-costs (``benchmarks/bench_recorder_take.py``: 0.66, 82 against 124 us of CPU, written
-into the bag included); at 1 kHz the recorder takes 4-5 messages per sample, on the two
-cores the loop runs on. Messages received after a take began wait for the next one, so
-the file stays in time order.
+A message taken so costs the recorder process less CPU than a callback per message
+(``benchmarks/bench_recorder_take.py`` measures both); at 1 kHz the recorder takes 4-5
+messages per sample, on the cores the loop runs on. Messages received after a take began
+wait for the next one, so the file stays in time order.
 
 Losses are counted, not silent: a subscription's queue holds ``queue_depth`` messages, and
 when the recorder falls that far behind (a starved process, a take period too long for
@@ -60,13 +60,14 @@ restarted) cannot be judged so: ``None``, unknown (the first jump between two pu
 may have been warned about as a loss before the numbers went back).
 
 Executor: :func:`rail_msgs_py.executor.make_executor` (the EventsExecutor driven by
-``spin_once()`` in a loop; its ``spin()`` delivered none of 100 reliable messages from
-another process here and ignored signals, see :mod:`rail_msgs_py.executor`).
+``spin_once()`` in a loop; its ``spin()`` does not deliver reliable messages from another
+process and ignores signals, see :mod:`rail_msgs_py.executor`).
 """
 
 from __future__ import annotations
 
 import bisect
+import importlib
 import os
 import sys
 import time
@@ -74,25 +75,70 @@ from pathlib import Path
 from typing import Callable, Dict, List, Optional, Tuple
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.exceptions import (InvalidHandle, ParameterException,
-                              ParameterUninitializedException)
+from rclpy.exceptions import InvalidHandle, ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from rail_msgs_py import schemas as _schemas
 from rail_msgs_py.executor import StopRequests, make_executor, set_niceness, spin_until
 from rail_msgs_py.node import RailNode
+from rail_msgs_py.params import Param, Schema
 from rail_msgs_py.qos import adapt_request_to_offers
 from rail_msgs_py.topics import RECORDED_TOPICS
 
 from .mcap_bag import (COMPRESSIONS, LOST_METADATA, Ros2McapWriter, default_bag_path,
                        qos_to_dict)
 
-__all__ = ['RecorderNode', 'lost_summary', 'main']
+__all__ = ['RecorderNode', 'SCHEMA', 'lost_summary', 'main']
+
+
+def _topics_reason(topics) -> Optional[str]:
+    if not topics:
+        return 'topics: no topic to record'
+    if len(set(topics)) != len(topics):
+        return f'topics: duplicated entries in {list(topics)}'
+    for t in topics:
+        if not t.startswith('/'):
+            return f'topics: {t!r} is not a fully qualified name (/...)'
+    return None
+
+
+def _more_than_zero(name: str, unit: str = ''):
+    return lambda v: None if v > 0 else f'{name}: must be > 0{unit}, got {v}'
+
+
+SCHEMA = Schema(
+    Param('output', '', "bag file (.mcap); '' = <bag_directory>/<run_name>_<stamp>.mcap"),
+    Param('bag_directory', '', "directory of the bag when output is ''; '' = $RAIL_ROOT/bags "
+          'if RAIL_ROOT is set, else ./bags'),
+    Param('run_name', 'run', "start of the bag's file name when output is ''"),
+    Param('topics', tuple(RECORDED_TOPICS), 'topics to record (fully qualified names); '
+          'default: every rail topic but /clock and /rail/actuator_forces, which repeat the '
+          'stamps and the stamped commands', check=_topics_reason),
+    Param('types', (), "message types, one per topic ('' = the type the graph shows); "
+          'empty: every type from the graph'),
+    Param('flush_period_s', 0.5, 'period of closing the open chunk and writing it out (s): '
+          'bounds what a SIGKILL loses', check=_more_than_zero('flush_period_s')),
+    Param('chunk_size', 1024 * 1024, 'MCAP chunk size (bytes)',
+          check=_more_than_zero('chunk_size', ' bytes')),
+    Param('compression', 'zstd', 'chunk compression', choices=tuple(sorted(COMPRESSIONS))),
+    Param('queue_depth', 1000, "subscription history depth: holds a take period's messages",
+          check=_more_than_zero('queue_depth')),
+    Param('take_period_s', 0.01, 'period of taking what the subscriptions hold and writing '
+          'it (s)', check=lambda v: None if 0 < v <= 1 else
+          f'take_period_s: must be in (0, 1] s, got {v!r}'),
+    Param('discovery_period_s', 0.2, 'graph poll period while topics wait for a publisher '
+          '(s)', check=_more_than_zero('discovery_period_s')),
+    Param('nice', 10, 'niceness of every thread of the process: recording yields the CPU '
+          'to the simulator and the controller', range=(0, 19),
+          check=lambda v: None if 0 <= v <= 19 else
+          f'nice: must be an integer 0..19, got {v!r}'),
+    Param('drain_timeout_s', 3.0, 'at a stop, the longest time spent writing what is still '
+          'queued (s)', check=lambda v: None if v >= 0 else
+          f'drain_timeout_s: must be >= 0 s, got {v!r}'),
+)
 
 
 def _receive_time(item) -> int:
@@ -110,9 +156,21 @@ def _detach(node: Node, subscription):
 
 
 def _import_message(type_name: str):
-    import importlib
     pkg, _, name = _schemas.normalise_type(type_name).split('/')
     return getattr(importlib.import_module(f'{pkg}.msg'), name)
+
+
+def _types_for(topics: List[str], types: List[str]) -> List[Optional[str]]:
+    """The type of each topic (None: from the graph), each one's .msg files installed."""
+    if types and len(types) != len(topics):
+        raise ValueError(f'types: {len(types)} entries for {len(topics)} topics '
+                         "(give one per topic, '' to discover)")
+    types = [(_schemas.normalise_type(t) if t else None)
+             for t in (types or [''] * len(topics))]
+    for t in types:
+        if t is not None:
+            _schemas.schema_for(t)          # its .msg files must be installed
+    return types
 
 
 class RecorderNode(RailNode):
@@ -126,68 +184,10 @@ class RecorderNode(RailNode):
 
     def __init__(self, node_name: str = 'rail_recorder', **kwargs):
         super().__init__(node_name, **kwargs)
-        ro = dict(read_only=True)
-        self.declare_parameter('output', '', ParameterDescriptor(**ro))
-        self.declare_parameter('bag_directory', '', ParameterDescriptor(**ro))
-        self.declare_parameter('run_name', 'run', ParameterDescriptor(**ro))
-        self.declare_parameter('topics', list(RECORDED_TOPICS), ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING_ARRAY, **ro))
-        # declared by type: an empty list default would be inferred as a byte array
-        self.declare_parameter('types', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING_ARRAY, **ro))
-        self.declare_parameter('flush_period_s', 0.5, ParameterDescriptor(**ro))
-        self.declare_parameter('chunk_size', 1024 * 1024, ParameterDescriptor(**ro))
-        self.declare_parameter('compression', 'zstd', ParameterDescriptor(**ro))
-        self.declare_parameter('queue_depth', 1000, ParameterDescriptor(**ro))
-        self.declare_parameter('take_period_s', 0.01, ParameterDescriptor(**ro))
-        self.declare_parameter('discovery_period_s', 0.2, ParameterDescriptor(**ro))
-        self.declare_parameter('nice', 10, ParameterDescriptor(**ro))
-        self.declare_parameter('drain_timeout_s', 3.0, ParameterDescriptor(**ro))
-        self.warn_undeclared_overrides()
-        p = {name: self._value(name) for name in (
-            'output', 'bag_directory', 'run_name', 'topics', 'types', 'flush_period_s',
-            'chunk_size', 'compression', 'queue_depth', 'take_period_s',
-            'discovery_period_s', 'nice',
-            'drain_timeout_s')}
-
-        topics = list(p['topics'] or [])
-        types = list(p['types'] or [])
-        if not topics:
-            raise ValueError('topics: no topic to record')
-        if len(set(topics)) != len(topics):
-            raise ValueError(f'topics: duplicated entries in {topics}')
-        for t in topics:
-            if not t.startswith('/'):
-                raise ValueError(f'topics: {t!r} is not a fully qualified name (/...)')
-        if types and len(types) != len(topics):
-            raise ValueError(f'types: {len(types)} entries for {len(topics)} topics '
-                             "(give one per topic, '' to discover)")
-        types = [(_schemas.normalise_type(t) if t else None)
-                 for t in (types or [''] * len(topics))]
-        for t in types:
-            if t is not None:
-                _schemas.schema_for(t)          # its .msg files must be installed
-        if not p['flush_period_s'] > 0:
-            raise ValueError(f"flush_period_s: must be > 0, got {p['flush_period_s']}")
-        if isinstance(p['take_period_s'], bool) or not (
-                isinstance(p['take_period_s'], (int, float)) and 0 < p['take_period_s'] <= 1):
-            raise ValueError(f"take_period_s: must be in (0, 1] s, got {p['take_period_s']!r}")
-        if not p['discovery_period_s'] > 0:
-            raise ValueError(f"discovery_period_s: must be > 0, got {p['discovery_period_s']}")
-        if p['compression'] not in COMPRESSIONS:
-            raise ValueError(f"compression: must be one of {sorted(COMPRESSIONS)}, "
-                             f"got {p['compression']!r}")
-        if not (isinstance(p['nice'], int) and 0 <= p['nice'] <= 19):
-            raise ValueError(f"nice: must be an integer 0..19, got {p['nice']!r}")
-        if isinstance(p['drain_timeout_s'], bool) or not (
-                isinstance(p['drain_timeout_s'], (int, float)) and p['drain_timeout_s'] >= 0):
-            raise ValueError(f"drain_timeout_s: must be >= 0 s, got {p['drain_timeout_s']!r}")
+        p = self.declare_schema(SCHEMA)
+        topics = list(p['topics'])
+        types = _types_for(topics, list(p['types']))
         self.drain_timeout_s = float(p['drain_timeout_s'])
-        if p['queue_depth'] <= 0:
-            raise ValueError(f"queue_depth: must be > 0, got {p['queue_depth']}")
-        if p['chunk_size'] <= 0:
-            raise ValueError(f"chunk_size: must be > 0 bytes, got {p['chunk_size']}")
-
         if p['output']:
             path = Path(p['output'])
         else:
@@ -218,12 +218,6 @@ class RecorderNode(RailNode):
         self._flush_timer = self.create_timer(p['flush_period_s'], self._writer.flush)
         self.get_logger().info(f'recording {len(topics)} topics to {self.bag_path}')
         self._discover()
-
-    def _value(self, name: str):
-        try:
-            return self.get_parameter(name).value
-        except ParameterUninitializedException:
-            return None
 
     # ------------------------------------------------------------------ discovery
     def _discover(self) -> None:

@@ -1,38 +1,56 @@
 """Parameter schema of the simulator node, and building the plant from it (no ROS).
 
-The schema (name, default, description, range or choices, read-only) is what the node
-declares; :func:`validate` is what its set-parameters callback runs; :func:`build_plant`
-turns a complete parameter dict into the :class:`~rail_sim_node.plant.Plant` and the
-:class:`~rail_sim_node.plant.TrackFeed` -- the same function an offline reference run
-(the lock-step test) calls, so both see the identical discrete system.
+:data:`SCHEMA` (name, default, description, range or choices, read-only; see
+:mod:`rail_msgs_py.params`) is what the node declares and checks every value against;
+:func:`validate` and :func:`validate_all` are its checks for code without a node;
+:func:`build_plant` turns a complete parameter dict into the
+:class:`~rail_sim_node.plant.Plant` and the :class:`~rail_sim_node.plant.TrackFeed` -- the
+same function an offline reference run (the lock-step test) calls, so both see the
+identical discrete system.
 """
 from __future__ import annotations
 
-import dataclasses
-import math
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from rail_core.model.vehicle import build_vehicle_model
+from rail_core.statespace import NamedStateSpace
+from rail_core.track.inputs import WheelsetInputStream
+from rail_core.track.irregularities import TrackRecord, generate_track
+from rail_msgs_py.channels import TRACK_PREVIEW_CHANNELS
+from rail_msgs_py.params import Param, Schema
+
+from .plant import ActuatorConfig, Plant, TrackFeed
 
 __all__ = ['Param', 'SCHEMA', 'defaults', 'validate', 'validate_all', 'build_plant',
            'build_model']
 
 
-@dataclasses.dataclass(frozen=True)
-class Param:
-    name: str
-    default: Any
-    description: str
-    range: tuple | None = None          # (min, max) inclusive, numbers
-    choices: tuple | None = None        # allowed strings
-    read_only: bool = True              # structural: fixed once the node runs
-    allow_zero: bool = False            # for ranges whose lower bound excludes zero
+def _model_reason(value: str) -> str | None:
+    if value == 'full':
+        return None
+    path = Path(value)
+    if path.suffix not in ('.npz', '.mat'):
+        return f"model must be 'full' or a .npz/.mat file, got {value!r}"
+    if not path.is_file():
+        return f'model file {value!r} does not exist'
+    return None
 
 
-SCHEMA: tuple[Param, ...] = (
+def _track_file_reason(value: str) -> str | None:
+    if value and not Path(value).is_file():
+        return f'track_file {value!r} does not exist'
+    return None
+
+
+SCHEMA = Schema(
     Param('mode', 'realtime', "clock mode: 'realtime' (wall timer) or 'lockstep' (one step "
           'per command, deterministic)', choices=('realtime', 'lockstep')),
     Param('model', 'full', "'full' (the physical vehicle model built from the parameters "
-          "below) or a path to a continuous reduced NamedStateSpace (.npz/.mat)"),
+          "below) or a path to a continuous reduced NamedStateSpace (.npz/.mat)",
+          check=_model_reason),
     Param('fidelity', 'default', "full model fidelity ('default' ~100 states, 'high' 300+)",
           choices=('default', 'high')),
     Param('scenario', 'scenario1', 'vehicle scenario (thesis Section 5.2.1)',
@@ -42,7 +60,8 @@ SCHEMA: tuple[Param, ...] = (
     Param('rate_hz', 1000.0, 'simulation step rate (Hz)', range=(10.0, 20000.0)),
     Param('speed_kmh', 200.0, 'vehicle speed (km/h)', range=(1.0, 500.0)),
     Param('track_file', '', "track irregularity CSV (distance_m, vertical_m, lateral_m, "
-          "cross_level_m, gauge_m); '' = generate from track_spectrum"),
+          "cross_level_m, gauge_m); '' = generate from track_spectrum",
+          check=_track_file_reason),
     Param('track_spectrum', 'erri-low', 'spectrum of the generated track',
           choices=('erri-low', 'erri-high', 'fra-1', 'fra-2', 'fra-3', 'fra-4', 'fra-5',
                    'fra-6')),
@@ -94,68 +113,14 @@ SCHEMA: tuple[Param, ...] = (
           'not come after this (s)', range=(0.001, 60.0)),
 )
 
-_BY_NAME = {p.name: p for p in SCHEMA}
-
-
-def defaults() -> dict[str, Any]:
-    return {p.name: p.default for p in SCHEMA}
-
-
-def validate(name: str, value: Any) -> str | None:
-    """Reason why ``value`` is not acceptable for parameter ``name`` (None if it is)."""
-    p = _BY_NAME.get(name)
-    if p is None:
-        return f'unknown parameter {name!r}'
-    d = p.default
-    if isinstance(d, bool):
-        if not isinstance(value, bool):
-            return f'{name} must be a bool, got {value!r}'
-        return None
-    if isinstance(d, (int, float)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            return f'{name} must be a number, got {value!r}'
-        if isinstance(d, int) and not isinstance(d, bool) and not float(value).is_integer():
-            return f'{name} must be an integer, got {value!r}'
-        if not math.isfinite(value):
-            return f'{name} must be finite, got {value!r}'
-        lo, hi = p.range
-        if not lo <= value <= hi:
-            return f'{name} = {value!r} is outside {lo:g} .. {hi:g}'
-        return None
-    if not isinstance(value, str):
-        return f'{name} must be a string, got {value!r}'
-    if p.choices and value not in p.choices:
-        return f'{name} must be one of {list(p.choices)}, got {value!r}'
-    if name == 'model' and value != 'full':
-        path = Path(value)
-        if path.suffix not in ('.npz', '.mat'):
-            return f"model must be 'full' or a .npz/.mat file, got {value!r}"
-        if not path.is_file():
-            return f'model file {value!r} does not exist'
-    if name == 'track_file' and value and not Path(value).is_file():
-        return f'track_file {value!r} does not exist'
-    return None
-
-
-def validate_all(params: dict[str, Any]) -> dict[str, Any]:
-    """Defaults updated with ``params``, every value checked (ValueError with the reason)."""
-    full = defaults()
-    unknown = sorted(set(params) - set(full))
-    if unknown:
-        raise ValueError(f'unknown parameter(s) {unknown}')
-    full.update(params)
-    for k, v in full.items():
-        reason = validate(k, v)
-        if reason:
-            raise ValueError(reason)
-    return full
+defaults = SCHEMA.defaults
+validate = SCHEMA.validate
+validate_all = SCHEMA.validate_all
 
 
 def build_model(params: dict[str, Any]):
     """The continuous vehicle model named by the parameters."""
-    from rail_core.statespace import NamedStateSpace
     if params['model'] == 'full':
-        from rail_core.model.vehicle import build_vehicle_model
         return build_vehicle_model(fidelity=params['fidelity'], scenario=params['scenario'],
                                    payload=params['payload'], speed_kmh=params['speed_kmh'])
     model = NamedStateSpace.load(params['model'])
@@ -171,14 +136,6 @@ def build_plant(params: dict[str, Any], model=None):
 
     ``model`` skips :func:`build_model` (the caller already has it).
     """
-    import numpy as np
-
-    from rail_core.track.irregularities import TrackRecord, generate_track
-    from rail_core.track.inputs import WheelsetInputStream
-    from rail_msgs_py.channels import TRACK_PREVIEW_CHANNELS
-
-    from .plant import ActuatorConfig, Plant, TrackFeed
-
     p = validate_all(params)
     model = build_model(p) if model is None else model
     plant = Plant(model, 1.0 / p['rate_hz'],

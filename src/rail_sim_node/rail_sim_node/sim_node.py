@@ -8,7 +8,7 @@ Publishes (stamp = the sample's simulation time ``t_k = k dt``)
     actuator limit counts, measurement-to-command latency, real-time factor).
     Measurements always; the comfort accelerations, plant forces, ``/clock`` and preview
     only while something subscribes to them (a recorder, a plot, a ``use_sim_time``
-    node): each unheard publish would cost 30-100 us of the 1 ms step.
+    node): a publish nobody hears still costs a sizeable part of the 1 ms step.
 Subscribes
     ``/rail/actuator_forces_stamped`` (JointState, stamp = the measurement answered).
 
@@ -43,8 +43,6 @@ from typing import List, Optional
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
 from rclpy.exceptions import ParameterException
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -77,31 +75,12 @@ def diagnostic_status(name: str, level: int, message: str, values: dict,
     return st
 
 
-def _descriptor(p: P.Param) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=p.description, read_only=p.read_only)
-    if p.choices:
-        d.additional_constraints = f'one of {list(p.choices)}'
-    if p.range is not None and not isinstance(p.default, bool):
-        if isinstance(p.default, int):
-            d.integer_range = [IntegerRange(from_value=int(p.range[0]),
-                                            to_value=int(p.range[1]), step=1)]
-        else:
-            d.floating_point_range = [FloatingPointRange(from_value=float(p.range[0]),
-                                                         to_value=float(p.range[1]),
-                                                         step=0.0)]
-    return d
-
-
 class SimNode(RailNode):
     """Simulator node; see the module docstring. Raises ValueError on a bad set-up."""
 
     def __init__(self, node_name: str = 'rail_sim', **kwargs):
         super().__init__(node_name, **kwargs)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        for p in P.SCHEMA:
-            self.declare_parameter(p.name, p.default, _descriptor(p))
-        self.warn_undeclared_overrides()
-        self.p = P.validate_all({p.name: self.get_parameter(p.name).value for p in P.SCHEMA})
+        self.p = self.declare_schema(P.SCHEMA, on_change=self._apply_parameters)
         t0 = time.monotonic()
         self.plant, self.feed, info = P.build_plant(self.p)
         self.get_logger().info(
@@ -170,25 +149,18 @@ class SimNode(RailNode):
         self.create_timer(0.5, self._publish_diagnostics)
 
     # ------------------------------------------------------------------ parameters
-    def _on_set_parameters(self, parameters) -> SetParametersResult:
-        changes = {}
-        for prm in parameters:
-            reason = P.validate(prm.name, prm.value)
-            if reason:
-                return SetParametersResult(successful=False, reason=reason)
-            changes[prm.name] = prm.value
-        if hasattr(self, 'plant'):           # running: apply the changeable ones
-            try:
-                if 'acc_noise_std' in changes or 'defl_noise_std' in changes:
-                    self.plant.set_noise(changes.get('acc_noise_std', self.p['acc_noise_std']),
-                                         changes.get('defl_noise_std', self.p['defl_noise_std']))
-                if 'force_limit_n' in changes or 'rate_limit_n_per_s' in changes:
-                    self.plant.set_limits(changes.get('force_limit_n'),
-                                          changes.get('rate_limit_n_per_s'))
-            except ValueError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
-            self.p.update(changes)
-        return SetParametersResult(successful=True)
+    def _apply_parameters(self, changes: dict) -> None:
+        """A set at run time, checked against the schema: the plant takes new noise and
+        limits (a ValueError from it refuses the set with its reason)."""
+        if not hasattr(self, 'plant'):        # still starting: nothing runs yet
+            return
+        if 'acc_noise_std' in changes or 'defl_noise_std' in changes:
+            self.plant.set_noise(changes.get('acc_noise_std', self.p['acc_noise_std']),
+                                 changes.get('defl_noise_std', self.p['defl_noise_std']))
+        if 'force_limit_n' in changes or 'rate_limit_n_per_s' in changes:
+            self.plant.set_limits(changes.get('force_limit_n'),
+                                  changes.get('rate_limit_n_per_s'))
+        self.p.update(changes)
 
     # ------------------------------------------------------------------ publishing
     def _publish_sample(self) -> None:
@@ -202,7 +174,7 @@ class SimNode(RailNode):
         if y_first:
             self._publish_measurements(k, y, stamp_ns)
         # the side topics only when subscribed (a recorder, a plot, a use_sim_time node):
-        # asking costs ~4 us, a publish nobody receives 30-100 us of the 1 ms step
+        # asking is cheap, a publish nobody receives costs a sizeable part of the step
         if self.pub_clock.get_subscription_count():
             self.pub_clock.publish(clock_serialized(stamp_ns))
         if self.pub_f.get_subscription_count():
@@ -333,8 +305,8 @@ class SimNode(RailNode):
             # far (a tick never comes early, so one that finds the next sample not yet due
             # shows the phase was later than assumed). Publish every sample due by now: a
             # tick late by less than a period publishes its one sample (late), and only one
-            # late by more catches up overdue ones (rounding instead made every tick late
-            # by over half a period publish two at once, ~1 ms apart from the next)
+            # late by more catches up overdue ones (rounding would make every tick late
+            # by over half a period publish two at once, a period apart from the next)
             offset = now - (k_pub + 1) * dt
             if self._clock_t0 is None or offset < self._clock_t0:
                 self._clock_t0 = offset
@@ -449,7 +421,8 @@ class SimNode(RailNode):
 def main(args: Optional[List[str]] = None) -> int:
     """Console entry point; 0 after the run or a stop (SIGINT/SIGTERM, also during
     start-up), 2 on bad parameters, the node's ``exit_code`` otherwise."""
-    return run_loop_node('sim_node', SimNode, (ValueError, KeyError, OSError, ParameterException), args)
+    return run_loop_node('sim_node', SimNode,
+                         (ValueError, KeyError, OSError, ParameterException), args)
 
 
 if __name__ == '__main__':
