@@ -9,4 +9,4 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 # shellcheck source=/dev/null
 source "$here/env.sh"
-exec python -m rail_sim_node.launcher "$@"
+exec python -m rail_bringup.launcher "$@"

@@ -14,12 +14,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
 
-from rail_core.control.controller_file import load_controller, save_controller, static_gain_controller
+from rail_bringup.launcher import catches_stop_requests
+from rail_core import compiled
+from rail_core.control.controller_file import (Controller, load_controller, save_controller,
+                                               static_gain_controller)
 from rail_core.sim.simulation import closed_loop, simulate
 from rail_core.statespace import NamedStateSpace
+from rail_controller_node.params import SCHEMA as CTL_SCHEMA
 from rail_controller_node.runtime import (ERROR, LOOP_STALL_S, OK, WARN, ControllerRuntime,
                                          WatchdogState)
+from rail_msgs_py import topics as tp
+from rail_msgs_py.channels import ACTUATOR_CHANNELS, MEASUREMENT_CHANNELS
+from rail_msgs_py.params import Param
+from rail_sim_node.params import SCHEMA as SIM_SCHEMA
 from rail_sim_node.params import build_plant, defaults, validate, validate_all
 from rail_sim_node.plant import MEASURED, ActuatorConfig, Plant, augment_with_actuators
 
@@ -67,7 +77,6 @@ def test_actuator_lag_is_exact_first_order_and_removes_feedthrough():
 
 
 def test_plant_and_controller_compiled_kernels_equal_their_numpy_twins():
-    from rail_core import compiled
     if not compiled.numba_enabled():
         pytest.skip('numba not importable or RAIL_NUMBA=0')
     act = ActuatorConfig(20.0, 1000.0, 5e4)              # limits active part of the time
@@ -237,7 +246,6 @@ def test_runtime_step_equals_accept_then_update_and_rejects_like_accept(kernels)
     Ac = np.diag([0.6, -0.4, 0.2])
     Bc, Cc = rng.standard_normal((nx, 8)) * 0.1, rng.standard_normal((4, nx)) * 500.0
     Dc = rng.standard_normal((4, 8)) * 300.0
-    from rail_core.control.controller_file import Controller
     c = Controller(Ac, Bc, Cc, Dc, 1000.0, force_limit_n=2000.0, rate_limit_n_per_s=1e6)
     a, b = (ControllerRuntime(c, stale_timeout_s=0.01, ramp_time_s=0.005,
                               compiled_kernels=kernels) for _ in range(2))
@@ -274,16 +282,14 @@ def test_runtime_step_frame_reads_cdr_like_step_and_leaves_the_rest_to_it(kernel
     parsed values, through non-finite, lost, repeated and out-of-order samples, a
     watchdog trip, a restart and another frame id; it takes every steady sample (the next
     stamp, the layout of the last accepted message, finite) and no other."""
-    from rail_controller_node.runtime import ControllerRuntime as RT
-    from rail_msgs_py.channels import MEASUREMENT_CHANNELS
     from rail_msgs_py.convert import JointStateParser, JointStateWriter
     rng = np.random.default_rng(8)
     nx = 3
-    from rail_core.control.controller_file import Controller
     c = Controller(np.diag([0.6, -0.4, 0.2]), rng.standard_normal((nx, 8)) * 0.1,
                    rng.standard_normal((4, nx)) * 500.0, rng.standard_normal((4, 8)) * 300.0,
                    1000.0, force_limit_n=2000.0, rate_limit_n_per_s=1e6)
-    a, b = (RT(c, stale_timeout_s=0.01, ramp_time_s=0.005, compiled_kernels=kernels)
+    a, b = (ControllerRuntime(c, stale_timeout_s=0.01, ramp_time_s=0.005,
+                              compiled_kernels=kernels)
             for _ in range(2))
     w, w_other = (JointStateWriter(MEASUREMENT_CHANNELS, frame_id=f)
                   for f in ('', 'car_body'))
@@ -356,7 +362,6 @@ def test_runtime_dynamic_update_matches_state_space():
     rng = np.random.default_rng(1)
     Ac = np.diag([0.5, -0.3])
     Bc, Cc, Dc = rng.normal(size=(2, 8)), rng.normal(size=(4, 2)), rng.normal(size=(4, 8))
-    from rail_core.control.controller_file import Controller
     c = Controller(Ac, Bc, Cc, Dc, 1000.0, rate_limit_n_per_s=1e12, force_limit_n=1e9)
     rt = ControllerRuntime(c)
     Y = rng.normal(size=(50, 8))
@@ -375,7 +380,6 @@ def test_runtime_bridge_of_lost_samples_keeps_the_discrete_time_of_the_plant():
     rng = np.random.default_rng(2)
     Ac = np.array([[0.9, 0.1], [-0.1, 0.8]])
     Bc, Cc, Dc = rng.normal(size=(2, 8)), rng.normal(size=(4, 2)), rng.normal(size=(4, 8))
-    from rail_core.control.controller_file import Controller
     c = Controller(Ac, Bc, Cc, Dc, 1000.0, rate_limit_n_per_s=1e12, force_limit_n=1e9)
     rt = ControllerRuntime(c)
     Y = rng.normal(size=(8, 8))
@@ -394,6 +398,91 @@ def test_runtime_bridge_of_lost_samples_keeps_the_discrete_time_of_the_plant():
         xc = Ac @ xc + Bc @ y
     assert rt.held_samples == 2 and rt.updates == 8
     np.testing.assert_array_equal(rt.y, Y[7])          # the newest stays the newest
+
+
+def test_runtime_step_sample_bridges_lost_samples_in_realtime_only():
+    """The measurement-triggered loop's step: in realtime a gap of n periods since the
+    newest accepted stamp is bridged with n - 1 updates on the held measurement (the
+    outputs equal the state space run on the held sequence); in lock-step, and for a gap
+    longer than max_bridge, each sample is one update; a rejected sample bridges nothing."""
+    rng = np.random.default_rng(3)
+    Ac = np.array([[0.9, 0.1], [-0.1, 0.8]])
+    Bc, Cc, Dc = rng.normal(size=(2, 8)), rng.normal(size=(4, 2)), rng.normal(size=(4, 8))
+    c = Controller(Ac, Bc, Cc, Dc, 1000.0, rate_limit_n_per_s=1e12, force_limit_n=1e9)
+    Y = rng.normal(size=(40, 8))
+    for realtime in (True, False):
+        rt = ControllerRuntime(c)
+        ks = (0, 1, 2, 5, 6, 7, 7 + rt.max_bridge + 1, 7 + rt.max_bridge + 2)
+        got = {k: rt.step_sample(Y[k % 40], k * 10 ** 6, k * 1e-3, realtime).copy()
+               for k in ks}
+        bad = np.r_[np.nan, np.ones(7)]
+        assert rt.step_sample(bad, (ks[-1] + 3) * 10 ** 6, 1.0, realtime) is None
+        assert 'non-finite' in rt.last_reject_reason
+        held = [Y[0], Y[1], Y[2], Y[2], Y[2], Y[5], Y[6], Y[7]] if realtime else \
+            [Y[0], Y[1], Y[2], Y[5], Y[6], Y[7]]
+        held += [Y[ks[-2] % 40], Y[ks[-1] % 40]]
+        xc = np.zeros(2)
+        for k, y in zip(list(ks[:3]) + [None, None] * realtime + list(ks[3:]), held):
+            if k is not None:
+                np.testing.assert_allclose(got[k], Cc @ xc + Dc @ y, rtol=1e-12, atol=1e-12)
+            xc = Ac @ xc + Bc @ y
+        assert rt.held_samples == 2 * realtime and rt.updates == len(held)
+        assert rt.window_stats()['n_periods'] == (len(ks) - 1) * realtime   # one per sample
+
+
+def test_runtime_knows_stamps_off_the_sample_grid():
+    rt = ControllerRuntime(_gain_controller())
+    assert rt.sample_gap(5 * 10 ** 6) == 1 and not rt.off_grid(5 * 10 ** 6)   # none yet
+    assert rt.step(np.ones(8), 10 ** 6, 0.0) is not None
+    assert rt.sample_gap(2 * 10 ** 6) == 1 and not rt.off_grid(2 * 10 ** 6)
+    assert rt.sample_gap(4 * 10 ** 6) == 3 and not rt.off_grid(4 * 10 ** 6)
+    assert rt.sample_gap(2_500_000) == 2 and rt.off_grid(2_500_000)         # 1.5 periods
+    assert rt.sample_gap(0) == -1 and not rt.off_grid(500_000)              # earlier
+
+
+def test_channel_order_takes_reordered_names_in_order_and_rejects_others():
+    CH = MEASUREMENT_CHANNELS
+    rt = ControllerRuntime(_gain_controller())
+    order = rt.channel_order
+    v = np.arange(8.0)
+    names = tuple(list(CH))                       # equal to the channels, another tuple
+    assert rt.in_channel_order(names, v) is v and order.in_order(names)
+    assert not order.in_order(tuple(list(CH)))     # known by identity
+    assert rt.in_channel_order(tuple(list(CH)), v) is v
+    swapped = (CH[1], CH[0]) + CH[2:]
+    np.testing.assert_array_equal(rt.in_channel_order(swapped, v), v[[1, 0, 2, 3, 4, 5, 6, 7]])
+    assert not order.in_order(swapped)
+    assert rt.in_channel_order(CH, v[:7]) is not None   # the values' count: accept() checks
+    assert rt.in_channel_order(CH[:7], v[:7]) is None
+    assert rt.last_reject_reason == 'measurement has 7 values for 7 names, expected 8'
+    renamed = ('acc_front_righ2',) + CH[1:]
+    assert rt.in_channel_order(renamed, v) is None
+    assert rt.last_reject_reason == f'measurement channels {list(renamed)}'
+    assert rt.rejected == {'wrong_length': 1, 'wrong_channels': 1}
+
+
+def test_parameter_schemas_check_values_with_reasons():
+    """The controller's and the simulator's schemas: every parameter described, the
+    defaults pass the checks, and a refused value is refused with its reason."""
+    for schema in (SIM_SCHEMA, CTL_SCHEMA):
+        assert all(p.description for p in schema)
+        assert schema.validate_all({}) == schema.defaults()
+    assert CTL_SCHEMA.validate('trigger', 'sometimes') == (
+        "trigger must be one of 'measurement' or 'timer', got 'sometimes'")
+    assert 'outside 0.05 .. 60' in CTL_SCHEMA.validate('diagnostics_period_s', 0.01)
+    assert CTL_SCHEMA.validate('controller_file', 3) == 'controller_file must be a string, got 3'
+    assert CTL_SCHEMA.validate('rt_priority', 2.5) == 'rt_priority must be an integer, got 2.5'
+    assert 'finite' in CTL_SCHEMA.validate('stale_timeout_s', math.nan)
+    assert all(p.read_only for p in CTL_SCHEMA)
+    assert {p.name for p in SIM_SCHEMA if not p.read_only} == {
+        'force_limit_n', 'rate_limit_n_per_s', 'acc_noise_std', 'defl_noise_std',
+        'command_timeout_s', 'publish_preview', 'publish_comfort'}
+    scenario = SIM_SCHEMA.validate('scenario', 'bogus')
+    assert scenario == "scenario must be one of 'passive', 'scenario1' or 'scenario3', got 'bogus'"
+    with pytest.raises(TypeError, match='range'):
+        Param('x', 'text', 'a string with a range', range=(0, 1))
+    with pytest.raises(ValueError, match='no description'):
+        Param('x', 1.0, '')
 
 
 def test_executor_choice_and_realtime_priority_are_validated(monkeypatch):
@@ -530,9 +619,8 @@ def ros_ctx():
 @pytest.fixture
 def kill_probe():
     """A probe of its own for a test that SIGKILLs a node: Fast DDS's shared-memory
-    transport can leave the survivors' reception stalled after a peer dies holding one
-    of its locks (seen here: > 5 s, then the next test's loop never heard), which must
-    not spill into the module's other tests."""
+    transport can leave the survivors' reception stalled for seconds after a peer dies
+    holding one of its locks, which must not spill into the module's other tests."""
     node, spin_until, close = _probe('rail_test_kill_probe')
     yield node, spin_until
     close()
@@ -578,7 +666,6 @@ def _diag_collector(node, name_prefix):
 
 @ros
 def test_lockstep_through_ros_equals_offline_closed_loop(ros_ctx, procs, tmp_path):
-    from rail_msgs_py import topics as tp
     node, spin_until = ros_ctx
     ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')
     ys, s1 = _collector(node, tp.MEASUREMENTS, 'lockstep', 'position')
@@ -627,8 +714,6 @@ def test_lockstep_through_ros_equals_offline_closed_loop(ros_ctx, procs, tmp_pat
 def test_controller_rejects_nan_wrong_length_and_malformed_bytes_and_counts_them(ros_ctx, procs,
                                                                                tmp_path):
     from sensor_msgs.msg import JointState
-    from rail_msgs_py import topics as tp
-    from rail_msgs_py.channels import MEASUREMENT_CHANNELS
     from rail_msgs_py.qos import qos_for
     from std_msgs.msg import Float64MultiArray
     node, spin_until = ros_ctx
@@ -690,8 +775,7 @@ def test_controller_reads_the_steady_stream_in_one_call_and_checks_everything_el
     channel names are rejected, reordered ones taken in order, and the stream after them
     is read in one call again."""
     from sensor_msgs.msg import JointState
-    from rail_msgs_py import topics as tp
-    from rail_msgs_py.channels import MEASUREMENT_CHANNELS as CH
+    CH = MEASUREMENT_CHANNELS
     from rail_msgs_py.convert import JointStateWriter
     from rail_msgs_py.qos import qos_for
     node, spin_until = ros_ctx
@@ -742,7 +826,6 @@ def test_controller_reads_the_steady_stream_in_one_call_and_checks_everything_el
 
 
 def _start_realtime_loop(procs, tmp_path, node, spin_until, trigger='measurement'):
-    from rail_msgs_py import topics as tp
     ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')
     us, s1 = _collector(node, tp.ACTUATOR_FORCES_STAMPED, 'realtime', 'effort')
     fs, s2 = _collector(node, tp.PLANT_FORCES, 'realtime', 'effort')
@@ -771,9 +854,9 @@ def test_measurement_stream_stops_controller_ramps_to_zero_and_reports_error(
     # age of its newest measurement when the forces reached zero, stale 50 ms + ramp 20 ms
     # + up to a watchdog period of 10 ms. It can include stalls of its loop in the
     # transport: Fast DDS's shared-memory transport waits 1 s (a compiled-in interprocess
-    # lock timeout) on a lock the killed process held, and the controller's loop stalled
-    # 1 s in CI and in ~1 run in 10 here (once 1 s + 2 s), mostly in its publish, its
-    # watchdog unable to run meanwhile. It counts its stalls; the bound allows for them.
+    # lock timeout) on a lock the killed process held, so the controller's loop can stall
+    # for a second or more, mostly in its publish, its watchdog unable to run meanwhile.
+    # It counts its stalls; the bound allows for them.
     line = re.compile(r'forces at zero ([0-9.]+) s after the newest measurement '
                       r'\(loop stalls so far: (\d+), ([0-9.]+) s\)')
     assert wait_for(lambda: line.search(ctl.output(), log_at_kill), 10), ctl.output()[-2000:]
@@ -783,7 +866,7 @@ def test_measurement_stream_stops_controller_ramps_to_zero_and_reports_error(
           f'log; {n_stalls} stalls of its loop, {stalled:.3f} s)')
     assert 0.069 <= age < 0.5 + stalled                  # never before stale + ramp
     # what the rest of the system sees over DDS: zero forces and the ERROR diagnostic
-    # (this probe's reception can stall too after the kill: seen up to ~1.2 s, once > 5 s)
+    # (this probe's reception can stall too after the kill, for seconds)
     assert spin_until(lambda: len(us) > n0 + 5 and np.all(us[-1][1] == 0.0), 10), us[-3:]
     t_zero = time.monotonic() - t_kill
     assert spin_until(lambda: any(d[0] == ERROR and d[2].get('stale_to_zero_s')
@@ -791,8 +874,8 @@ def test_measurement_stream_stops_controller_ramps_to_zero_and_reports_error(
     err = [d for d in diag if d[0] == ERROR and d[2].get('stale_to_zero_s')][-1]
     assert 'stale' in err[1] and err[2]['watchdog'] == 'stale'
     assert int(err[2]['watchdog_trips']) >= 1
-    # the diagnostic reports the last trip's figure, one the log gave (in a CI run the
-    # first logged line said 83 ms and the diagnostic 72 ms: two trips in that run)
+    # the diagnostic reports the last trip's figure, one the log gave (a run may trip
+    # twice, each trip logged)
     logged = [float(m[0]) for m in line.findall(ctl.output())]
     assert min(abs(float(err[2]['stale_to_zero_s']) - x) for x in logged) < 1e-3, logged
     print(f'zero forces observed by {t_zero * 1e3:.0f} ms after the simulator was killed '
@@ -839,8 +922,8 @@ def test_bad_controller_file_exits_nonzero_with_reason(tmp_path, content, needle
 def test_realtime_sim_never_publishes_a_sample_before_it_is_due(tmp_path):
     """Sample k is due at t0 + k dt (t0 = the timer's phase): a late tick publishes the
     overdue samples, but no sample leaves before it is due (no timing assertion: this
-    holds on any machine if the catch-up logic is right; an old off-by-one published one
-    sample a period early, the rounding after it up to half a period early)."""
+    holds on any machine if the catch-up logic is right; an off-by-one would publish a
+    sample a period early, rounding the due count up to half a period early)."""
     log = tmp_path / 'sim_timing.npz'
     r = subprocess.run(SIM + _args(mode='realtime', duration_s=0.4, timing_log=log),
                        env=ENV, capture_output=True, text=True, timeout=120)
@@ -859,6 +942,82 @@ def test_bad_trigger_parameter_exits_nonzero_with_reason(tmp_path):
     assert r.returncode == 2
     assert 'controller_node: error:' in r.stderr and "'measurement' or 'timer'" in r.stderr, \
         r.stderr
+
+
+_KIND_TYPES = {'bool': 1, 'integer': 2, 'double': 3, 'string': 4, 'string_array': 9}
+
+
+def _declared_parameters(node, spin_until, name):
+    """``(client, {parameter: (descriptor, value)})`` of what the node ``name`` (another
+    process) declares, through its parameter services."""
+    from rclpy.parameter import parameter_value_to_python
+    from rclpy.parameter_client import AsyncParameterClient
+    client = AsyncParameterClient(node, name)
+    assert spin_until(client.services_are_ready, 60), f'no parameter services of {name}'
+
+    def call(future):
+        assert spin_until(future.done, 90), f'{name}: no answer from its parameter services'
+        return future.result()
+    names = list(call(client.list_parameters()).result.names)
+    descriptors = call(client.describe_parameters(names)).descriptors
+    values = call(client.get_parameters(names)).values
+    return client, {n: (d, parameter_value_to_python(v))
+                    for n, d, v in zip(names, descriptors, values)}
+
+
+@ros
+@pytest.mark.parametrize('who', ['sim', 'controller'])
+def test_nodes_declare_exactly_their_schema_and_check_every_value(ros_ctx, procs, tmp_path,
+                                                                  who):
+    """The running node declares its schema and nothing else (besides what rclpy declares
+    on every node, use_sim_time): names, types, descriptions, read-only flags, ranges and
+    choices. The values given at start are taken (an integer for a double as that number)
+    and a misspelt one is warned about; a set at run time is checked at the door: refused with
+    the reason for a read-only parameter, a value out of range or of the wrong type,
+    taken otherwise (an integer for a double again)."""
+    from rclpy.parameter import Parameter
+    node, spin_until = ros_ctx
+    ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')
+    schema, given, typo, cmd = {
+        'sim': (SIM_SCHEMA, {'mode': 'lockstep', 'start_timeout_s': 600.0, 'speed_kmh': 160},
+                ('speed_km', 'speed_kmh'), SIM),
+        'controller': (CTL_SCHEMA, {'controller_file': str(ctl_file), 'mode': 'lockstep',
+                                    'stale_timeout_s': 1, 'ramp_time_s': 0},
+                       ('ramp_time', 'ramp_time_s'), CTL)}[who]
+    name = f'schema_{who}_{os.getpid()}'        # the graph may still list earlier nodes
+    proc = procs(cmd + _args(**given, **{typo[0]: 1.5}) + ['-r', f'__node:={name}'], who)
+    client, declared = _declared_parameters(node, spin_until, name)
+    rclpys_own = set(node.list_parameters([], 0).names)    # of the probe, a plain Node
+    assert set(declared) == set(schema.names) | rclpys_own, proc.output()
+    want = dict(schema.defaults(), **given)
+    for p in schema:
+        d, value = declared[p.name]
+        assert d.type == _KIND_TYPES[p.kind] and d.read_only == p.read_only, p.name
+        assert d.description == p.description != '', p.name
+        assert d.additional_constraints == (f'one of {list(p.choices)}' if p.choices else '')
+        ranges = [(r.from_value, r.to_value) for r in (*d.integer_range,
+                                                        *d.floating_point_range)]
+        assert ranges == ([p.range] if p.range else []), p.name
+        assert value == want[p.name] and type(value) is type(p.default), (p.name, value)
+    assert f"parameter '{typo[0]}' is given but {name} has no such parameter: ignored " \
+        f"(did you mean '{typo[1]}'?)" in proc.output()
+
+    def set_(prm, value):
+        future = client.set_parameters([Parameter(prm, value=value)])
+        assert spin_until(future.done, 30)
+        return future.result().results[0]
+    r = set_('mode', 'realtime')
+    assert not r.successful and r.reason == 'Trying to set a read-only parameter: mode.'
+    if who == 'sim':
+        r = set_('force_limit_n', 30000)                # an integer for a double
+        assert r.successful, r.reason
+        r = set_('acc_noise_std', 200.0)
+        assert not r.successful and 'acc_noise_std out of range' in r.reason
+        r = set_('publish_preview', 1)
+        assert not r.successful and 'Wrong parameter type' in r.reason
+        _, now = _declared_parameters(node, spin_until, name)
+        assert now['force_limit_n'][1] == 30000.0 and now['publish_preview'][1] is False
+    assert proc.p.poll() is None, proc.output()
 
 
 def _cpus_allowed(pid: int) -> set:
@@ -906,9 +1065,9 @@ def test_nodes_pin_all_their_threads_to_the_cpus_asked_for(tmp_path):
 def test_a_stop_during_start_up_is_a_clean_stop(ros_ctx, tmp_path, who, sig):
     """SIGINT/SIGTERM while a node still starts (the simulator builds its plant, the
     controller loads and compiles its law: seconds, after the node is already in the
-    graph) is a stop like any other: exit 0, a one-line notice, no traceback. With rclpy's
-    signal handlers the signal shut the context down under the constructor: an RCLError
-    traceback and exit 1 (or numba's 'no compiled object yet' for a cut compilation)."""
+    graph) is a stop like any other: exit 0, a one-line notice, no traceback (rclpy's own
+    signal handlers would shut the context down under the constructor: an RCLError
+    traceback and exit 1, or numba's 'no compiled object yet' for a cut compilation)."""
     node, spin_until = ros_ctx
     ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')
     prog, cmd = {'sim': ('sim_node', SIM + _args(mode='lockstep')),
@@ -929,10 +1088,9 @@ def test_a_stop_during_start_up_is_a_clean_stop(ros_ctx, tmp_path, who, sig):
 
 @ros
 def test_launcher_lockstep_run_records_every_sample(tmp_path):
-    from mcap.reader import make_reader
     ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')
     bag = tmp_path / 'run.mcap'
-    r = subprocess.run([sys.executable, '-m', 'rail_sim_node.launcher', '--mode', 'lockstep',
+    r = subprocess.run([sys.executable, '-m', 'rail_bringup.launcher', '--mode', 'lockstep',
                         '--duration', '0.2', '--controller', str(ctl_file), '--bag', str(bag)],
                        env=ENV, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -943,7 +1101,6 @@ def test_launcher_lockstep_run_records_every_sample(tmp_path):
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
     assert counts['/rail/measurements'] >= 200          # >= : a re-sent sample is recorded
     # every message as the nodes published it deserializes with the strict rosbags reader
-    from rosbags.highlevel import AnyReader
     with AnyReader([bag]) as reader:
         n = sum(1 for conn, _, raw in reader.messages()
                 if reader.deserialize(raw, conn.msgtype) is not None)
@@ -956,7 +1113,6 @@ def test_launcher_lockstep_run_records_every_sample(tmp_path):
 
 
 def test_launcher_sees_when_a_process_takes_stop_requests():
-    from rail_sim_node.launcher import catches_stop_requests
     code = ('import signal, sys, time; sys.stdout.write("up\\n"); sys.stdout.flush(); '
             'time.sleep(0.5); signal.signal(signal.SIGTERM, lambda *a: None); '
             'sys.stdout.write("handler\\n"); sys.stdout.flush(); time.sleep(30)')
@@ -975,12 +1131,12 @@ def test_launcher_sees_when_a_process_takes_stop_requests():
 def test_launcher_interrupted_during_start_up_stops_every_node_cleanly(tmp_path):
     """Ctrl-C on the launcher while its nodes still start: each is asked once (SIGINT),
     finishes starting and stops with exit code 0; the launcher exits 130 and the bag is
-    closed. (It signalled at once, so a node still importing died with a KeyboardInterrupt
-    traceback, and escalated to SIGTERM after 5 s, less than the plant's build takes here,
-    so the simulator ended with -15.)"""
+    closed (a signal to a node still importing would end it with a KeyboardInterrupt
+    traceback, and a SIGTERM before the plant is built would end the simulator with
+    -15)."""
     bag = tmp_path / 'run.mcap'
     log = open(tmp_path / 'launch.log', 'w+')
-    p = subprocess.Popen([sys.executable, '-m', 'rail_sim_node.launcher', '--mode',
+    p = subprocess.Popen([sys.executable, '-m', 'rail_bringup.launcher', '--mode',
                           'lockstep', '--duration', '2', '--bag', str(bag)], env=ENV,
                          stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
 
@@ -1010,8 +1166,6 @@ def test_simulator_rejects_malformed_and_non_finite_commands_and_counts_them(ros
     NaN command for step 0 (readable: step 0 runs passive), then a good one for step 1."""
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
-    from rail_msgs_py import topics as tp
-    from rail_msgs_py.channels import ACTUATOR_CHANNELS
     from rail_msgs_py.qos import qos_for
     node, spin_until = ros_ctx
     ys, s1 = _collector(node, tp.MEASUREMENTS, 'lockstep', 'position')

@@ -4,6 +4,5 @@
   force/rate limits, sensor noise) and the track feed.
 - :mod:`rail_sim_node.params`: parameter schema, validation, plant construction.
 - :mod:`rail_sim_node.sim_node`: the rclpy node (``sim_node`` console script).
-- :mod:`rail_sim_node.launcher`: starts sim, controller and recorder (``ros2_ws/launch.sh``).
 """
 __version__ = '0.1.0'

@@ -2,13 +2,14 @@
 
 Usage (``ros2_ws/launch.sh`` calls this)::
 
-    python -m rail_sim_node.launcher [--mode realtime|lockstep] [--duration S]
+    python -m rail_bringup.launcher [--mode realtime|lockstep] [--duration S]
         [--params FILE] [--controller FILE] [--passive] [--bag PATH] [--no-record]
 
 Each node runs as ``<venv python> -m <module> --ros-args --params-file ... -p ...``; the
 params files are ROS 2 YAML with one section per node (``rail_sim``, ``rail_controller``,
-``rail_recorder``), default ``ros2_ws/params/sim.yaml`` and ``controller.yaml``; a
-``--params`` file is applied after them (it may hold any of the sections).  The run lasts
+``rail_recorder``), default ``sim.yaml`` and ``controller.yaml`` of this package's
+``params/`` (:func:`params_dir`); a ``--params`` file is applied after them (it may hold
+any of the sections).  The run lasts
 ``--duration`` seconds of simulated time (the simulator stops itself); then the
 controller and the recorder get SIGINT (SIGTERM, then SIGKILL after a timeout) and the bag
 path is printed.  Ctrl-C stops everything the same way.
@@ -23,11 +24,29 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Callable
 
-__all__ = ['main', 'build_commands', 'stop_process', 'catches_stop_requests']
+from ament_index_python.packages import get_package_share_directory
+
+from rail_core.control.controller_file import save_controller, zero_controller
+
+__all__ = ['main', 'build_commands', 'params_dir', 'stop_process', 'catches_stop_requests']
 
 ROOT = Path(os.environ.get('RAIL_ROOT', Path(__file__).resolve().parents[3]))
-PARAMS_DIR = ROOT / 'ros2_ws' / 'params'
+
+
+def params_dir() -> Path:
+    """The directory of the default parameter files: ``params/`` beside the package
+    (the source tree, which an editable install runs from), else the installed
+    ``share/rail_bringup/params``: found through the ament index (a colcon install), or
+    under this Python's prefix (a pip install, which sets no ``AMENT_PREFIX_PATH``)."""
+    source = Path(__file__).resolve().parent.parent / 'params'
+    if source.is_dir():
+        return source
+    try:
+        return Path(get_package_share_directory('rail_bringup', print_warning=False)) / 'params'
+    except (LookupError, OSError):
+        return Path(sys.prefix) / 'share' / 'rail_bringup' / 'params'
 
 
 def _log(msg: str) -> None:
@@ -55,8 +74,8 @@ def stop_process(proc: subprocess.Popen, name: str, timeout_s: float = 5.0,
     """SIGINT, then SIGTERM, then SIGKILL; returns the exit code. SIGINT waits until the
     process takes stop requests (:func:`catches_stop_requests`), and then gets
     ``first_timeout_s``: a node stopped while it still starts finishes its start-up first
-    (building the full plant took 5.2-6.3 s here), and a SIGTERM then would only break it
-    off; the others ``timeout_s`` each."""
+    (building the full plant takes seconds), and a SIGTERM then would only break it off;
+    the others ``timeout_s`` each."""
     t_end = time.monotonic() + first_timeout_s
     while proc.poll() is None and not catches_stop_requests(proc.pid) and \
             time.monotonic() < t_end:
@@ -78,7 +97,7 @@ def stop_process(proc: subprocess.Popen, name: str, timeout_s: float = 5.0,
 
 def build_commands(args, controller_file: str, bag: str | None) -> dict[str, list[str]]:
     py = sys.executable
-    files = [str(PARAMS_DIR / 'sim.yaml'), str(PARAMS_DIR / 'controller.yaml')]
+    files = [str(params_dir() / 'sim.yaml'), str(params_dir() / 'controller.yaml')]
     files = [f for f in files if Path(f).is_file()]
     if args.params:
         files.append(str(Path(args.params).resolve()))
@@ -103,7 +122,7 @@ def build_commands(args, controller_file: str, bag: str | None) -> dict[str, lis
     return cmds
 
 
-def main(argv=None) -> int:
+def _parse_args(argv):
     ap = argparse.ArgumentParser(prog='launch.sh', description=__doc__.split('\n')[0])
     ap.add_argument('--mode', choices=('realtime', 'lockstep'), default=None,
                     help='clock mode (default: the params files, else realtime)')
@@ -123,23 +142,61 @@ def main(argv=None) -> int:
         ap.error(f'--params {args.params}: no such file')
     if args.controller and not Path(args.controller).is_file():
         ap.error(f'--controller {args.controller}: no such file')
+    return args
 
-    tmp = tempfile.TemporaryDirectory(prefix='rail_launch_')
+
+def _controller_file(args, directory: str) -> str:
+    """The controller file to run: ``--controller``, else a zero-force one in
+    ``directory``."""
     if args.passive or not args.controller:
-        from rail_core.control.controller_file import save_controller, zero_controller
         controller_file = str(save_controller(zero_controller(),
-                                              Path(tmp.name) / 'passive.json'))
+                                              Path(directory) / 'passive.json'))
         _log('controller: passive (zero force)' + ('' if args.passive else
                                                     ' -- no --controller given'))
-    else:
-        controller_file = str(Path(args.controller).resolve())
-        _log(f'controller: {controller_file}')
-    bag = None
-    if not args.no_record:
-        stamp = time.strftime('%Y%m%d-%H%M%S')
-        bag = str(Path(args.bag).resolve()) if args.bag else \
-            str(ROOT / 'bags' / f'run_{args.mode or "realtime"}_{stamp}.mcap')
-        Path(bag).parent.mkdir(parents=True, exist_ok=True)
+        return controller_file
+    controller_file = str(Path(args.controller).resolve())
+    _log(f'controller: {controller_file}')
+    return controller_file
+
+
+def _bag_path(args) -> str | None:
+    """The bag to record (its directory created), None with ``--no-record``."""
+    if args.no_record:
+        return None
+    stamp = time.strftime('%Y%m%d-%H%M%S')
+    bag = str(Path(args.bag).resolve()) if args.bag else \
+        str(ROOT / 'bags' / f'run_{args.mode or "realtime"}_{stamp}.mcap')
+    Path(bag).parent.mkdir(parents=True, exist_ok=True)
+    return bag
+
+
+def _wait_for_run(procs: dict[str, subprocess.Popen], args,
+                  interrupted: Callable[[], bool]) -> int:
+    """Wait until the simulator ends the run (0), another node exits early or the run
+    overruns its time limit (1), or ``interrupted()``."""
+    mode = args.mode or 'realtime'
+    limit = args.duration * (3.0 if mode == 'realtime' else 20.0) + 60.0
+    t0 = time.monotonic()
+    while not interrupted():
+        if procs['sim'].poll() is not None:
+            return 0
+        dead = [n for n, p in procs.items() if n != 'sim' and p.poll() is not None]
+        if dead:
+            _log(f'{", ".join(dead)} exited early (code '
+                 f'{[procs[n].returncode for n in dead]}): stopping the run')
+            return 1
+        if time.monotonic() - t0 > limit:
+            _log(f'the run did not finish within {limit:.0f} s: stopping it')
+            return 1
+        time.sleep(0.1)
+    return 0
+
+
+def main(argv=None) -> int:
+    args = _parse_args(argv)
+    tmp = tempfile.TemporaryDirectory(prefix='rail_launch_')
+    controller_file = _controller_file(args, tmp.name)
+    bag = _bag_path(args)
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
@@ -160,23 +217,7 @@ def main(argv=None) -> int:
             if name in cmds:
                 procs[name] = subprocess.Popen(cmds[name], env=env, start_new_session=True)
                 _log(f'started {name} (pid {procs[name].pid})')
-        mode = args.mode or 'realtime'
-        limit = args.duration * (3.0 if mode == 'realtime' else 20.0) + 60.0
-        t0 = time.monotonic()
-        while not interrupted:
-            if procs['sim'].poll() is not None:
-                break
-            dead = [n for n, p in procs.items() if n != 'sim' and p.poll() is not None]
-            if dead:
-                _log(f'{", ".join(dead)} exited early (code '
-                     f'{[procs[n].returncode for n in dead]}): stopping the run')
-                code = 1
-                break
-            if time.monotonic() - t0 > limit:
-                _log(f'the run did not finish within {limit:.0f} s: stopping it')
-                code = 1
-                break
-            time.sleep(0.1)
+        code = _wait_for_run(procs, args, lambda: interrupted)
         if interrupted:
             _log('interrupted: stopping')
         results = {}
