@@ -35,18 +35,18 @@ import numpy as np
 
 from rail_core import compiled
 from rail_core.model.actuator import ActuatorModel, with_actuator_dynamics
+from rail_core.signals import ACTUATOR_CHANNELS, COMFORT_POINT_LABELS, MEASUREMENT_CHANNELS
 from rail_core.sim.simulation import discretize
 from rail_core.statespace import NamedStateSpace
 
 __all__ = ['ActuatorConfig', 'Plant', 'PlantStep', 'TrackFeed', 'augment_with_actuators',
            'MEASURED', 'COMFORT_MODEL_OUTPUTS', 'APPLIED_FORCE_OUTPUTS']
 
-MEASURED = ('acc_front_right', 'acc_front_left', 'defl_front_right', 'defl_front_left',
-            'acc_rear_right', 'acc_rear_left', 'defl_rear_right', 'defl_rear_left')
-ACTUATORS = ('act_front_right', 'act_front_left', 'act_rear_right', 'act_rear_left')
+MEASURED = MEASUREMENT_CHANNELS
+ACTUATORS = ACTUATOR_CHANNELS
 #: model outputs of the comfort accelerations, in rail_msgs_py COMFORT_CHANNELS order
-#: (acc_lat_<point>, acc_vert_<point> for B1_C, C_C, B2_C, B1_R, B1_L)
-COMFORT_MODEL_OUTPUTS = tuple(f'acc_{ax}_{lbl}' for lbl in ('B1_C', 'C_C', 'B2_C', 'B1_R', 'B1_L')
+#: (acc_y_<label>, acc_z_<label> per comfort point: the lateral and vertical channels)
+COMFORT_MODEL_OUTPUTS = tuple(f'acc_{ax}_{lbl}' for lbl in COMFORT_POINT_LABELS
                               for ax in ('y', 'z'))
 APPLIED_FORCE_OUTPUTS = tuple(f'applied_{a}' for a in ACTUATORS)
 
