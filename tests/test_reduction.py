@@ -10,6 +10,7 @@ import scipy.io
 import scipy.linalg as sla
 
 from rail_core import reduction as R
+from rail_core.reduction.weights import _tf_eval
 from rail_core.statespace import NamedStateSpace
 
 
@@ -219,7 +220,7 @@ def test_thesis_weights_shapes():
     f = np.array([5.0])
     h = wo.freqresp(f)[0]
     assert abs(h[2, 2]) == pytest.approx(1.0) and abs(h[0, 1]) == 0 and abs(h[1, 0]) == 0
-    bp = R._tf_eval(*R.bandpass_weight(), 2j * np.pi * f)[0]
+    bp = _tf_eval(*R.bandpass_weight(), 2j * np.pi * f)[0]
     assert h[1, 1] == pytest.approx(bp)
     Gr, rep = R.reduce_fwbt(G, 1, wi, wo)
     assert rep.parameters['inputs'] == 'uw' and Gr.n_states == 1

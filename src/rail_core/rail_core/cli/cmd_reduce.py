@@ -17,12 +17,18 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
+from rail_core import reduction as red
 from rail_core.cli import CliError
+from rail_core.model import vehicle
+from rail_core.report import format_table, print_json, to_jsonable
+from rail_core.signals import MEASUREMENT_CHANNELS
+from rail_core.statespace import ModelFileError, NamedStateSpace
 
 METHODS = ('tailored-a', 'tailored-b', 'bt', 'fwbt')
 #: The measured outputs y1..y8 (thesis Section 4.1.3) the reduction is made for.
-MEASURED = ('acc_front_right', 'acc_front_left', 'defl_front_right', 'defl_front_left',
-            'acc_rear_right', 'acc_rear_left', 'defl_rear_right', 'defl_rear_left')
+MEASURED = MEASUREMENT_CHANNELS
 
 
 def register(subparsers) -> None:
@@ -87,12 +93,7 @@ def _load_model(path: Path | None, outputs: str = 'all'):
 
 
 def _load_model_raw(path: Path | None):
-    from rail_core.statespace import ModelFileError, NamedStateSpace
     if path is None:
-        try:
-            from rail_core.model import vehicle
-        except ImportError as exc:
-            raise CliError(f'no --model given and rail_core.model.vehicle is not available ({exc})')
         _progress('building the vehicle model (rail_core.model.vehicle.build_vehicle_model)')
         try:
             return vehicle.build_vehicle_model()
@@ -109,7 +110,6 @@ def _load_model_raw(path: Path | None):
 
 
 def _reduce_one(model, method: str, order, args, progress=None):
-    from rail_core import reduction as red
     unstable = None if args.unstable == 'default' else args.unstable
     if progress:
         progress(f'{method} order {order if order is not None else "(limits)"}')
@@ -126,10 +126,7 @@ def _reduce_one(model, method: str, order, args, progress=None):
         raise CliError(f'--method {method} needs --order N')
     if method == 'bt':
         return red.reduce_bt(model, order, unstable=unstable or 'keep')
-    try:
-        wi, wo = red.thesis_weights(model, inputs='uw')
-    except ImportError as exc:
-        raise CliError(f'fwbt needs the comfort filter (rail_core.comfort): {exc}') from exc
+    wi, wo = red.thesis_weights(model, inputs='uw')
     return red.reduce_fwbt(model, order, wi, wo, inputs='uw', unstable=unstable or 'keep')
 
 
@@ -167,7 +164,6 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from exc
     args.out.parent.mkdir(parents=True, exist_ok=True)
     reduced.save(args.out)
-    from rail_core.report import format_table, print_json
     if args.json:
         d = report.to_dict()
         d['out'] = str(args.out)
@@ -217,15 +213,13 @@ def _run_compare(args) -> int:
     too_big = [o for o in orders if o > model.n_states]
     if too_big:
         raise CliError(f'--orders {too_big} exceed the model order {model.n_states}')
-    from rail_core import reduction as red
-    from rail_core.report import format_table, print_json
     results, failures = {}, []
     for method in methods:
         for order in orders:
             try:
                 results[f'{method}/{order}'] = _reduce_one(model, method, order, args,
                                                            _progress)
-            except (ValueError, CliError, np_linalg_error()) as exc:
+            except (ValueError, CliError, np.linalg.LinAlgError) as exc:
                 failures.append({'method': method, 'order': order, 'error': str(exc)})
                 _progress(f'{method} order {order} failed: {exc}')
     table = red.compare_reductions(model, results, progress=_progress)
@@ -254,7 +248,6 @@ def _run_compare(args) -> int:
                 figures += [str(p) for p in red.plot_bode_overlays(
                     model, sel, out, prefix=f'bode_{method}')]
     summary['figures'] = figures
-    from rail_core.report import to_jsonable
     (out / 'reduction_comparison.json').write_text(
         json.dumps(to_jsonable(summary), indent=2, allow_nan=False) + '\n')
     if args.json:
@@ -270,8 +263,3 @@ def _run_compare(args) -> int:
         print(f"failed: {f['method']} order {f['order']}: {f['error']}")
     print(f'written: {out}/reduction_comparison.(md|csv|json), {len(figures)} figures')
     return 0
-
-
-def np_linalg_error():
-    import numpy as np
-    return np.linalg.LinAlgError
