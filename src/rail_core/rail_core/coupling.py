@@ -35,6 +35,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from rail_core.comfort import get_filter
+from rail_core.plotting import FREQUENCY_LABEL, Curve, Panel, figure
 from rail_core.signals import ACC_CHANNELS as ACC_OUTPUTS
 from rail_core.signals import DEFL_CHANNELS as DEFL_OUTPUTS
 from rail_core.statespace import NamedStateSpace
@@ -179,8 +181,9 @@ def _output_set(outputs) -> tuple[str, ...]:
 def _reachable_states(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """States structurally reachable from the columns of B (graph of A's sparsity).
 
-    The other states stay exactly zero from zero initial state, so dropping them is exact
-    (used to remove the Appendix-B track integrators, singular at s = 0, from the u-plant).
+    The other states stay exactly zero from zero initial state, so dropping them is exact;
+    :func:`plant` drops them, which removes the Appendix-B track integrators (singular at
+    s = 0) from the u-plant.
     """
     reach = np.any(B != 0, axis=1)
     adj = A != 0
@@ -214,10 +217,7 @@ def plant(model: NamedStateSpace, outputs='acc') -> NamedStateSpace:
 
 
 def _comfort_response(freq_hz) -> np.ndarray:
-    try:
-        from rail_core.comfort import get_filter
-    except ImportError as exc:  # pragma: no cover - comfort.py is written in parallel
-        raise RuntimeError('comfort weighting needs rail_core.comfort (get_filter)') from exc
+    """The thesis comfort filter H_C,z (eq. 2.2, 2.4, 2.5) at ``freq_hz``."""
     return np.asarray(get_filter('thesis-z').response(np.asarray(freq_hz, float)), complex)
 
 
@@ -431,6 +431,46 @@ def _lookup(table: dict[float, np.ndarray], f: float, what: str) -> np.ndarray:
                      f'{sorted(table)} Hz')
 
 
+def _pairing_verdict(entries, accepted, best, identity, intermediate, crossover_hz,
+                     tol) -> str:
+    """The sentence of :func:`pairing_analysis`: which pairing works, or why none does."""
+
+    def name(e):
+        return ', '.join(e['pairs'])
+
+    if accepted:
+        e = accepted[0]
+        verdict = (f"pairing [{name(e)}] satisfies both rules at wc = {crossover_hz:g} Hz: "
+                   f"max |lambda-1| = {e['max_dev']:.3g} <= {tol:g} and the DC diagonal is "
+                   f"non-negative (min {e['dc_min']:.3g})")
+        worse = {f: d for f, d in intermediate.items() if d > tol}
+        if worse:
+            verdict += ('; but at ' + ', '.join(f'{f:g} Hz (max |lambda-1| = {d:.3g})'
+                                                for f, d in worse.items())
+                        + ' it does not hold: check intermediate frequencies (cf. eq. 7.14)')
+        if len(accepted) > 1:
+            verdict += f'; {len(accepted)} pairings pass in all'
+    else:
+        reasons = []
+        n1 = sum(e['rule1'] for e in entries)
+        n2 = sum(e['rule2'] for e in entries)
+        if n1 == 0:
+            reasons.append(f"rule 1 fails for every pairing: the closest to 1 at "
+                           f"{crossover_hz:g} Hz is [{name(best)}] with max |lambda-1| = "
+                           f"{best['max_dev']:.3g} > {tol:g}")
+        else:
+            r1 = [e for e in entries if e['rule1']]
+            reasons.append(f'{n1} pairing(s) meet rule 1 but all of them have a negative DC '
+                           f"RGA element (best [{name(r1[0])}]: min {r1[0]['dc_min']:.3g})")
+        if not identity['rule2']:
+            reasons.append(f"the natural (same-position) pairing has a negative DC element "
+                           f"(min {identity['dc_min']:.3g})")
+        if n2 == 0:
+            reasons.append('rule 2 fails for every pairing')
+        verdict = 'no pairing satisfies both rules: ' + '; '.join(reasons)
+    return verdict
+
+
 def pairing_analysis(rga_by_freq, crossover_hz: float, tol: float = 0.5,
                      output_names: Sequence[str] | None = None,
                      input_names: Sequence[str] | None = None) -> dict:
@@ -471,8 +511,10 @@ def pairing_analysis(rga_by_freq, crossover_hz: float, tol: float = 0.5,
     Rc = _lookup(table, crossover_hz, 'rule 1 (RGA at the crossover)')
     R0 = _lookup(table, 0.0, 'rule 2 (RGA at steady state)')
     n = Rc.shape[0]
-    on = tuple(output_names) if output_names is not None else (on or tuple(f'y{i + 1}' for i in range(n)))
-    inn = tuple(input_names) if input_names is not None else (inn or tuple(f'u{i + 1}' for i in range(n)))
+    on = (tuple(output_names) if output_names is not None
+          else on or tuple(f'y{i + 1}' for i in range(n)))
+    inn = (tuple(input_names) if input_names is not None
+           else inn or tuple(f'u{i + 1}' for i in range(n)))
     if len(on) != n or len(inn) != n:
         raise ValueError(f'need {n} output and input names, got {len(on)} and {len(inn)}')
     rows = np.arange(n)
@@ -495,40 +537,8 @@ def pairing_analysis(rga_by_freq, crossover_hz: float, tol: float = 0.5,
     sig = np.array(chosen['pairing'])
     intermediate = {f: float(np.abs(R[rows, sig] - 1.0).max()) for f, R in sorted(table.items())
                     if f > 0}
-
-    def name(e):
-        return ', '.join(e['pairs'])
-
-    if accepted:
-        e = accepted[0]
-        verdict = (f"pairing [{name(e)}] satisfies both rules at wc = {crossover_hz:g} Hz: "
-                   f"max |lambda-1| = {e['max_dev']:.3g} <= {tol:g} and the DC diagonal is "
-                   f"non-negative (min {e['dc_min']:.3g})")
-        worse = {f: d for f, d in intermediate.items() if d > tol}
-        if worse:
-            verdict += ('; but at ' + ', '.join(f'{f:g} Hz (max |lambda-1| = {d:.3g})'
-                                                for f, d in worse.items())
-                        + ' it does not hold: check intermediate frequencies (cf. eq. 7.14)')
-        if len(accepted) > 1:
-            verdict += f'; {len(accepted)} pairings pass in all'
-    else:
-        reasons = []
-        n1 = sum(e['rule1'] for e in entries)
-        n2 = sum(e['rule2'] for e in entries)
-        if n1 == 0:
-            reasons.append(f"rule 1 fails for every pairing: the closest to 1 at "
-                           f"{crossover_hz:g} Hz is [{name(best)}] with max |lambda-1| = "
-                           f"{best['max_dev']:.3g} > {tol:g}")
-        else:
-            r1 = [e for e in entries if e['rule1']]
-            reasons.append(f'{n1} pairing(s) meet rule 1 but all of them have a negative DC '
-                           f"RGA element (best [{name(r1[0])}]: min {r1[0]['dc_min']:.3g})")
-        if not identity['rule2']:
-            reasons.append(f"the natural (same-position) pairing has a negative DC element "
-                           f"(min {identity['dc_min']:.3g})")
-        if n2 == 0:
-            reasons.append('rule 2 fails for every pairing')
-        verdict = 'no pairing satisfies both rules: ' + '; '.join(reasons)
+    verdict = _pairing_verdict(entries, accepted, best, identity, intermediate,
+                               crossover_hz, tol)
     return dict(crossover_hz=float(crossover_hz), tol=tol, n_pairings=len(entries),
                 pairings=entries, accepted=accepted, best=best, identity=identity,
                 chosen=chosen, intermediate=intermediate, verdict=verdict,
@@ -739,11 +749,8 @@ def _paired_input(model: NamedStateSpace, output: str) -> str:
 def plot_gains(model: NamedStateSpace, output: str, path, freqs_hz=None,
                comfort_weighted: bool = False, relative_to: str | None = None) -> Path:
     """Figures 7.1-7.6: ``|G_ik|`` from every actuator to ``output`` and the gain quotients
-    of eq. 7.5 relative to the actuator at the same position; writes a PNG (Agg)."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
+    of eq. 7.5 relative to the actuator at the same position (or ``relative_to``); writes
+    the PNG ``path`` (:func:`rail_core.plotting.figure`) and returns it."""
     f = (np.logspace(-1, np.log10(50.0), 200) if freqs_hz is None
          else _check_freqs('freqs_hz', freqs_hz, allow_zero=False))
     ref = relative_to or _paired_input(model, output)
@@ -758,23 +765,15 @@ def plot_gains(model: NamedStateSpace, output: str, path, freqs_hz=None,
     with np.errstate(divide='ignore', invalid='ignore'):
         rel = np.abs(H) / np.abs(H[:, [kref]])
     unit = model.output_units[model.output_index(output)[0]]
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 7.0), sharex=True)
-    for i, nm in enumerate(model.input_names):
-        ax1.loglog(f, np.abs(H[:, i]), label=nm, lw=2.0 if i == kref else 1.2)
-        ax2.loglog(f, rel[:, i], label=nm, lw=2.0 if i == kref else 1.2)
+    styles = [dict(lw=2.0 if i == kref else 1.2) for i in range(model.n_inputs)]
     w = ' (comfort weighted H_C,z)' if comfort_weighted else ''
-    ax1.set_ylabel(f'|G| ({unit}/N)')
-    ax1.set_title(f'{output}{w}: gain from every actuator (thesis Fig. 7.1/7.2 style)')
-    ax2.set_ylabel(f'|G_ik| / |G_kk|, k = {ref}')
-    ax2.set_title('gain quotients, eq. 7.5 (thesis Fig. 7.3-7.6 style)')
-    ax2.set_xlabel('frequency (Hz)')
-    for ax in (ax1, ax2):
-        ax.grid(True, which='both', alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.text(0.01, 0.005, "our vehicle model (not the thesis's Bombardier coach)", fontsize=7)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    gains = Panel([Curve(f, np.abs(H[:, i]), nm, st)
+                   for i, (nm, st) in enumerate(zip(model.input_names, styles))],
+                  title=f'{output}{w}: gain from every actuator (thesis Fig. 7.1/7.2 style)',
+                  ylabel=f'|G| ({unit}/N)')
+    quotients = Panel([Curve(f, rel[:, i], nm, st)
+                       for i, (nm, st) in enumerate(zip(model.input_names, styles))],
+                      title='gain quotients, eq. 7.5 (thesis Fig. 7.3-7.6 style)',
+                      ylabel=f'|G_ik| / |G_kk|, k = {ref} (-)', xlabel=FREQUENCY_LABEL)
+    return figure(path, [gains, quotients], sharex=True,
+                  footnote="our vehicle model (not the thesis's Bombardier coach)")

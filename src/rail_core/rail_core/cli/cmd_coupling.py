@@ -17,9 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from rail_core.report import format_table, print_json
 from rail_core.cli import CliError
 from rail_core.cli.cmd_model import NOT_THESIS, add_vehicle_options, build_from_args
+from rail_core.coupling import (DECOUPLING_METHODS, decoupling_study, format_complex,
+                                pairing_analysis, plot_gains, rga_at)
+from rail_core.model.validity import default_grid, plot_validity, validity_report
+from rail_core.report import format_table, print_json
 
 SHORT = {'front_right': 'FR', 'front_left': 'FL', 'rear_right': 'RR', 'rear_left': 'RL'}
 
@@ -46,7 +49,6 @@ def _floats(text: str, what: str, allow_zero: bool = True) -> list[float]:
 
 
 def register(sub) -> None:
-    from rail_core.coupling import DECOUPLING_METHODS
     p = sub.add_parser('coupling', help='actuator-output coupling: RGA, pairing, decoupling '
                                         '(thesis Chapter 7)',
                        description='Relative gain arrays of the plant from the four actuator '
@@ -110,7 +112,6 @@ def register(sub) -> None:
 
 
 def _rga_table(pt) -> str:
-    from rail_core.coupling import format_complex
     rows = [[_short(o)] + [format_complex(z) for z in row]
             for o, row in zip(pt.output_names, pt.rga)]
     title = f'RGA at {pt.freq_hz:g} Hz  (cond {pt.cond:.3g}; {pt.source})'
@@ -133,8 +134,6 @@ def _pairing_json(pa: dict) -> dict:
 
 
 def _coupling(args) -> int:
-    from rail_core.coupling import (decoupling_study, format_complex, pairing_analysis, plot_gains,
-                            rga_at)
     freqs = _floats(args.freqs, '--freqs')
     crossovers = _floats(args.crossover, '--crossover', allow_zero=False)
     if not (math.isfinite(args.tol) and args.tol > 0):
@@ -225,7 +224,6 @@ def _fmt_band(b) -> str:
 
 
 def _validity(args) -> int:
-    from rail_core.model.validity import default_grid, plot_validity, validity_report
     try:
         grid = default_grid(args.fmin, args.fmax, args.per_decade)
         tol = dict(db=args.tol_db, deg=args.tol_deg, limit_db=args.tol_limit_db)

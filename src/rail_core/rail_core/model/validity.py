@@ -31,6 +31,7 @@ from typing import Sequence
 import numpy as np
 
 from rail_core.model.forms import to_appendix_b
+from rail_core.plotting import FREQUENCY_LABEL, Curve, Panel, figure
 from rail_core.signals import POSITIONS
 from rail_core.statespace import NamedStateSpace
 
@@ -334,82 +335,70 @@ def validity_report(model: NamedStateSpace, freqs_hz=None, tol: dict | None = No
 
 
 def plot_validity(report: dict, out_dir, prefix: str = 'validity') -> list[Path]:
-    """Figures 6.1-6.11 style: the three versions of the same transfer function and the
-    low-frequency limits, plus the disagreement over frequency.  Returns the PNG paths."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
+    """Figures 6.1-6.11 style (:mod:`rail_core.plotting`): the disagreement of the three
+    versions over frequency (``<prefix>_error.png``), and the three versions of selected
+    transfer functions with the low-frequency limits (``<prefix>_transfer_functions.png``).
+    Returns the PNG paths."""
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     cons, lim = report['consistency'], report['limits']
     f = cons['freqs_hz']
     s = 2j * np.pi * f
     tol = cons['tol']
-    paths = []
-
-    # --- error over frequency (all checks) ---------------------------------------------
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.5, 6.0), sharex=True)
-    a1.loglog(f, np.maximum(cons['max_db'], 1e-16), label='worst over all checks')
-    a1.axhline(tol['db'], color='r', ls='--', label=f"tolerance {tol['db']:g} dB")
-    a2.loglog(f, np.maximum(cons['max_deg'], 1e-16))
-    a2.axhline(tol['deg'], color='r', ls='--', label=f"tolerance {tol['deg']:g} deg")
     band = report['summary']['self_consistent_band_hz']
-    for ax in (a1, a2):
-        if band:
-            ax.axvspan(band[0], band[1], color='g', alpha=0.08, label='self-consistent band')
-        ax.grid(True, which='both', alpha=0.3)
-        ax.legend(fontsize=8)
-    a1.set_ylabel('|gain difference| (dB)')
-    a2.set_ylabel('|phase difference| (deg)')
-    a2.set_xlabel('frequency (Hz)')
-    a1.set_title('Same transfer function from acc / vel / disp outputs (thesis Section 6.1)')
-    fig.tight_layout()
-    p = out_dir / f'{prefix}_error.png'
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
+    band = tuple(band) if band else None
+    red = dict(color='r', ls='--')
+    error = [
+        Panel([Curve(f, np.maximum(cons['max_db'], 1e-16), 'worst over all checks')],
+              hlines=[(tol['db'], f"tolerance {tol['db']:g} dB", red)], band=band,
+              band_label='self-consistent band', ylabel='|gain difference| (dB)',
+              title='Same transfer function from acc / vel / disp outputs (thesis Section 6.1)'),
+        Panel([Curve(f, np.maximum(cons['max_deg'], 1e-16))],
+              hlines=[(tol['deg'], f"tolerance {tol['deg']:g} deg", red)], band=band,
+              band_label='self-consistent band', ylabel='|phase difference| (deg)',
+              xlabel=FREQUENCY_LABEL)]
+    paths = [figure(out_dir / f'{prefix}_error.png', error, sharex=True)]
 
-    # --- three versions of selected transfer functions, and the limits ------------------
-    fig, axes = plt.subplots(2, 3, figsize=(14.0, 7.5))
     resp = cons['responses']
     pos = cons['positions'][0]
     rows = [resp['idx'][n] for n in (f'acc_{pos}', f'disp_{pos}', f'velz_{pos}', f'defl_{pos}',
                                       f'vel_act_{pos}')]
     Gw = resp['G'][:, rows, resp['in_names'].index('ws1_vert_acc')]
     Gu = resp['G'][:, rows, resp['in_names'].index(f'act_{pos}')]
-    for ax, G, title in ((axes[0, 0], Gw, f'acc {pos} per ws1 vert acc (Fig. 6.1)'),
-                         (axes[1, 0], Gu, f'acc {pos} per act {pos} (Fig. 6.6)')):
-        ax.loglog(f, np.abs(G[:, 0]), label='acc', lw=2.5)
-        ax.loglog(f, np.abs(s ** 2 * G[:, 1]), '--', label='s^2 disp')
-        ax.loglog(f, np.abs(s * G[:, 2]), ':', label='s velz')
-        ax.set_title(title, fontsize=9)
-    for ax, G, title in ((axes[0, 1], Gw, f'defl {pos} per ws1 vert acc (Fig. 6.3)'),
-                         (axes[1, 1], Gu, f'defl {pos} per act {pos} (Fig. 6.7)')):
-        ax.loglog(f, np.abs(G[:, 3]), label='defl', lw=2.5)
-        ax.loglog(f, np.abs(G[:, 4] / s), '--', label='vel_act / s')
-        ax.set_title(title, fontsize=9)
+    per_acc, per_n = '|G| ((m/s^2) / (m/s^2))', '|G| (m/s^2 / N)'
+    defl_per_acc, defl_per_n = '|G| (m / (m/s^2))', '|G| (m / N)'
+
+    def acc_versions(G):
+        return [Curve(f, np.abs(G[:, 0]), 'acc', dict(lw=2.5)),
+                Curve(f, np.abs(s ** 2 * G[:, 1]), 's^2 disp', dict(ls='--')),
+                Curve(f, np.abs(s * G[:, 2]), 's velz', dict(ls=':'))]
+
+    def defl_versions(G):
+        return [Curve(f, np.abs(G[:, 3]), 'defl', dict(lw=2.5)),
+                Curve(f, np.abs(G[:, 4] / s), 'vel_act / s', dict(ls='--'))]
+
+    limits = {'acc': ([], []), 'defl': ([], [])}
     for r in lim['limits']:
-        if r['output'].endswith(cons['positions'][0]):
-            ax = axes[0, 2] if r['output'].startswith('acc') else axes[1, 2]
-            ax.loglog(f, np.abs(r['response']), '--' if '*' in r['version'] else '-',
-                      label=r['version'], lw=2.0)
+        if r['output'].endswith(pos):
+            curves, hlines = limits['acc' if r['output'].startswith('acc') else 'defl']
+            curves.append(Curve(f, np.abs(r['response']), r['version'],
+                                dict(ls='--' if '*' in r['version'] else '-', lw=2.0)))
             if '*' not in r['version']:
-                ax.axhline(abs(r['limit']), color='k', ls=':',
-                           label=f"limit |{r['limit'].real:.3g}|")
-    axes[0, 2].set_title('car-body acc, all vertical track acc in phase (Fig. 6.10)', fontsize=9)
-    axes[1, 2].set_title('deflection, all vertical track acc in phase (Fig. 6.11)', fontsize=9)
-    for ax in axes.ravel():
-        ax.grid(True, which='both', alpha=0.3)
-        ax.legend(fontsize=7)
-        ax.set_xlabel('frequency (Hz)', fontsize=8)
-        if band:
-            ax.axvspan(band[0], band[1], color='g', alpha=0.05)
-    fig.text(0.01, 0.005, "our vehicle model (not the thesis's Bombardier coach); green: "
-             "self-consistent band", fontsize=7)
-    fig.tight_layout()
-    p = out_dir / f'{prefix}_transfer_functions.png'
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    paths.append(p)
+                hlines.append((abs(r['limit']), f"limit |{r['limit'].real:.3g}|",
+                               dict(color='k', ls=':')))
+    tf = [Panel(acc_versions(Gw), title=f'acc {pos} per ws1 vert acc (Fig. 6.1)',
+                ylabel=per_acc),
+          Panel(defl_versions(Gw), title=f'defl {pos} per ws1 vert acc (Fig. 6.3)',
+                ylabel=defl_per_acc),
+          Panel(limits['acc'][0], hlines=limits['acc'][1], ylabel=per_acc,
+                title='car-body acc, all vertical track acc in phase (Fig. 6.10)'),
+          Panel(acc_versions(Gu), title=f'acc {pos} per act {pos} (Fig. 6.6)', ylabel=per_n),
+          Panel(defl_versions(Gu), title=f'defl {pos} per act {pos} (Fig. 6.7)',
+                ylabel=defl_per_n),
+          Panel(limits['defl'][0], hlines=limits['defl'][1], ylabel=defl_per_acc,
+                title='deflection, all vertical track acc in phase (Fig. 6.11)')]
+    for p in tf:
+        p.xlabel, p.band = FREQUENCY_LABEL, band
+    paths.append(figure(out_dir / f'{prefix}_transfer_functions.png', tf, ncols=3,
+                        footnote="our vehicle model (not the thesis's Bombardier coach); "
+                                 "shaded: self-consistent band"))
     return paths
