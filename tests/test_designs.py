@@ -1,10 +1,11 @@
-"""Model-based designs (issue 5): LQ (thesis Chapter 9), Kalman filter, H2, preview."""
+"""Model-based designs: LQ (thesis Chapter 9), Kalman filter, H2, preview."""
 import json
 import numpy as np
 import pytest
 import scipy.linalg as sla
 
 from rail_core.control import lq
+from rail_core.control.design_model import design_kalman_filter
 from rail_core.control import observer as ob
 from rail_core.sim.simulation import closed_loop, discretize, simulate
 from rail_core.statespace import NamedStateSpace
@@ -143,7 +144,7 @@ def test_observer_error_covariance_matches_prediction():
     """Design model driven by its own noise: the estimation error covariance is P_filtered."""
     ds = lq.design_set({'order': 12}, 200.0)
     d = ds.daug
-    kf = lq._kalman(ds, {})
+    kf = design_kalman_filter(ds, {})
     n, T = d.n_states, 40000
     rng = np.random.default_rng(11)
     w_, V = np.linalg.eigh(kf.Q)

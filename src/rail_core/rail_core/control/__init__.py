@@ -5,6 +5,8 @@
 - :mod:`~rail_core.control.registry` -- the table of design methods behind ``rail design``.
 - :mod:`~rail_core.control.lq`, :mod:`~rail_core.control.h2`,
   :mod:`~rail_core.control.preview`, :mod:`~rail_core.control.skyhook` -- the designs.
+- :mod:`~rail_core.control.design_model` -- the reduced design model, the track-model
+  augmentation, the Kalman filter and the provenance the model-based designs share.
 - :mod:`~rail_core.control.observer` -- track disturbance model and Kalman observer.
 - :mod:`~rail_core.control.evaluation` -- a controller on the full model against the
   passive vehicle (Table 9.2 criteria).

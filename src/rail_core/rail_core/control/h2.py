@@ -1,9 +1,9 @@
-"""H2 / LQG design whose criterion is what the evaluation judges (issue 5).
+"""H2 / LQG design whose criterion is what the evaluation judges.
 
 Generalised plant (continuous, then sampled exactly for the ZOH controller):
 
-- the reduced design model with the actuator lag (:func:`rail_core.control.lq.
-  reduced_design_model`, 24 states) driven by the track shaping filters of
+- the reduced design model with the actuator lag (:func:`rail_core.control.design_model.
+  reduced_design_model`, 30 states by default) driven by the track shaping filters of
   :mod:`rail_core.control.observer` (unit white noise, so the H2 norm is the expected cost on the
   ERRI track at the design speed);
 - performance outputs ``z``:
@@ -26,22 +26,27 @@ from __future__ import annotations
 
 import numpy as np
 
+from rail_core.comfort import get_filter
 from rail_core.control.controller_file import Controller
-from rail_core.statespace import NamedStateSpace
+from rail_core.control.design_model import (COMFORT_ACC, COMFORT_DEFL, design_kalman_filter,
+                                            design_provenance, design_set)
+from rail_core.control.lq import dlqr, sampled_lq_weights
+from rail_core.control.observer import observer_compensator, van_loan_noise
 from rail_core.model.vehicle import MEASURED_OUTPUTS
+from rail_core.reduction import bandpass_weight
 from rail_core.signals import POSITIONS as _POS
+from rail_core.sim.simulation import discretize
+from rail_core.statespace import NamedStateSpace
 
 __all__ = ['H2_DEFAULTS', 'weighted_plant', 'h2_gain', 'design_h2']
 
-#: tuned defaults (weights search against the full-model evaluation; see the report)
+#: default weights and noise scales (``rail design --weights`` overrides any)
 H2_DEFAULTS = dict(w_acc=1.0, w_cp=1.0, w_defl=1.0, w_force=10.0, w_front=1.0, w_rear=1.0,
                    process_noise_scale=1.0, measurement_noise_scale=1.0)
 
 
-
 def _perf_channels(opts) -> list[tuple[str, str, float]]:
     """(output name, weight kind 'comfort' | 'bandpass', gain)."""
-    from rail_core.control.lq import COMFORT_ACC, COMFORT_DEFL
     fr = lambda p: float(opts['w_front'] if p.startswith('front') else opts['w_rear'])
     ch = [(f'acc_{p}', 'comfort', float(opts['w_acc']) * fr(p)) for p in _POS]
     ch += [(c, 'comfort', float(opts['w_cp'])) for c in COMFORT_ACC]
@@ -57,8 +62,6 @@ def weighted_plant(model: NamedStateSpace, channels) -> tuple[NamedStateSpace, n
     ``model_w`` has states ``[x; x_w]`` (``x_w' = A_w x_w + B_w y_sel``) and the outputs of
     ``model``; ``z = Cz [x; x_w] + Dz u``.
     """
-    from rail_core.comfort import get_filter
-    from rail_core.reduction import bandpass_weight
     cz = get_filter('thesis-z').statespace()
     filt = dict(comfort=(cz.A, cz.B, cz.C, cz.D), bandpass=bandpass_weight())
     n, m = model.n_states, model.n_inputs
@@ -98,9 +101,10 @@ def weighted_plant(model: NamedStateSpace, channels) -> tuple[NamedStateSpace, n
 
 
 def h2_gain(mw: NamedStateSpace, Cz, Dz, w_force: float, dt: float, force_ref_n=1e4):
-    """Sampled-criterion discrete LQ gain for ``|z|^2 + |w_force u / force_ref|^2``."""
-    from rail_core.control.lq import dlqr, sampled_lq_weights
-    from rail_core.sim.simulation import discretize
+    """Sampled-criterion discrete LQ gain for ``|z|^2 + |w_force u / force_ref|^2``.
+
+    Returns ``(L, d)``: the gain and the discretised (ZOH) ``mw``.
+    """
     m = mw.n_inputs
     R = (w_force / force_ref_n) ** 2 * np.eye(m) + Dz.T @ Dz
     Qx, Nx = Cz.T @ Cz, Cz.T @ Dz
@@ -112,9 +116,13 @@ def h2_gain(mw: NamedStateSpace, Cz, Dz, w_force: float, dt: float, force_ref_n=
 
 def design_h2(options: dict, rate_hz: float, *, preview: bool = False, extra_measured=(),
               method: str = 'h2', note: str = '') -> Controller:
-    """H2 / LQG controller (see the module docstring); options as :data:`H2_DEFAULTS`."""
-    from rail_core.control.lq import _kalman, _provenance, design_set
-    from rail_core.control.observer import observer_compensator, van_loan_noise
+    """H2 / LQG controller (see the module docstring).
+
+    ``options`` override :data:`H2_DEFAULTS` and the options of
+    :func:`~rail_core.control.design_model.design_set`; ``preview`` takes the track model
+    with the wheelset delay line, ``extra_measured`` adds measured channels (the track
+    inputs of the perfect-knowledge bound).  ``method`` and ``note`` go to the provenance.
+    """
     opts = dict(H2_DEFAULTS, **options)
     for k in ('w_acc', 'w_cp', 'w_defl', 'w_force', 'w_front', 'w_rear'):
         v = float(opts[k])
@@ -128,8 +136,8 @@ def design_h2(options: dict, rate_hz: float, *, preview: bool = False, extra_mea
     Qd = van_loan_noise(mw.A, mw.N, np.eye(mw.n_disturbances), ds.dt)
     ds.daug = dw.with_(meta=dict(dw.meta, process_noise_Qd=Qd))
     measured = list(MEASURED_OUTPUTS) + list(extra_measured)
-    kf = _kalman(ds, opts, measured)
-    prov = _provenance(method, opts, ds, weight_states=mw.meta['n_weight_states'],
+    kf = design_kalman_filter(ds, opts, measured)
+    prov = design_provenance(method, opts, ds, weight_states=mw.meta['n_weight_states'],
                        criterion='comfort-filtered accelerations (H_C,z) at the actuator '
                                  'positions and comfort points, H_bp-weighted deflections, '
                                  'force penalty; LQG on the design model with actuator lag',

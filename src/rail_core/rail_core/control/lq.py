@@ -13,199 +13,66 @@ rigid car body (warp -- the twist pattern FR - FL - RR + RL -- cannot be acceler
 :func:`rank3_finding` reports our default model (with car-body torsion, rank 4) and the
 model without torsion modes (``flex_torsion=0``, rank 3).
 
-Design model (default): our vehicle model with the 20 Hz first-order actuator lag (104
-states), reduced by frequency-weighted balanced truncation (:func:`rail_core.reduction.
-reduce_fwbt`, thesis weights of Section 8.3.3: H_C,z on accelerations, H_bp eq. 8.15 on
-deflections; balanced on the control inputs) to 24 states, with the eight measurements,
-the comfort-point accelerations and the comfort-point deflections as outputs.  With the
-actuator lag ``D = 0`` (the force is a state), so the cross term vanishes and the
-``delta`` penalty is what makes the problem regular; ``actuator_lag=False`` gives the
-thesis's own form (``D != 0``).
+The design model is the reduced vehicle model of :mod:`rail_core.control.design_model`.
+With the actuator lag ``D = 0`` (the force is a state), so the cross term vanishes and the
+``delta`` penalty is what makes the problem regular; ``actuator_lag=False`` (the thesis
+designs' default) gives the thesis's own form (``D != 0``).
 
 The continuous criterion is sampled exactly for the zero-order-hold controller
 (:func:`sampled_lq_weights`, Van Loan) and solved with the discrete Riccati equation.
 
-Registered designs:
+Designs (``rail design --method``, :mod:`rail_core.control.registry`):
 
-- ``lq-thesis``: Table 9.1 weights, ``delta = 1e-10``, 4 actuators; the thesis assumed the
-  full state measured -- :func:`thesis_full_state_evaluation` reproduces that evaluation
-  (on the design model, true states); the controller FILE needs measured signals, so the
-  state there comes from the Kalman filter of :mod:`rail_core.control.observer` (no feed-forward of
-  the estimated track states: the thesis gain only).
+- ``lq-thesis``: Table 9.1 weights, ``delta = 1e-5`` (:data:`THESIS_WEIGHTS_4ACT`), 4
+  actuators; the thesis assumed the full state measured -- :func:`thesis_full_state_evaluation`
+  reproduces that evaluation (on the design model, true states); the controller FILE needs
+  measured signals, so the state there comes from the Kalman filter of
+  :mod:`rail_core.control.observer` (no feed-forward of the estimated track states: the
+  thesis gain only).
 - ``lq-thesis-3act``: the same with the rear-left actuator removed (Table 9.4 weights).
 - ``lq-kalman``: the thesis criterion on the design model augmented with the track model
-  (so the gain also acts on the estimated track states), Kalman filter, tuned weights.
+  (so the gain also acts on the estimated track states), Kalman filter, the weights of
+  :data:`LQ_KALMAN_DEFAULTS`.
 """
 from __future__ import annotations
 
-import functools
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
 
-from rail_core.model.actuator import ActuatorModel, SensorNoise, with_actuator_dynamics
+from rail_core.comfort import ride_index_wz
 from rail_core.control.controller_file import Controller
-from rail_core.statespace import NamedStateSpace
-from rail_core.model.vehicle import MEASURED_OUTPUTS
+from rail_core.control.design_model import (DESIGN_OUTPUTS, DesignSet, design_kalman_filter,
+                                            design_provenance, design_set,
+                                            reduced_design_model)
+from rail_core.control.evaluation import EvalSpec
+from rail_core.control.observer import observer_compensator
+from rail_core.model.vehicle import MEASURED_OUTPUTS, build_vehicle_model
+from rail_core.reduction.balanced import balanced_residualization
 from rail_core.signals import POSITIONS
+from rail_core.sim.simulation import discretize, simulate
+from rail_core.statespace import NamedStateSpace
+from rail_core.track.inputs import run_inputs
 
 __all__ = ['DESIGN_OUTPUTS', 'reduced_design_model', 'lqr', 'dlqr', 'lqry',
            'sampled_lq_weights', 'thesis_output_weights', 'rank_dtd', 'rank3_finding',
-           'DesignSet', 'design_set', 'lq_thesis_gain', 'design_lq_thesis', 'design_lq_kalman',
+           'lqry_weights', 'DesignSet', 'design_set', 'lq_thesis_gain', 'design_lq_thesis',
+           'design_lq_kalman',
            'thesis_full_state_evaluation', 'THESIS_WEIGHTS_4ACT', 'THESIS_WEIGHTS_3ACT',
            'LQ_KALMAN_DEFAULTS']
 
 ACC = [m for m in MEASURED_OUTPUTS if m.startswith('acc')]
 DEFL = [m for m in MEASURED_OUTPUTS if m.startswith('defl')]
-COMFORT_ACC = ['acc_z_B1_C', 'acc_z_C_C', 'acc_z_B2_C', 'acc_z_B1_R', 'acc_z_B1_L']
-COMFORT_DEFL = ['defl_b1_centre', 'defl_b2_centre', 'defl_airspring_b1_right',
-                'defl_airspring_b1_left']
-#: outputs kept in the design model
-DESIGN_OUTPUTS = tuple(MEASURED_OUTPUTS) + tuple(COMFORT_ACC) + tuple(COMFORT_DEFL)
-#: Table 9.1 (4 actuators) / Table 9.4 (3 actuators): per position FR, FL, RR, RL
-#: delta: the thesis's 1e-10 was relative to ITS output scaling; on our model 1e-10 asks
-#: for ~200 kN and destabilises the full model with the Kalman filter; 1e-5 gives forces of
-#: 1-4 kN, the thesis's range (Table 9.2: 0.6-1.6 kN).  actuator_lag=False: the thesis form
-#: y = Cx + Du with the cross term of eq. 9.13.
+#: Table 9.1 (4 actuators) / Table 9.4 (3 actuators): per position FR, FL, RR, RL.
+#: delta: the thesis's 1e-10 belongs to ITS output scaling; on our model it asks for forces
+#: far beyond the actuators' 37 kN and destabilises the full model with the Kalman filter,
+#: while 1e-5 gives forces in the thesis's range of a few kN (Table 9.2).  actuator_lag=False: the
+#: thesis form y = Cx + Du with the cross term of eq. 9.13.
 THESIS_WEIGHTS_4ACT = dict(deflection=(100, 100, 2000, 2000), acceleration=(1, 1, 0.2, 0.2),
                            delta=1e-5, actuator_lag=False)
 THESIS_WEIGHTS_3ACT = dict(deflection=(200, 200, 1700, 1700),
                            acceleration=(0.7, 0.8, 0.3, 0.3), delta=1e-5, actuator_lag=False)
-
-
-# ====================================================================== design model
-def balanced_residualization(model: NamedStateSpace, order: int, input_scale, output_scale,
-                             hsv_rtol: float = 1e-10):
-    """Balanced singular-perturbation approximation (Fernando & Nicholson; Liu & Anderson).
-
-    Gramians of ``(A, [B N] diag(input_scale), diag(output_scale) C)``; square-root
-    balancing of the minimal part (Hankel singular values above ``hsv_rtol`` x the largest),
-    then the ``order`` leading balanced states are kept and the others RESIDUALISED
-    (``x_2' = 0``): the DC gain of every channel is exact -- in particular the accelerations
-    keep their zero static gain, which truncation (Section 8.3.1 "State Removal") loses.
-
-    Returns ``(reduced, hsv)``.
-    """
-    A, G = model.A, np.hstack([model.B, model.N])
-    si = np.asarray(input_scale, float)
-    so = np.asarray(output_scale, float)
-    Gs, Cs = G * si[None, :], model.C * so[:, None]
-    P = sla.solve_continuous_lyapunov(A, -Gs @ Gs.T)
-    Q = sla.solve_continuous_lyapunov(A.T, -Cs.T @ Cs)
-
-    def factor(X):
-        w, U = np.linalg.eigh(0.5 * (X + X.T))
-        w = np.clip(w, 0, None)
-        return U * np.sqrt(w)[None, :]
-    Lc, Lo = factor(P), factor(Q)
-    W, sig, Vt = np.linalg.svd(Lo.T @ Lc)
-    nmin = int(np.sum(sig > hsv_rtol * sig[0]))
-    W, sig, V = W[:, :nmin], sig[:nmin], Vt[:nmin].T
-    r = min(int(order), nmin)
-    T1 = Lc @ V[:, :r] / np.sqrt(sig[:r])[None, :]
-    Ti1 = (W[:, :r] / np.sqrt(sig[:r])[None, :]).T @ Lo.T
-    # complete to a full similarity transform with T2 spanning null(Ti1), so that the
-    # residualisation covers the weak balanced states AND the non-minimal part (exact DC)
-    T2 = sla.null_space(Ti1)
-    T = np.hstack([T1, T2])
-    Ti = np.linalg.solve(T, np.eye(T.shape[0]))
-    Ab, Gb, Cb = Ti @ A @ T, Ti @ G, model.C @ T
-    Db = np.hstack([model.D, model.M])
-    if r < A.shape[0]:
-        A11, A12, A21, A22 = Ab[:r, :r], Ab[:r, r:], Ab[r:, :r], Ab[r:, r:]
-        X = np.linalg.solve(A22, np.hstack([A21, Gb[r:]]))
-        Ar = A11 - A12 @ X[:, :r]
-        Gr = Gb[:r] - A12 @ X[:, r:]
-        Cr = Cb[:, :r] - Cb[:, r:] @ X[:, :r]
-        Dr = Db - Cb[:, r:] @ X[:, r:]
-    else:
-        Ar, Gr, Cr, Dr = Ab, Gb, Cb, Db
-    m = model.n_inputs
-    red = NamedStateSpace.build(
-        Ar, Gr[:, :m], Gr[:, m:], Cr, Dr[:, :m], Dr[:, m:],
-        state_names=[f'bspa_{i + 1}' for i in range(r)], input_names=model.input_names,
-        input_units=model.input_units, disturbance_names=model.disturbance_names,
-        disturbance_units=model.disturbance_units, output_names=model.output_names,
-        output_units=model.output_units, meta=dict(model.meta))
-    return red, sig
-
-
-def _track_input_scale(model: NamedStateSpace, speed_mps: float, spectrum: str = 'erri-high'):
-    """Per-disturbance rms (m, m/s, rad, rad/s) of the ERRI shaping filters; 0 elsewhere."""
-    from rail_core.control.observer import shaping_filter
-    scale = np.zeros(model.n_disturbances)
-    for kind, ch in (('vert', 'vertical_m'), ('roll', 'roll')):
-        A, B, Cp, Cv = shaping_filter(spectrum, ch, speed_mps=speed_mps)
-        P = sla.solve_continuous_lyapunov(A, -B @ B.T)
-        sp, sv = float(np.sqrt(Cp @ P @ Cp.T)[0, 0]), float(np.sqrt(Cv @ P @ Cv.T)[0, 0])
-        for i, nm in enumerate(model.disturbance_names):
-            if f'_{kind}_pos' in nm:
-                scale[i] = sp
-            elif f'_{kind}_vel' in nm:
-                scale[i] = sv
-    return scale
-
-
-#: typical actuator force (N) balancing the control path against the track path
-FORCE_SCALE_N = 2e3
-
-
-@functools.lru_cache(maxsize=16)
-def _design_model_cached(scenario, speed_kmh, payload, order, actuator_lag, bandwidth_hz,
-                         flex_torsion, method):
-    from rail_core.reduction import reduce_fwbt, thesis_weights
-    from rail_core.model.vehicle import build_vehicle_model
-    kw = {} if flex_torsion is None else dict(flex_torsion=flex_torsion)
-    vehicle = build_vehicle_model(scenario={'parallel': 'passive', '1': 'scenario1',
-                                            'scenario1': 'scenario1'}.get(scenario, scenario),
-                                  payload=payload, speed_kmh=speed_kmh, form='eq43', **kw)
-    plant = (with_actuator_dynamics(vehicle, ActuatorModel(bandwidth_hz=bandwidth_hz))
-             if actuator_lag else vehicle)
-    plant = plant.select(outputs=list(DESIGN_OUTPUTS))
-    lag = f'with a {bandwidth_hz:g} Hz actuator lag ' if actuator_lag else ''
-    if method == 'fwbt':
-        _, wout = thesis_weights(plant, inputs='u')
-        red, _ = reduce_fwbt(plant, order, None, wout, inputs='u')
-        desc = (f'FWBT (thesis weights H_C,z / H_bp, balanced on u) of the vehicle {lag}'
-                f'({plant.n_states} states) to {red.n_states} states')
-    elif method == 'bspa':
-        si = np.concatenate([np.full(plant.n_inputs, FORCE_SCALE_N),
-                             _track_input_scale(plant, speed_kmh / 3.6)])
-        so = np.array([DEFLECTION_SCALE if u == 'm' else 1.0 for u in plant.output_units])
-        red, _ = balanced_residualization(plant, order, si, so)
-        desc = (f'balanced residualisation (DC-exact; gramians of [u x {FORCE_SCALE_N:g} N, '
-                f'track inputs x their ERRI rms], outputs acc x 1, defl x {DEFLECTION_SCALE:g}) '
-                f'of the vehicle {lag}({plant.n_states} states) to {red.n_states} states')
-    else:
-        raise ValueError(f"method must be 'bspa' or 'fwbt', got {method!r}")
-    meta = dict(plant.meta, design_model=dict(
-        description=desc, method=method, scenario=scenario, speed_kmh=speed_kmh,
-        payload=payload, order=order, actuator_lag=actuator_lag,
-        actuator_bandwidth_hz=bandwidth_hz, full_states=plant.n_states))
-    red = red.with_(meta=meta)
-    if not red.is_stable():
-        raise ValueError(f'reduced design model of order {order} is unstable; pick another order')
-    return red
-
-
-#: relative importance of deflection (m) to acceleration (m/s^2) in the balancing (eq. 8.15 K)
-DEFLECTION_SCALE = 317.0
-
-
-def reduced_design_model(scenario: str = 'parallel', speed_kmh: float = 200.0,
-                         payload: str = 'empty', order: int = 24, actuator_lag: bool = True,
-                         bandwidth_hz: float = 20.0, flex_torsion: int | None = None,
-                         method: str = 'bspa') -> NamedStateSpace:
-    """The reduced continuous design model (cached); see the module docstring."""
-    if not (isinstance(order, (int, np.integer)) and 2 <= order <= 60):
-        raise ValueError(f'order must be an integer in 2..60, got {order!r}')
-    if scenario not in ('parallel', '1', 'scenario1', 'passive'):
-        raise ValueError(f"scenario must be 'parallel' or '1', got {scenario!r}")
-    return _design_model_cached(scenario, float(speed_kmh), payload, int(order),
-                                bool(actuator_lag), float(bandwidth_hz), flex_torsion,
-                                str(method))
 
 
 # ====================================================================== LQ
@@ -320,7 +187,6 @@ def rank_dtd(model: NamedStateSpace, outputs=tuple(ACC), inputs=None, rtol: floa
 
 def rank3_finding() -> dict:
     """Thesis Section 9.3.1: rank of D'D with a rigid car body (3) and with torsion (4)."""
-    from rail_core.model.vehicle import build_vehicle_model
     out = {}
     for label, kw in (('default (car body with 3 torsion modes)', {}),
                       ('no torsion (flex_torsion=0)', dict(flex_torsion=0)),
@@ -332,87 +198,12 @@ def rank3_finding() -> dict:
 
 
 # ====================================================================== designs
-@dataclass
-class DesignSet:
-    """Everything an observer-based design needs, discretised at the controller rate."""
-    design_model: NamedStateSpace        # reduced continuous vehicle (+ actuator lag)
-    augmented: NamedStateSpace           # + track model, continuous
-    daug: NamedStateSpace                # discretised (ZOH), meta['process_noise_Qd']
-    dt: float
-
-
-def design_set(options: dict, rate_hz: float, preview: bool = False) -> DesignSet:
-    """Design model, its track-model augmentation, and the sampled version."""
-    from rail_core.control.observer import augment_with_disturbance_model, track_disturbance_model, van_loan_noise
-    from rail_core.sim.simulation import discretize
-    if options.get('model_file'):
-        dm = _design_model_from_file(options['model_file'], options)
-    else:
-        dm = reduced_design_model(scenario=str(options.get('scenario', 'parallel')),
-                                  speed_kmh=float(options.get('speed_kmh', 200.0)),
-                                  payload=options.get('payload', 'empty'),
-                                  order=int(options.get('order', 30)),
-                                  actuator_lag=bool(options.get('actuator_lag', True)),
-                                  bandwidth_hz=float(options.get('actuator_bandwidth_hz', 20.0)),
-                                  method=str(options.get('reduction', 'bspa')))
-    v = float(options.get('speed_kmh', 200.0)) / 3.6
-    dist = track_disturbance_model(v, options.get('spectrum', 'erri-high'),
-                                   delays_s=dm.meta['wheelset_delays_s'], preview=preview,
-                                   pade_section_s=float(options.get('pade_section_s', 0.01)),
-                                   irregularity_factor=float(options.get('irregularity_factor',
-                                                                         1.0)),
-                                   disturbance_names=dm.disturbance_names)
-    aug = augment_with_disturbance_model(dm, dist)
-    dt = 1.0 / rate_hz
-    daug = discretize(aug, dt)
-    Qd = van_loan_noise(aug.A, aug.N, np.eye(aug.n_disturbances), dt)
-    daug = daug.with_(meta=dict(daug.meta, process_noise_Qd=Qd))
-    return DesignSet(dm, aug, daug, dt)
-
-
-def _design_model_from_file(path, options: dict) -> NamedStateSpace:
-    """A user's continuous design model (``rail design --model FILE``): our export or any
-    state-space file with the four actuator inputs and the eight measured outputs named as in
-    thesis eq. 4.1/4.2.  The actuator lag is added unless the model already has it."""
-    from rail_core.model.actuator import ActuatorModel, with_actuator_dynamics
-    from rail_core.model.vehicle import ACTUATOR_INPUTS, MEASURED_OUTPUTS
-    dm = NamedStateSpace.load(path)
-    if dm.is_discrete:
-        raise ValueError(f'{path}: the design model must be continuous-time')
-    if tuple(dm.input_names) != ACTUATOR_INPUTS:
-        raise ValueError(f'{path}: inputs must be {ACTUATOR_INPUTS}, got {dm.input_names}')
-    missing = [o for o in MEASURED_OUTPUTS if o not in dm.output_names]
-    if missing:
-        raise ValueError(f'{path}: the design model lacks the measured output(s) {missing}')
-    if 'n_actuator_states' not in dm.meta and bool(options.get('actuator_lag', True)):
-        dm = with_actuator_dynamics(dm, ActuatorModel(
-            bandwidth_hz=float(options.get('actuator_bandwidth_hz', 20.0))))
-    if 'wheelset_delays_s' not in dm.meta:
-        axle = dm.meta.get('axle_x_m') or [10.78, 8.22, -8.22, -10.78]
-        v = float(options.get('speed_kmh', 200.0)) / 3.6
-        dm = dm.with_(meta=dict(dm.meta, wheelset_delays_s=[(axle[0] - x) / v for x in axle]))
-    return dm.with_(meta=dict(dm.meta, design_model=f'file {path}'))
-
-
-def _provenance(method, options, ds: DesignSet, **extra):
-    dm = ds.design_model
-    return dict(method=method, options={k: (list(v) if isinstance(v, tuple) else v)
-                                        for k, v in options.items()},
-                design_model_states=dm.n_states,
-                design_model_hash=dm.hash(),
-                design_model=dm.meta.get('design_model'),
-                observer_model_states=ds.daug.n_states,
-                disturbance_model=ds.augmented.meta.get('disturbance_model'),
-                discretization='zoh', **extra)
-
-
 def lq_thesis_gain(dm: NamedStateSpace, dt: float, deflection, acceleration, delta: float,
                    actuators=(0, 1, 2, 3)) -> np.ndarray:
     """Discrete thesis LQ gain (eq. 9.12-9.13, sampled) on the design model; 4 x n rows.
 
     Rows of actuators not in ``actuators`` are zero (3-actuator variant, Section 9.3.1).
     """
-    from rail_core.sim.simulation import discretize
     if not (math.isfinite(delta) and delta > 0):
         raise ValueError(f'delta must be positive (eq. 9.11), got {delta!r}')
     act = list(actuators)
@@ -430,48 +221,39 @@ def lq_thesis_gain(dm: NamedStateSpace, dt: float, deflection, acceleration, del
     return L
 
 
-def _kalman(ds: DesignSet, options, measured=tuple(MEASURED_OUTPUTS)):
-    from rail_core.control.observer import kalman_filter
-    noise = SensorNoise(acc_std=float(options.get('acc_noise_std', SensorNoise().acc_std)),
-                        defl_std=float(options.get('defl_noise_std', SensorNoise().defl_std)))
-    R = None
-    extra = [m for m in measured if m not in MEASURED_OUTPUTS]
-    if extra:
-        std = [noise.std_of(m) if m in MEASURED_OUTPUTS
-               else float(options.get('track_measurement_std', 1e-5)) for m in measured]
-        R = np.asarray(std)
-    return kalman_filter(ds.daug, list(measured), noise=noise, measurement_noise=R,
-                         process_noise_scale=float(options.get('process_noise_scale', 1.0)),
-                         measurement_noise_scale=float(options.get('measurement_noise_scale',
-                                                                   1.0)))
-
-
 def design_lq_thesis(options: dict, rate_hz: float, actuators=(0, 1, 2, 3),
                      method='lq-thesis') -> Controller:
-    """Thesis LQ gain (full-state design) realised with the Kalman filter (no feed-forward)."""
-    from rail_core.control.observer import observer_compensator
+    """Thesis LQ gain (full-state design) realised with the Kalman filter (no feed-forward).
+
+    ``options`` override :data:`THESIS_WEIGHTS_4ACT` (:data:`THESIS_WEIGHTS_3ACT` when
+    ``actuators`` has three entries) and the options of
+    :func:`~rail_core.control.design_model.design_set`.
+    """
     base = THESIS_WEIGHTS_4ACT if len(actuators) == 4 else THESIS_WEIGHTS_3ACT
     opts = dict(base, **options)
     ds = design_set(opts, rate_hz)
     L = lq_thesis_gain(ds.design_model, ds.dt, opts['deflection'], opts['acceleration'],
                        float(opts['delta']), actuators)
     L_aug = np.hstack([L, np.zeros((L.shape[0], ds.daug.n_states - L.shape[1]))])
-    kf = _kalman(ds, opts)
-    return observer_compensator(kf, L_aug, rate_hz, provenance=_provenance(
+    kf = design_kalman_filter(ds, opts)
+    return observer_compensator(kf, L_aug, rate_hz, provenance=design_provenance(
         method, opts, ds, actuators_used=[int(a) for a in actuators],
         note='thesis LQ gain (eq. 9.12-9.13, full-state design on the design model); the '
              'file realises it with a Kalman filter because only the 8 measurements exist'))
 
 
-#: tuned (rail_core lq-kalman weight search against the full-model evaluation; see report)
+#: default weights and noise scales of ``lq-kalman`` (``rail design --weights`` overrides)
 LQ_KALMAN_DEFAULTS = dict(deflection=(300.0, 300.0, 300.0, 300.0),
                           acceleration=(1.0, 1.0, 1.0, 1.0), delta=1e-6,
                           process_noise_scale=1.0, measurement_noise_scale=1.0)
 
 
 def design_lq_kalman(options: dict, rate_hz: float) -> Controller:
-    """Thesis criterion on the design model + track model; Kalman filter (realisable)."""
-    from rail_core.control.observer import observer_compensator
+    """Thesis criterion on the design model + track model; Kalman filter (realisable).
+
+    ``options`` override :data:`LQ_KALMAN_DEFAULTS` and the options of
+    :func:`~rail_core.control.design_model.design_set`.
+    """
     opts = dict(LQ_KALMAN_DEFAULTS, **options)
     ds = design_set(opts, rate_hz)
     daug = ds.daug
@@ -481,8 +263,8 @@ def design_lq_kalman(options: dict, rate_hz: float) -> Controller:
     Qx, Rx, Nx = lqry_weights(a.C, a.D, Q, float(opts['delta']) * np.eye(4))
     Qd, Rd, Nd = sampled_lq_weights(a.A, a.B, Qx, Rx, Nx, ds.dt)
     L, _, _ = dlqr(daug.A, daug.B, Qd, Rd, Nd)
-    kf = _kalman(ds, opts)
-    return observer_compensator(kf, L, rate_hz, provenance=_provenance(
+    kf = design_kalman_filter(ds, opts)
+    return observer_compensator(kf, L, rate_hz, provenance=design_provenance(
         'lq-kalman', opts, ds, note='thesis criterion (eq. 9.12-9.13) on the design model '
         'augmented with the track shaping filters; current-form Kalman filter'))
 
@@ -496,10 +278,6 @@ def thesis_full_state_evaluation(L: np.ndarray, design_model: NamedStateSpace, s
     track inputs as :func:`rail_core.control.evaluation.evaluate`; Wz and max-deflection ratios
     active/passive at the four actuator positions and the force maxima (Table 9.2 layout).
     """
-    from rail_core.comfort import ride_index_wz
-    from rail_core.control.evaluation import EvalSpec
-    from rail_core.track.inputs import run_inputs
-    from rail_core.sim.simulation import discretize, simulate
     spec = spec or EvalSpec()
     dt = 1.0 / rate_hz
     d = discretize(design_model, dt)

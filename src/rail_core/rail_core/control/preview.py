@@ -17,8 +17,8 @@ wheelset input (and so the coming rear inputs) from the measured signals.
   9.3.3): the controller additionally reads the true track inputs at the four wheelsets
   (``ws{k}_vert_pos``, ``ws{k}_vert_vel``, ``ws{k}_roll_pos``, ``ws{k}_roll_vel``), i.e. it
   KNOWS the track.  The thesis's own bound (disturbances at the trailing wheelsets set to
-  zero) is not a controller; this one is, but needs those channels fed by the evaluation
-  (see :data:`TRACK_CHANNELS` and the report on ``evaluation.py``).
+  zero) is not a controller; this one is, but needs those channels (:data:`TRACK_CHANNELS`),
+  which :func:`rail_core.control.evaluation.evaluate` feeds from the generated track.
 """
 from __future__ import annotations
 
@@ -31,6 +31,8 @@ __all__ = ['TRACK_CHANNELS', 'design_preview', 'design_perfect_ff_bound']
 TRACK_CHANNELS = tuple(f'ws{k}_{kind}_{d}' for k in range(1, 5) for kind in ('vert', 'roll')
                        for d in ('pos', 'vel'))
 
+#: options of both preview designs unless given (none beyond
+#: :data:`rail_core.control.h2.H2_DEFAULTS`)
 PREVIEW_DEFAULTS: dict = {}
 
 
