@@ -3,7 +3,7 @@
 All methods work on :class:`~rail_core.statespace.NamedStateSpace` in continuous time and
 keep the names of inputs ``u``, disturbances ``w`` and outputs ``y``.
 
-=====================================  ==================================================
+====================================== ==================================================
 :mod:`~rail_core.reduction.modal`      :func:`reduce_tailored`, the tailored modal
                                        algorithm of Section 8.3.2 (Figure 8.2), versions
                                        a and b
@@ -23,7 +23,7 @@ keep the names of inputs ``u``, disturbances ``w`` and outputs ``y``.
                                        :func:`plot_bode_overlays` (Figures 8.5-8.15)
 :mod:`~rail_core.reduction.common`     :class:`ReductionReport`,
                                        :func:`split_slow_modes`, input checks, assembly
-=====================================  ==================================================
+====================================== ==================================================
 
 The tailored algorithm: diagonalise (eq. 8.7-8.10), drop modes above ``f_max_hz``, drop
 near-unobservable modes (normalised column sums of ``|C|``), drop near-uncontrollable
