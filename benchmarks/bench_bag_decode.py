@@ -41,8 +41,15 @@ from pathlib import Path
 
 import numpy as np
 import zstandard
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.serialization import serialize_message
 
-from rail_core.bag.reader import BagReader, _Layout, read_topics
+from rail_core.bag.cdr import FixedLayout as _Layout
+from rail_core.bag.reader import BagReader, read_topics
+from rail_msgs_py import convert
+from rail_msgs_py.schemas import schema_for
 
 NS = 1_000_000_000
 T0_LOG = 1_700_000_000 * NS
@@ -52,10 +59,6 @@ TOPICS = ('/rail/measurements', '/rail/actuator_forces', '/rail/actuator_forces_
 
 
 def _templates():
-    import array
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from rclpy.serialization import serialize_message
-    from rail_msgs_py import convert
     meas = serialize_message(convert.measurements_to_msg(np.zeros(8), 0))
     cmd = serialize_message(convert.forces_to_command(np.zeros(4)))
     stamped = serialize_message(convert.forces_to_stamped(np.zeros(4), 0))
@@ -68,7 +71,6 @@ def _templates():
                  KeyValue(key='watchdog_trips', value='0'),
                  KeyValue(key='watchdog', value='running')]
     diag.status = [st]
-    del array
     return meas, cmd, stamped, serialize_message(diag)
 
 
@@ -84,7 +86,6 @@ def _record(op: int, body: bytes) -> bytes:
 def make_bag(path: Path, seconds: float, rate_hz: float = 1000.0,
              chunk_bytes: int = 1 << 20, seed: int = 0) -> int:
     """Write the synthetic bag; returns the number of messages."""
-    from rail_msgs_py.schemas import schema_for
     meas, cmd, stamped, diag = _templates()
     types = ('sensor_msgs/msg/JointState', 'std_msgs/msg/Float64MultiArray',
              'sensor_msgs/msg/JointState', 'diagnostic_msgs/msg/DiagnosticArray')
@@ -173,8 +174,6 @@ def make_bag(path: Path, seconds: float, rate_hz: float = 1000.0,
 
 def generic_rate(path: Path, limit: int):
     """mcap + mcap_ros2 decoding of the first ``limit`` messages: (count, s, decoded)."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
     out = []
     t0 = time.perf_counter()
     with open(path, 'rb') as f:

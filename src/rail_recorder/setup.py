@@ -20,6 +20,7 @@ setup(
         'console_scripts': [
             'recorder = rail_recorder.recorder_node:main',
             'recover = rail_recorder.recover:main',
+            'player = rail_recorder.player:main',
         ],
     },
 )

@@ -42,7 +42,7 @@ __all__ = ['ROSBAG2_METADATA_VERSION', 'LOST_METADATA', 'qos_to_dict',
 #: rosbag2 bag-information version written by Jazzy.
 ROSBAG2_METADATA_VERSION = 9
 #: Metadata record of the recorder's losses: topic -> messages lost before they were
-#: taken (decimal), or 'unknown' (read by ``rail_core.bag.reader.bag_info``, which keeps
+#: taken (decimal), or 'unknown' (read by ``rail_core.bag.info.bag_info``, which keeps
 #: the same name: the core does not import this package).
 LOST_METADATA = 'rail_recorder_lost'
 COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,

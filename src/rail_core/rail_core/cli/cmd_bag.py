@@ -13,18 +13,29 @@
 
 ``--topic-map old=new`` renames the bag's topic ``old`` to the rail topic ``new`` (as
 ``ros2 bag play --remap old:=new``), for bags recorded under other names.
-Only ``play`` needs ROS; rclpy is imported inside it.
+
+Only ``play`` needs ROS, and the core imports none: ``rail bag play`` checks its
+arguments here, then replaces this process by ``python -m rail_recorder.player`` with
+the same arguments (``os.execv``: the same process id, so a signal sent to ``rail``
+reaches the player).  Its flags are defined once, in :mod:`rail_core.bag.playback`.
 """
 from __future__ import annotations
 
-import math
+import os
 import sys
-import time
 
-import numpy as np
-
+from rail_core.bag import analysis as bag_analysis
+from rail_core.bag import playback
+from rail_core.bag import reader as bag_reader
+from rail_core.bag.errors import BagError
+from rail_core.bag.info import bag_info
 from rail_core.cli import CliError
 from rail_core.report import format_table, print_json
+
+#: The module that plays a bag (ROS side); run as ``python -m``.
+PLAYER = 'rail_recorder.player'
+#: Errors of reading a bag, shown as ``rail: error: ...``.
+BAG_ERRORS = (BagError, OSError)
 
 
 def register(subparsers) -> None:
@@ -52,19 +63,7 @@ def register(subparsers) -> None:
     i.set_defaults(func=_cmd_info)
 
     pl = sub.add_parser('play', help='republish recorded topics with their original timing')
-    pl.add_argument('bag', metavar='RUN.mcap')
-    pl.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1)')
-    pl.add_argument('--topics', nargs='+', metavar='TOPIC', help='only these topics')
-    pl.add_argument('--topic-map', metavar='old=new,...', default='',
-                    help='publish the bag topic old under the name new')
-    pl.add_argument('--loop', action='store_true', help='repeat until interrupted')
-    pl.add_argument('--loops', type=int, default=None, help=argparse_suppress())
-    pl.add_argument('--delay', type=float, default=0.0, metavar='S',
-                    help='wait S seconds after creating the publishers')
-    pl.add_argument('--wait-subscribers', type=int, default=0, metavar='N',
-                    help='wait (up to 30 s) until every publisher has N subscribers')
-    pl.add_argument('--json', action='store_true', help='print the playback statistics '
-                                                        'as JSON')
+    playback.add_arguments(pl)
     pl.set_defaults(func=_cmd_play)
 
     c = sub.add_parser('compare', help="a controller's commands against recorded ones")
@@ -79,38 +78,20 @@ def register(subparsers) -> None:
     c.set_defaults(func=_cmd_compare)
 
 
-def argparse_suppress():
-    import argparse
-    return argparse.SUPPRESS
-
-
 def parse_topic_map(text: str) -> dict:
     """``'old=new,old2=new2'`` -> ``{old: new, ...}`` (CliError on a malformed item)."""
-    out = {}
-    for item in (text or '').split(','):
-        item = item.strip()
-        if not item:
-            continue
-        old, sep, new = item.partition('=')
-        old, new = old.strip(), new.strip()
-        if not sep or not old.startswith('/') or not new.startswith('/'):
-            raise CliError(f'--topic-map: {item!r} is not of the form /old/topic=/new/topic')
-        out[old] = new
-    return out
-
-
-def _bag_errors():
-    from rail_core.bag.reader import BagError
-    return (BagError, OSError)
+    try:
+        return bag_reader.parse_topic_map(text)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
 
 
 # ---------------------------------------------------------------------------- analyze
 def _cmd_analyze(args) -> int:
-    from rail_core.bag import analysis as bag_analysis
     tmap = parse_topic_map(args.topic_map)
     try:
         result, run, base = bag_analysis.analyze(args.bag, args.baseline, tmap)
-    except _bag_errors() as exc:
+    except BAG_ERRORS as exc:
         raise CliError(str(exc)) from None
     for w in result['run']['warnings'] + (result['baseline']['warnings']
                                           if result['baseline'] else []):
@@ -137,10 +118,9 @@ def _cmd_analyze(args) -> int:
 
 # ---------------------------------------------------------------------------- info
 def _cmd_info(args) -> int:
-    from rail_core.bag.reader import bag_info
     try:
         info = bag_info(args.bag, parse_topic_map(args.topic_map))
-    except _bag_errors() as exc:
+    except BAG_ERRORS as exc:
         raise CliError(str(exc)) from None
     for w in info['warnings']:
         print(f'rail: warning: {w}', file=sys.stderr)
@@ -160,11 +140,10 @@ def _cmd_info(args) -> int:
 
 # ---------------------------------------------------------------------------- compare
 def _cmd_compare(args) -> int:
-    from rail_core.bag.analysis import compare_commands
     try:
-        res = compare_commands(args.bag, args.other, parse_topic_map(args.topic_map),
-                               args.topic)
-    except _bag_errors() as exc:
+        res = bag_analysis.compare_commands(args.bag, args.other,
+                                            parse_topic_map(args.topic_map), args.topic)
+    except BAG_ERRORS as exc:
         raise CliError(str(exc)) from None
     res['tol_n'] = args.tol
     res['within_tol'] = None if args.tol is None else bool(res['max_abs_diff_n'] <= args.tol)
@@ -185,145 +164,12 @@ def _cmd_compare(args) -> int:
 
 
 # ---------------------------------------------------------------------------- play
-def _qos_from_metadata(meta: dict):
-    """The recorded publishers' QoS (first profile of offered_qos_profiles) for rclpy."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    rel, dur, depth = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE, 100
-    text = meta.get('offered_qos_profiles', '')
-    if text:
-        try:
-            import yaml
-            prof = (yaml.safe_load(text) or [{}])[0]
-            if str(prof.get('reliability', '')).lower() == 'best_effort':
-                rel = ReliabilityPolicy.BEST_EFFORT
-            if str(prof.get('durability', '')).lower() == 'transient_local':
-                dur = DurabilityPolicy.TRANSIENT_LOCAL
-            depth = max(int(prof.get('depth', 100) or 100), 10)
-        except Exception:       # unreadable metadata: defaults
-            pass
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=rel,
-                      durability=dur)
-
-
-def _msg_class(msg_type: str):
-    import importlib
-    pkg, _, name = msg_type.split('/')
-    try:
-        return getattr(importlib.import_module(f'{pkg}.msg'), name)
-    except (ImportError, AttributeError):
-        raise CliError(f'play: message type {msg_type} is not installed') from None
-
-
-def _channels_of(path, topic_map) -> dict:
-    """Topic -> ChannelInfo, from the summary section (or a full pass if it has none)."""
-    from rail_core.bag.reader import BagReader, ChannelInfo, normalise_type
-    probe = BagReader(path, topic_map)          # checks the magic
-    try:
-        from mcap.reader import make_reader
-        with open(path, 'rb') as f:
-            summary = make_reader(f).get_summary()
-    except Exception:                           # truncated: no summary
-        summary = None
-    if summary is not None and summary.channels:
-        out = {}
-        for c in summary.channels.values():
-            sch = summary.schemas.get(c.schema_id)
-            topic = (topic_map or {}).get(c.topic, c.topic)
-            out[topic] = ChannelInfo(c.id, topic, normalise_type(sch.name) if sch else '',
-                                     c.message_encoding, dict(c.metadata))
-        return out
-    for _ in probe.iter_raw_chunks():
-        pass
-    return {c.topic: c for c in probe.channels.values()}
-
-
-def play(path, rate: float = 1.0, topics=None, topic_map=None, loops: int = 1,
-         delay_s: float = 0.0, wait_subscribers: int = 0, node=None) -> dict:
-    """Republish a bag with its original timing; returns playback statistics.
-
-    Messages go out as recorded (serialized CDR, ``Publisher.publish(bytes)``) at
-    ``t_wall = t_start + (log_time - first log_time) / rate``: a coarse ``time.sleep``
-    to 0.5 ms before each deadline, then a busy wait.  ``loops=0`` repeats forever.
-    The statistics give the lateness (actual publish time minus deadline).
-    """
-    import rclpy
-    from rail_core.bag.reader import iter_raw_messages
-    own = node is None
-    if own:
-        rclpy.init()
-        node = rclpy.create_node('rail_bag_play')
-    try:
-        # discover channels first (topics, types, QoS)
-        chans = _channels_of(path, topic_map)
-        want = set(topics) if topics else set(chans)
-        unknown = want - set(chans)
-        if unknown:
-            raise CliError(f'play: topic(s) {", ".join(sorted(unknown))} not in the bag '
-                           f'(it has {", ".join(sorted(chans))})')
-        pubs = {t: node.create_publisher(_msg_class(chans[t].msg_type), t,
-                                         _qos_from_metadata(chans[t].metadata))
-                for t in sorted(want)}
-        if wait_subscribers > 0:
-            deadline = time.monotonic() + 30.0
-            while time.monotonic() < deadline and any(
-                    p.get_subscription_count() < wait_subscribers for p in pubs.values()):
-                time.sleep(0.02)
-        if delay_s > 0:
-            time.sleep(delay_s)
-        late, counts, loop_i, warnings = [], {t: 0 for t in pubs}, 0, []
-        t_begin = time.monotonic()
-        while loops == 0 or loop_i < loops:
-            loop_i += 1
-            first, t0 = None, time.monotonic()
-            readers = []
-            for ch, logt, _, data in iter_raw_messages(path, want, topic_map, readers):
-                if first is None:
-                    first = logt
-                target = t0 + (logt - first) / 1e9 / rate
-                now = time.monotonic()
-                if target - now > 0.0005:
-                    time.sleep(target - now - 0.0005)
-                while time.monotonic() < target:
-                    pass
-                pubs[ch.topic].publish(data)
-                late.append(time.monotonic() - target)
-                counts[ch.topic] += 1
-            warnings = readers[0].warnings if readers else []
-        lat = np.asarray(late) * 1e3
-        return {'bag': str(path), 'rate': rate, 'loops': loop_i, 'published': counts,
-                'wall_s': time.monotonic() - t_begin,
-                'lateness_ms': {'median': float(np.median(lat)) if lat.size else None,
-                                'p99': float(np.percentile(lat, 99)) if lat.size else None,
-                                'max': float(lat.max()) if lat.size else None},
-                'warnings': warnings}
-    finally:
-        if own:
-            node.destroy_node()
-            rclpy.try_shutdown()
-
-
 def _cmd_play(args) -> int:
-    if not (math.isfinite(args.rate) and args.rate > 0):
-        raise CliError(f'--rate: must be a positive factor, got {args.rate}')
-    loops = 0 if args.loop else (args.loops if args.loops is not None else 1)
-    if loops < 0:
-        raise CliError('--loops: must be >= 0')
     try:
-        stats = play(args.bag, args.rate, args.topics, parse_topic_map(args.topic_map),
-                     loops, args.delay, args.wait_subscribers)
-    except _bag_errors() as exc:
+        playback.check(args)            # bad arguments fail here, before the hand-over
+    except playback.PlayError as exc:
         raise CliError(str(exc)) from None
-    except KeyboardInterrupt:
-        return 0
-    for w in stats['warnings']:
-        print(f'rail: warning: {w}', file=sys.stderr)
-    if args.json:
-        print_json(stats)
-    else:
-        lat = stats['lateness_ms']
-        print(format_table(['topic', 'published'], sorted(stats['published'].items()),
-                           title=f"{stats['bag']}: {stats['loops']} loop(s) at rate "
-                                 f"{stats['rate']:g} in {stats['wall_s']:.3f} s; lateness "
-                                 f"median {lat['median']} ms, p99 {lat['p99']} ms, "
-                                 f"max {lat['max']} ms"))
-    return 0
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execv(sys.executable, [sys.executable, '-m', PLAYER, *playback.player_argv(args)])
+    return 0                            # not reached: execv replaces this process
