@@ -17,19 +17,19 @@ import argparse
 import sys
 
 import numpy as np
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
 
 from bench_controller_step import timed_median_us
+from rail_msgs_py import channels as ch
+from rail_msgs_py.convert import (JointStateParser, JointStateWriter, read_joint_state,
+                                  stamped_to_forces)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--n', type=int, default=3000)
     args = ap.parse_args(argv)
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-    from rail_msgs_py import channels as ch
-    from rail_msgs_py.convert import (JointStateParser, JointStateWriter, read_joint_state,
-                                      stamped_to_forces)
     cases = {
         'measurement (8 position)': (ch.MEASUREMENT_CHANNELS, 'position',
                                      lambda v: read_joint_state(v, ch.MEASUREMENT_CHANNELS,

@@ -13,20 +13,15 @@ setter's fast path) or, with the preallocated writers :class:`JointStateWriter` 
 hot path allocates nothing but the stamp. ``fill_serialized`` goes one step further: it
 patches the values and the stamp into a CDR template made once by rclpy's own
 ``serialize_message`` and returns bytes, which ``Publisher.publish`` hands to the
-middleware as they are (no Python -> C message conversion; publishing a JointState to two
-readers in other processes went from ~104 to ~89 us median here). Measured on the 2-core
-development machine (shared, best of 5 x 20000; 8 channels): ``JointStateWriter.fill`` 3 us,
-``CommandWriter.fill`` 2 us, ``msg_to_measurements`` 4 us, ``command_to_forces`` 2.4 us,
-``measurements_to_msg`` (new message each time) 9 us; rclpy's own
-``serialize_message(JointState)`` 5 us for comparison. The templates are the exact
+middleware as they are (no Python -> C message conversion). The templates are the exact
 message with zeroed padding (:mod:`.cdr`): rclpy's buffer carries 4-8 bytes after the last
 field, which the strict ``rosbags`` reader refuses in a bag, and leaves the alignment
-padding uninitialised. Reading works the other
-way round: the nodes subscribe raw and :class:`JointStateParser` reads the CDR bytes
-(3.2 us for 8 channels through the remembered layout, 8.6 us with
-:func:`read_joint_state`'s validation, best of 5 x 50000) where rclpy's
-``deserialize_message(JointState)`` takes 27-66 us; paced at 1 kHz as in the loop, 24-26
-against 106-113 us (``benchmarks/bench_cdr_read.py``).
+padding uninitialised. Reading works the other way round: the nodes subscribe raw and
+:class:`JointStateParser` reads the CDR bytes, through the remembered layout of the
+stream when a message has it, else with the core's JointState reader
+(:func:`rail_core.bag.cdr.read_joint_state`), in either case without the Python message
+object that rclpy's ``deserialize_message`` builds. ``benchmarks/bench_cdr_read.py`` and
+``benchmarks/bench_controller_step.py`` measure these paths against rclpy's.
 
 Time stamps are integer nanoseconds of *simulation* time (``t_k = k * dt``), carried in
 ``header.stamp`` (``builtin_interfaces/Time``: ``sec`` int32, ``nanosec`` uint32).
@@ -40,8 +35,12 @@ from typing import NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from rail_core.bag.cdr import JOINT_STATE_ARRAYS, CdrError, CdrReader
+from rail_core.bag.cdr import read_joint_state as read_joint_state_cdr
 
 from .cdr import cdr_extent
 from .channels import ACTUATOR_CHANNELS, MEASUREMENT_CHANNELS
@@ -59,7 +58,7 @@ ACTUATOR_DIM_LABEL = 'actuators'
 
 _NS = 1_000_000_000
 _MAX_NS = (2 ** 31) * _NS - 1          # Time.sec is int32
-_FIELDS = ('position', 'velocity', 'effort')
+_FIELDS = JOINT_STATE_ARRAYS            # the float64 arrays of a JointState
 
 
 class MessageError(ValueError):
@@ -379,7 +378,6 @@ def _cdr_template(msg, view: np.ndarray, stamped: bool):
     buffer ends with 4-8 bytes after the last field, which strict CDR readers (rosbags)
     refuse in a bag, and its padding is whatever was in memory, which would make equal
     samples give different bytes."""
-    from rclpy.serialization import serialize_message
     saved = view.copy()
     sentinel = (np.arange(1, view.size + 1) * np.pi * 1e-300).astype(np.float64)
     view[:] = sentinel
@@ -417,8 +415,7 @@ def clock_serialized(t_ns: int) -> bytes:
 
 
 # ---------------------------------------------------------------------------- raw reading
-_U32 = struct.Struct('<I')
-_F8 = np.dtype('<f8')     # positional np.frombuffer(data, _F8, n, offset): 0.5 us, 1.3 with keywords
+_F8 = np.dtype('<f8')     # passed positionally: np.frombuffer's keywords cost more
 
 
 class JointStateView:
@@ -453,26 +450,25 @@ class CdrFrame(NamedTuple):
 class JointStateParser:
     """Parse serialized JointState messages (a raw subscription's bytes), fast.
 
-    rclpy's deserialization of an 8-channel JointState costs ~35-47 us here (a Python
-    message with its strings and arrays); this reads the little-endian CDR layout directly:
-    the stamp, the frame id, the names and the three float64 sequences as views. A
-    truncated or malformed message raises :class:`MessageError` saying where.
+    rclpy's deserialization builds a Python message with its strings and arrays; this
+    reads the little-endian CDR directly: the stamp, the frame id, the names and the
+    three float64 sequences as views. A truncated or malformed message raises
+    :class:`MessageError` saying where.
 
     A stream repeats its layout: the same frame id, names and array lengths, only the
     stamp and the values change. So the layout of the last message with exactly one
     non-empty array (every rail signal topic) is remembered as its size and the bytes
     before and after the stamp and the values; a message that matches it in two bytes
     comparisons is read as the stamp and one ``np.frombuffer`` (the frame id and the name
-    tuple are the remembered objects). Anything else takes the general path (the name
-    block alone is still recognised by one comparison). ``benchmarks/bench_cdr_read.py``
-    gives the figures.
+    tuple are the remembered objects). Anything else is read by the core's JointState
+    reader (:func:`rail_core.bag.cdr.read_joint_state`, the one the bag reader uses),
+    given the last name block so that repeated names are compared, not decoded.
     """
 
     def __init__(self):
         self._end = 0              # general path: where the last message's fields ended
-        self._block = b''          # name block (count + strings) of the last message
-        self._names: tuple = ()
-        # fast path: (size, value offset, value count, field, head, tail, frame id)
+        self._block = None         # NameBlock (count + strings) of the last message
+        # fast path: (size, value offset, value count, field, head, tail, frame id, names)
         self._layout: Optional[tuple] = None
         #: the :class:`CdrFrame` of the message just read, when it has exactly one
         #: non-empty array, else None
@@ -481,7 +477,7 @@ class JointStateParser:
     def __call__(self, data) -> JointStateView:
         lay = self._layout
         if lay is not None:
-            size, at, n, field, head, tail, frame_id = lay
+            size, at, n, field, head, tail, frame_id, names = lay
             if len(data) == size and data[12:at] == head and data[at + 8 * n:] == tail \
                     and data[:4] == _CDR_LE:
                 sec, nanosec = _STAMP.unpack_from(data, 4)
@@ -489,7 +485,7 @@ class JointStateParser:
                     v = JointStateView()
                     v.stamp_ns = sec * _NS + nanosec
                     v.frame_id = frame_id
-                    v.name = self._names
+                    v.name = names
                     v.position = v.velocity = v.effort = _EMPTY
                     setattr(v, field, np.frombuffer(data, _F8, n, at))
                     return v
@@ -506,59 +502,30 @@ class JointStateParser:
         if data[:4] != _CDR_LE:
             raise MessageError(f'JointState: encapsulation {bytes(data[:4])!r} is not '
                                'little-endian CDR')
-        end = len(data)
+        try:
+            js = read_joint_state_cdr(CdrReader(data, 'JointState'), self._block)
+        except CdrError as exc:
+            raise MessageError(str(exc)) from None
+        if js.nanosec >= _NS:
+            raise MessageError(f'stamp: nanosec {js.nanosec} is outside 0..999999999')
         v = JointStateView()
-        sec, nanosec = _STAMP.unpack_from(data, 4)
-        if not 0 <= nanosec < _NS:
-            raise MessageError(f'stamp: nanosec {nanosec} is outside 0..999999999')
-        v.stamp_ns = sec * _NS + nanosec
-        # offsets below are absolute; CDR alignment is relative to the payload (offset 4)
-        (n,) = _U32.unpack_from(data, 12)
-        o = 16 + n
-        if n == 0 or o > end:
-            raise MessageError('JointState: frame_id string runs past the end')
-        v.frame_id = bytes(data[16:o - 1]).decode()
-        o += -(o - 4) % 4
-        blk = self._block
-        if blk and data[o:o + len(blk)] == blk:
-            v.name = self._names
-            o += len(blk)
-        else:
-            start = o
-            (count,) = _U32.unpack_from(data, o)
-            o += 4
-            if count > end:
-                raise MessageError(f'JointState: {count} names in {end} bytes')
-            names = []
-            for _ in range(count):
-                o += -(o - 4) % 4
-                (n,) = _U32.unpack_from(data, o)
-                if n == 0 or o + 4 + n > end:
-                    raise MessageError('JointState: a name string runs past the end')
-                names.append(bytes(data[o + 4:o + 3 + n]).decode())
-                o += 4 + n
-            v.name = self._names = tuple(names)
-            self._block = bytes(data[start:o])
+        v.stamp_ns = js.sec * _NS + js.nanosec
+        v.frame_id = js.frame_id
+        v.name = js.names.names
+        self._block = js.names
         filled = []
-        for field in _FIELDS:
-            o += -(o - 4) % 4
-            (n,) = _U32.unpack_from(data, o)
-            o += 4
+        for field, (at, n) in zip(_FIELDS, js.arrays):
             if n:
-                o += -(o - 4) % 8
-                if o + 8 * n > end:
-                    raise MessageError(f'JointState: {field} ({n} values) runs past the end')
-                arr = np.frombuffer(data, _F8, n, o)
-                filled.append((o, n, field))
-                o += 8 * n
+                setattr(v, field, np.frombuffer(data, _F8, n, at))
+                filled.append((at, n, field))
             else:
-                arr = _EMPTY
-            setattr(v, field, arr)
-        self._end = o
+                setattr(v, field, _EMPTY)
+        self._end = js.end
         if len(filled) == 1:
             at, n, field = filled[0]
+            end = len(data)
             self._layout = (end, at, n, field, bytes(data[12:at]), bytes(data[at + 8 * n:]),
-                            v.frame_id)
+                            v.frame_id, v.name)
             self.frame = CdrFrame(np.frombuffer(data, np.uint8, end).copy(), at, n, field)
         return v
 
