@@ -39,6 +39,7 @@ import numpy as np
 
 from rail_core import comfort
 from rail_core.bag.reader import BagError, TopicSeries, read_topics
+from rail_core.plotting import FREQUENCY_LABEL, Curve, Hist, Panel, figure
 from rail_core.signals import (ACTUATOR_CHANNELS, ACTUATOR_FORCES, ACTUATOR_FORCES_STAMPED,
                                COMFORT_ACCELERATIONS, DIAGNOSTIC_ARRAY, DIAGNOSTICS,
                                FLOAT64_MULTI_ARRAY, JOINT_STATE, MEASUREMENTS, PLANT_FORCES,
@@ -517,75 +518,51 @@ def _decimate(t, x, n_max=20000):
 
 
 def _figures(run: RunData, base: Optional[RunData], out: Path) -> List[Tuple[str, str]]:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    """The report figures (:mod:`rail_core.plotting`): time series, comfort-weighted PSDs
+    and deflection histograms, the baseline dashed; returns ``(file name, caption)``."""
     figs = []
-    # time series
-    groups = [('acceleration (m/s^2)', run.acc, base.acc if base else {}),
-              ('deflection (m)', run.defl, base.defl if base else {}),
-              ('force (N)', run.force, base.force if base else {})]
-    groups = [g for g in groups if g[1]]
-    fig, axes = plt.subplots(len(groups), 1, figsize=(10, 2.8 * len(groups)), sharex=True,
-                             squeeze=False)
-    for ax, (label, sig, bsig) in zip(axes[:, 0], groups):
-        for n, x in sig.items():
-            ax.plot(*_decimate(run.t_s, x), lw=0.6, label=n)
-        for n, x in bsig.items():
-            ax.plot(*_decimate(base.t_s, x), lw=0.6, ls='--', alpha=0.6,
-                    label=f'{n} (baseline)')
-        ax.set_ylabel(label)
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=6, ncol=4, loc='upper right')
-    axes[-1, 0].set_xlabel('time (s)')
-    fig.tight_layout()
-    fig.savefig(out / 'timeseries.png', dpi=110)
-    plt.close(fig)
-    figs.append(('timeseries.png', 'Time series (dashed: baseline)'))
-    # weighted PSDs
-    chans = list(run.acc) + list(run.comfort)
-    if chans:
-        ncol = 2
-        nrow = int(math.ceil(len(chans) / ncol))
-        fig, axes = plt.subplots(nrow, ncol, figsize=(10, 2.6 * nrow), squeeze=False)
-        for ax, n in zip(axes.flat, chans):
-            src, fs = (run.acc, run.fs_hz) if n in run.acc else (run.comfort, run.comfort_fs)
-            f, p = weighted_psd(src[n], fs, direction_of(n))
-            ax.loglog(f[1:], p[1:], lw=0.8, label='run')
-            if base is not None:
-                bsrc, bfs = (base.acc, base.fs_hz) if n in base.acc else (base.comfort,
-                                                                          base.comfort_fs)
-                if n in bsrc:
-                    f, p = weighted_psd(bsrc[n], bfs, direction_of(n))
-                    ax.loglog(f[1:], p[1:], lw=0.8, ls='--', label='baseline')
-            ax.set_title(n, fontsize=8)
-            ax.set_xlim(0.1, min(100, fs / 2))
-            ax.grid(True, which='both', alpha=0.3)
-            ax.legend(fontsize=6)
-        for ax in list(axes.flat)[len(chans):]:
-            ax.set_visible(False)
-        fig.supxlabel('frequency (Hz)')
-        fig.supylabel('weighted PSD ((m/s^2)^2/Hz)')
-        fig.tight_layout()
-        fig.savefig(out / 'psd_weighted.png', dpi=110)
-        plt.close(fig)
+    series = []
+    for label, sig, bsig in (('acceleration (m/s^2)', run.acc, base.acc if base else {}),
+                             ('deflection (m)', run.defl, base.defl if base else {}),
+                             ('force (N)', run.force, base.force if base else {})):
+        if not sig:
+            continue
+        curves = [Curve(*_decimate(run.t_s, x), n, dict(lw=0.6)) for n, x in sig.items()]
+        curves += [Curve(*_decimate(base.t_s, x), f'{n} (baseline)',
+                         dict(lw=0.6, ls='--', alpha=0.6)) for n, x in bsig.items()]
+        series.append(Panel(curves, ylabel=label, xscale='linear', yscale='linear',
+                            legend=dict(fontsize=6, ncol=4, loc='upper right')))
+    if series:
+        series[-1].xlabel = 'time (s)'
+        figure(out / 'timeseries.png', series, sharex=True, width=10.0)
+        figs.append(('timeseries.png', 'Time series (dashed: baseline)'))
+    psd = []
+    for n in list(run.acc) + list(run.comfort):
+        src, fs = (run.acc, run.fs_hz) if n in run.acc else (run.comfort, run.comfort_fs)
+        f, p = weighted_psd(src[n], fs, direction_of(n))
+        curves = [Curve(f[1:], p[1:], 'run', dict(lw=0.8))]
+        if base is not None:
+            bsrc, bfs = (base.acc, base.fs_hz) if n in base.acc else (base.comfort,
+                                                                      base.comfort_fs)
+            if n in bsrc:
+                f, p = weighted_psd(bsrc[n], bfs, direction_of(n))
+                curves.append(Curve(f[1:], p[1:], 'baseline', dict(lw=0.8, ls='--')))
+        psd.append(Panel(curves, title=n, xlim=(0.1, min(100, fs / 2))))
+    if psd:
+        figure(out / 'psd_weighted.png', psd, ncols=2, supxlabel=FREQUENCY_LABEL,
+               supylabel='weighted PSD ((m/s^2)^2/Hz)')
         figs.append(('psd_weighted.png', 'Comfort-weighted acceleration PSD (Welch, Hamming, '
                      '8 sections, 50 % overlap), run against baseline'))
     if run.defl:
-        fig, axes = plt.subplots(1, len(run.defl), figsize=(2.8 * len(run.defl), 2.8),
-                                 squeeze=False)
-        for ax, (n, x) in zip(axes[0], run.defl.items()):
-            bins = 50
-            ax.hist(x * 1e3, bins=bins, alpha=0.6, density=True, label='run')
+        hist = []
+        for n, x in run.defl.items():
+            h = [Hist(x * 1e3, 'run', alpha=0.6)]
             if base is not None and n in base.defl:
-                ax.hist(base.defl[n] * 1e3, bins=bins, alpha=0.5, density=True,
-                        label='baseline')
-            ax.set_title(n, fontsize=8)
-            ax.set_xlabel('deflection (mm)')
-            ax.legend(fontsize=6)
-        fig.tight_layout()
-        fig.savefig(out / 'deflection_hist.png', dpi=110)
-        plt.close(fig)
+                h.append(Hist(base.defl[n] * 1e3, 'baseline', alpha=0.5))
+            hist.append(Panel(h, title=n, xlabel='deflection (mm)', xscale='linear',
+                              yscale='linear'))
+        figure(out / 'deflection_hist.png', hist, ncols=min(2, len(hist)),
+               supylabel='probability density (1/mm)')
         figs.append(('deflection_hist.png', 'Deflection histograms'))
     return figs
 
