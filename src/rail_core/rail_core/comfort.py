@@ -60,6 +60,8 @@ import math
 from typing import Callable
 
 import numpy as np
+import scipy.linalg as sla
+from scipy.signal import lfilter
 
 from rail_core.statespace import NamedStateSpace
 
@@ -283,7 +285,6 @@ def _section_ss(b: np.ndarray, a: np.ndarray):
 
 def _balance(A, B, C):
     """Square-root balanced realisation of a stable minimal (A, B, C)."""
-    import scipy.linalg as sla
     P = sla.solve_continuous_lyapunov(A, -B @ B.T)
     Q = sla.solve_continuous_lyapunov(A.T, -C.T @ C)
     P, Q = 0.5 * (P + P.T), 0.5 * (Q + Q.T)
@@ -317,7 +318,6 @@ def _foh_modal_filter(filt: WeightingFilter, u: np.ndarray, dt: float) -> np.nda
     For a mode xi' = lam xi + b u with u linear between samples,
     xi[k+1] = e^{lam dt} xi[k] + b dt ((phi1 - phi2) u[k] + phi2 u[k+1]).
     """
-    from scipy.signal import lfilter
     A, B, C, D = filt._cascade()
     lam, V = np.linalg.eig(A)
     if np.linalg.cond(V) > 1e8:   # pragma: no cover - no registered filter has repeated poles

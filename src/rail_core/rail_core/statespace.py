@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+import scipy.io
+import scipy.linalg as sla
 
 __all__ = ['NamedStateSpace', 'ModelFileError']
 
@@ -201,7 +203,6 @@ class NamedStateSpace:
         Bx, Dx = (self.B, self.D) if inputs == 'u' else (self.N, self.M)
         f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
         s = (np.exp(2j * np.pi * f * self.dt) if self.is_discrete else 2j * np.pi * f)
-        import scipy.linalg as sla
         H, Q = sla.hessenberg(self.A, calc_q=True)
         QB = Q.T @ Bx
         CQ = self.C @ Q
@@ -258,7 +259,6 @@ class NamedStateSpace:
         if path.suffix == '.npz':
             np.savez_compressed(path, **{k: np.asarray(v) for k, v in d.items()})
         elif path.suffix == '.mat':
-            import scipy.io
             mat = {k: (np.array(v, dtype=object) if isinstance(v, list) else v)
                    for k, v in d.items()}
             scipy.io.savemat(path, mat, do_compression=True, oned_as='column')
@@ -281,7 +281,6 @@ class NamedStateSpace:
                 with np.load(path, allow_pickle=False) as z:
                     raw = {k: z[k] for k in z.files}
             elif path.suffix == '.mat':
-                import scipy.io
                 raw = {k: v for k, v in scipy.io.loadmat(path).items()
                        if not k.startswith('__')}
             else:

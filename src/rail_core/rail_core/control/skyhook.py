@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from rail_core.control.controller_file import DEFAULT_INPUTS, Controller
+from rail_core.control.controller_file import DEFAULT_INPUTS, DEFAULT_OUTPUTS, Controller
 from rail_core.sim.simulation import discretize
 from rail_core.statespace import NamedStateSpace
 
@@ -140,8 +140,7 @@ def skyhook_statespace(g: SkyhookGains) -> NamedStateSpace:
         ([f'vel2_{m}' for m in MODES] if g.hp_order == 2 else [])
     return NamedStateSpace.build(A, B, None, C, D, None, state_names=names,
                                  input_names=DEFAULT_INPUTS,
-                                 output_names=('act_front_right', 'act_front_left',
-                                               'act_rear_right', 'act_rear_left'))
+                                 output_names=DEFAULT_OUTPUTS)
 
 
 def design_skyhook(gains: SkyhookGains | None = None, rate_hz: float = 1000.0,
