@@ -143,3 +143,23 @@ def test_the_message_layer_re_exports_the_core_vocabulary():
         assert getattr(channels, name) is getattr(signals, name), name
     for name in topics.__all__:
         assert getattr(topics, name) is getattr(signals, name), name
+
+
+def _subcommands(parser):
+    import argparse
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return set(action.choices)
+
+
+def test_the_command_table_names_every_command_and_loads_only_its_module():
+    from rail_core import cli
+    assert _subcommands(cli.build_parser()) == set(cli.COMMANDS)
+    for command, module in cli.COMMANDS.items():
+        registered = _subcommands(cli.build_parser([command, '--help']))
+        assert command in registered
+        assert registered == {c for c, m in cli.COMMANDS.items() if m == module}
+    code = ('import sys\nfrom rail_core import cli\ncli.build_parser(["bag", "info", "x.mcap"])\n'
+            'print(sorted(m for m in sys.modules if m.startswith("rail_core.control")))')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == '[]'

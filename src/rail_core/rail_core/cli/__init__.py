@@ -2,24 +2,41 @@
 
 Every module ``rail_core/cli/cmd_<name>.py`` defines ``register(subparsers)`` which adds its
 subcommand(s) and sets ``func`` on the parser; the function takes the parsed arguments and
-returns an exit code.  Modules are discovered automatically, so a new command group is one
-new file.
+returns an exit code.  :data:`COMMANDS` says which module holds which command, so ``rail
+CMD ...`` imports that one module (and what it needs) and not the whole core; ``rail
+--help`` and an unknown command load them all, to list every command with its help.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
-import pkgutil
 import sys
 
-__all__ = ['main', 'build_parser', 'CliError']
+__all__ = ['main', 'build_parser', 'CliError', 'COMMANDS']
+
+#: Command -> the module of this package that registers it.
+COMMANDS = {
+    'bag': 'cmd_bag', 'comfort': 'cmd_comfort', 'design': 'cmd_control',
+    'evaluate': 'cmd_control', 'tune': 'cmd_control', 'coupling': 'cmd_coupling',
+    'validity': 'cmd_coupling', 'model': 'cmd_model', 'reduce': 'cmd_reduce',
+    'requirements': 'cmd_requirements', 'simulate': 'cmd_simulate', 'track': 'cmd_track',
+}
 
 
 class CliError(Exception):
     """A user-facing error: printed as ``rail: error: ...`` with exit code 2."""
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _modules_for(argv: list[str]) -> list[str]:
+    """The command modules a command line needs: its command's, or all of them."""
+    words = [a for a in argv if not a.startswith('-')]
+    if words and words[0] in COMMANDS:
+        return [COMMANDS[words[0]]]
+    return sorted(set(COMMANDS.values()))
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The ``rail`` parser with the commands ``argv`` needs (all of them without ``argv``)."""
     parser = argparse.ArgumentParser(
         prog='rail',
         description='Active vertical secondary suspension for railway vehicles: model, '
@@ -28,14 +45,15 @@ def build_parser() -> argparse.ArgumentParser:
                         version='%(prog)s ' + __import__('rail_core').__version__)
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     sub.required = True
-    for mod in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
-        if mod.name.startswith('cmd_'):
-            importlib.import_module(f'{__name__}.{mod.name}').register(sub)
+    names = sorted(set(COMMANDS.values())) if argv is None else _modules_for(argv)
+    for name in names:
+        importlib.import_module(f'{__name__}.{name}').register(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
