@@ -31,15 +31,18 @@ uniform sampling).  A uniformly sampled record is used as is, so Wz equals
 """
 from __future__ import annotations
 
+import html as _html
 import math
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
+from scipy.signal import welch
 
 from rail_core import comfort
 from rail_core.bag.reader import BagError, TopicSeries, read_topics
 from rail_core.plotting import FREQUENCY_LABEL, Curve, Hist, Panel, figure
+from rail_core.report import format_table, print_json
 from rail_core.signals import (ACTUATOR_CHANNELS, ACTUATOR_FORCES, ACTUATOR_FORCES_STAMPED,
                                COMFORT_ACCELERATIONS, DIAGNOSTIC_ARRAY, DIAGNOSTICS,
                                FLOAT64_MULTI_ARRAY, JOINT_STATE, MEASUREMENTS, PLANT_FORCES,
@@ -506,7 +509,6 @@ def compare_commands(path, other, topic_map: Optional[Mapping[str, str]] = None,
 def weighted_psd(x: np.ndarray, fs: float, direction: str) -> Tuple[np.ndarray, np.ndarray]:
     """Welch PSD ((m/s^2)^2/Hz) of the comfort-weighted acceleration (thesis 4.2.2:
     Hamming window, 8 sections, 50 % overlap)."""
-    from scipy.signal import welch
     y = _thesis_filter(direction).apply(x, fs, mirror=True)
     nper = max(16, int(2 * y.size / 9))
     return welch(y, fs=fs, window='hamming', nperseg=nper, noverlap=nper // 2)
@@ -612,10 +614,9 @@ def report_tables(result: dict) -> List[Tuple[str, List[str], List[list]]]:
 
 
 def _cell(v) -> str:
-    import html as _h
     if v is None:
         return '-'
-    return f'{v:.4g}' if isinstance(v, float) else _h.escape(str(v))
+    return f'{v:.4g}' if isinstance(v, float) else _html.escape(str(v))
 
 
 def write_report(result: dict, run: RunData, base: Optional[RunData], directory,
@@ -624,7 +625,6 @@ def write_report(result: dict, run: RunData, base: Optional[RunData], directory,
 
     Returns the paths written.
     """
-    from rail_core.report import format_table, print_json
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     figs = _figures(run, base, out)
@@ -649,20 +649,19 @@ def write_report(result: dict, run: RunData, base: Optional[RunData], directory,
         print_json(result, f)
     paths.append(out / 'analysis.json')
     if html:
-        import html as _h
-        body = [f'<h1>Run analysis: {_h.escape(Path(r["path"]).name)}</h1><ul>']
-        body += [f'<li>{_h.escape(line[2:])}</li>' for line in md[2:] if line.startswith('- ')]
+        body = [f'<h1>Run analysis: {_html.escape(Path(r["path"]).name)}</h1><ul>']
+        body += [f'<li>{_html.escape(line[2:])}</li>' for line in md[2:] if line.startswith('- ')]
         body.append('</ul>')
         for title, headers, rows in tabs:
-            body.append(f'<h2>{_h.escape(title)}</h2><table border="1" cellpadding="3" '
+            body.append(f'<h2>{_html.escape(title)}</h2><table border="1" cellpadding="3" '
                         'style="border-collapse:collapse">')
-            body.append('<tr>' + ''.join(f'<th>{_h.escape(str(x))}</th>' for x in headers)
+            body.append('<tr>' + ''.join(f'<th>{_html.escape(str(x))}</th>' for x in headers)
                         + '</tr>')
             for row in rows:
                 body.append('<tr>' + ''.join(f'<td>{_cell(v)}</td>' for v in row) + '</tr>')
             body.append('</table>')
         for fname, caption in figs:
-            body.append(f'<h2>{_h.escape(caption)}</h2><img src="{fname}" '
+            body.append(f'<h2>{_html.escape(caption)}</h2><img src="{fname}" '
                         'style="max-width:100%">')
         (out / 'report.html').write_text('<!DOCTYPE html><html><head><meta charset="utf-8">'
                                          '<title>Run analysis</title></head><body>'
