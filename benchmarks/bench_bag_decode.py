@@ -6,8 +6,8 @@ Makes a synthetic one-hour 1 kHz run in a temporary directory: ``/rail/measureme
 10.8 million messages, zstd chunks of ~1 MB with MessageIndex records (as the recorder's
 mcap writer lays them out).  The message bytes are real CDR: one message per topic is
 serialised by rclpy (``serialize_message``) and the copies get their own stamps and
-values.  Because the mcap Python writer needs ~11 us per message (two minutes for this
-bag), the chunks are assembled here with numpy (same record layout, no summary section:
+values.  The mcap Python writer would take minutes for this bag, so the chunks are
+assembled here with numpy (same record layout, no summary section:
 readers fall back to streaming, which is what both decoders do anyway).
 
 Then, in the same process:
@@ -18,11 +18,11 @@ Then, in the same process:
 - generic: ``mcap.reader.make_reader(..., decoder_factories=[mcap_ros2 DecoderFactory])
   .iter_decoded_messages()`` over the first ``--generic-messages`` messages (scaled) of
   a one-minute bag from the same generator (same messages per second; on the one-hour
-  file mcap's reader, which finds no summary and falls back to streaming, measured ~20x
-  slower still, so this is the generous baseline);
+  file mcap's reader finds no summary and falls back to streaming, slower still, so this
+  is the generous baseline);
 
 and prints messages/s, the ratio, the peak RSS, and checks that both decoders agree on
-the subset.  No assertions on speed (shared machine); the targets of issue 7 are
+the subset.  No assertions on speed (shared machine); the targets are
 >= 1e6 messages/s and >= 20x the generic decoder.
 
 Run:  .venv/bin/python benchmarks/bench_bag_decode.py [--minutes 60] [--generic-messages 60000]

@@ -1,4 +1,4 @@
-"""Bag analysis and playback (issue 7): bulk decoding, indices, robustness, CLI, replay.
+"""Bag analysis and playback: bulk decoding, indices, robustness, CLI, replay.
 
 Synthetic runs are written with the recorder's :class:`Ros2McapWriter` (real MCAP, real
 CDR from rclpy ``serialize_message``; for the rosbags deserialisation check, CDR from
@@ -527,11 +527,10 @@ N_PLAY = 200          # 1 s at 200 Hz, played in 0.5 s
 #: or a drift fails it), their median distance from that line 20 ms, and the player's own
 #: median lateness (publish time against its deadline) 2 ms. Checked to fail with the
 #: player's rate off by 1.5 % or 3 % and with a player sending in batches of 0.1 s.
-#: Single receive times are not bounded: their spread is the host's (a stall of the player,
-#: DDS or this subscriber delays samples, and the player then catches up with its absolute
-#: schedule). CI of stop 11 failed on a bound on the maximum (47 ms against 25 ms, median
-#: 0.7 ms); beside three busy processes a 5 ms bound on the median distance failed
-#: (5.9 ms, with the player's own median lateness at 0.65 ms).
+#: Single receive times are not bounded, nor is their median held tighter than 20 ms: their
+#: spread is the host's (a stall of the player, DDS or this subscriber delays samples, and
+#: the player then catches up with its absolute schedule), and on a loaded shared host it
+#: exceeds a few milliseconds while the player itself keeps to its schedule.
 PLAY_RATE_TOL, PLAY_SPREAD_S, PLAY_LATE_MS = 0.01, 0.02, 2.0
 
 

@@ -11,6 +11,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rail_msgs_py</exec_depend>
+  <exec_depend>rail_core</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- also needs the Python `mcap` writer (PyPI: mcap; pinned in ros2_ws/requirements.txt) -->
 

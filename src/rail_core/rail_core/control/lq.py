@@ -49,7 +49,6 @@ from rail_core.control.design_model import (DESIGN_OUTPUTS, DesignSet, design_ka
 from rail_core.control.evaluation import EvalSpec
 from rail_core.control.observer import observer_compensator
 from rail_core.model.vehicle import MEASURED_OUTPUTS, build_vehicle_model
-from rail_core.reduction.balanced import balanced_residualization
 from rail_core.signals import POSITIONS
 from rail_core.sim.simulation import discretize, simulate
 from rail_core.statespace import NamedStateSpace
