@@ -1072,18 +1072,28 @@ def test_a_stop_during_start_up_is_a_clean_stop(ros_ctx, tmp_path, who, sig):
     ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')
     prog, cmd = {'sim': ('sim_node', SIM + _args(mode='lockstep')),
                  'controller': ('controller_node', CTL + _args(controller_file=ctl_file))}[who]
-    # a name of its own: the graph still lists the nodes of earlier tests for a while
-    name = f'start_up_{who}_{os.getpid()}_{int(sig)}'
-    p = Proc(cmd + ['-r', f'__node:={name}'], tmp_path, who)
-    try:
-        assert spin_until(lambda: name in node.get_node_names(), 60), p.output()
-        p.p.send_signal(sig)
-        rc = p.p.wait(60)
-    finally:
-        p.stop()
-    out = p.output()
-    assert rc == 0 and 'Traceback' not in out, out
-    assert f'{prog}: stopped during start-up' in out, out
+    # The node is in the graph before its start-up ends, and the signal is sent as soon as
+    # it is seen there; on a host that is quick (or a discovery that is slow) the start-up
+    # can still have ended first. Such an attempt says nothing about a stop during start-up
+    # (the node logged its start-up's last line, then stopped normally): it is repeated.
+    # A traceback or another exit code fails at once.
+    started = {'sim': 'plant: ', 'controller': f'controller {ctl_file}: '}[who]
+    for attempt in range(4):
+        # a name of its own: the graph still lists the nodes of earlier tests for a while
+        name = f'start_up_{who}_{os.getpid()}_{int(sig)}_{attempt}'
+        p = Proc(cmd + ['-r', f'__node:={name}'], tmp_path, f'{who}{attempt}')
+        try:
+            assert spin_until(lambda: name in node.get_node_names(), 60), p.output()
+            p.p.send_signal(sig)
+            rc = p.p.wait(60)
+        finally:
+            p.stop()
+        out = p.output()
+        assert rc == 0 and 'Traceback' not in out, out
+        if f'{prog}: stopped during start-up' in out:
+            return
+        assert started in out, out          # neither stopped during nor after start-up
+    pytest.fail(f'the signal never arrived during the start-up in {attempt + 1} attempts')
 
 
 @ros
