@@ -191,7 +191,7 @@ class ControllerNode(RailNode):
         after the newest measurement (the controller's clock), with the loop's stalls."""
         if self.rt.zero_reached != self._zero_logged:
             self._zero_logged = self.rt.zero_reached
-            self.get_logger().error(
+            self.get_logger().warning(
                 f'forces at zero {self.rt.stale_to_zero_s:.3f} s after the newest '
                 f'measurement (loop stalls so far: {self.rt.loop_stalls}, '
                 f'{self.rt.loop_stall_total_s:.3f} s)')
@@ -287,7 +287,7 @@ class ControllerNode(RailNode):
         self.rt.check_watchdog(now)
         if self.rt.state == WatchdogState.STALE:
             if was != WatchdogState.STALE:
-                self.get_logger().error('measurement stream stale: forces ramp to zero')
+                self.get_logger().warning('measurement stream stale: forces ramp to zero')
             u = self.rt.update(now)
             self.rt.reset_timing()
             self._publish(u, self.rt.y_stamp_ns or 0)
