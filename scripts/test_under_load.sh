@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The test suite on a deliberately noisy host: N busy processes (default 3, on this
 # 2-core machine) and one that bursts 200 ms of every 500, beside the tests, to find
-# timing assumptions before a shared CI machine does (stop 12: a playback bound, a
-# lock-step history depth and rclpy's padding garbage showed up this way).
+# timing assumptions before a shared CI machine does (bounds on single samples' timing,
+# queue depths, anything that holds only on an idle host).
 #   scripts/test_under_load.sh [N_BUSY] [pytest args...]
 # Exit code: the test command's. The load processes are stopped on exit.
 set -uo pipefail
