@@ -185,3 +185,50 @@ def test_rail_numba_0_selects_the_numpy_twins(monkeypatch):
     assert compiled.get('lti_limits') is not compiled.REFERENCE['lti_limits']
     assert compiled.get('lti_limits', compiled=False) is compiled.REFERENCE['lti_limits']
     assert compiled.status().startswith('compiled (numba ')
+
+
+def _limited_case(seed=3, T=400):
+    """A stable random discrete plant and controller whose command hits both limits."""
+    rng = np.random.default_rng(seed)
+
+    def stable(n, rho):
+        A = rng.standard_normal((n, n))
+        return A * (rho / max(abs(np.linalg.eigvals(A))))
+    nx, nc, nu, nm, no, nw = 12, 5, 4, 8, 6, 3
+    mats = [stable(nx, 0.95), rng.standard_normal((nx, nu)) * 0.1,
+            rng.standard_normal((nm, nx)), rng.standard_normal((no, nx)),
+            stable(nc, 0.9), rng.standard_normal((nc, nm)) * 0.1,
+            rng.standard_normal((nu, nc)), rng.standard_normal((nu, nm))]
+    Ad, Bd, Cm, _, Ac, Bc, Cc, Dc = mats
+    for _ in range(60):                 # controller gains small enough for a stable loop
+        cl = np.block([[Ad + Bd @ Dc @ Cm, Bd @ Cc], [Bc @ Cm, Ac]])
+        if max(abs(np.linalg.eigvals(cl))) < 0.98:
+            break
+        Cc *= 0.7
+        Dc *= 0.7
+    W = rng.standard_normal((T, nw))
+    N, Mm, Mo = (rng.standard_normal((nx, nw)), rng.standard_normal((nm, nw)),
+                 rng.standard_normal((no, nw)))
+    return mats, W @ N.T, W @ Mm.T, W @ Mo.T, (nx, nc, nu, no)
+
+
+def _run_limited(fn, case, f, du):
+    mats, NW, MmW, MoW, (nx, nc, nu, no) = case
+    x, xc, up = np.zeros(nx), np.zeros(nc), np.zeros(nu)
+    Y, U = np.empty((len(NW), no)), np.empty((len(NW), nu))
+    n_sat = fn(*mats, NW, MmW, MoW, x, xc, up, f, du, Y, U)
+    return n_sat, Y, U, x, xc
+
+
+def test_limited_loop_matches_numpy_and_hits_both_limits():
+    fast, ref = _pair('limited_loop')
+    case = _limited_case()
+    _, _, U0, _, _ = _run_limited(ref, case, np.inf, np.inf)        # no limit active
+    f, du = 0.6 * np.abs(U0).max(), 0.6 * np.abs(np.diff(U0, axis=0)).max()
+    out = {name: _run_limited(fn, case, f, du) for name, fn in (('fast', fast), ('ref', ref))}
+    assert out['fast'][0] == out['ref'][0] and 0 < out['ref'][0] < len(U0)
+    for a, b in zip(out['fast'][1:], out['ref'][1:]):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * np.abs(b).max())
+    U = out['ref'][2]
+    assert np.abs(U).max() == pytest.approx(f)                   # the force limit is reached
+    assert np.abs(np.diff(U, axis=0)).max() == pytest.approx(du)  # and the rate limit

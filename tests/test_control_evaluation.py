@@ -77,6 +77,47 @@ def test_limits_are_applied_step_by_step_when_exceeded():
     assert r['max_force_n'] <= 2000.0 + 1e-9
 
 
+def _textbook_limited_loop(dplant, dctrl, measured, W, limit, rate_limit, outputs):
+    """The closed loop with limits written out sample by sample, as the thesis would."""
+    im, io = dplant.output_index(measured), dplant.output_index(outputs)
+    x, xc, u_prev = np.zeros(dplant.n_states), np.zeros(dctrl.n_states), np.zeros(4)
+    Y, U = [], []
+    for w in W:
+        ym = dplant.C[im] @ x + dplant.M[im] @ w
+        u = dctrl.C @ xc + dctrl.D @ ym
+        u = np.clip(np.clip(u, u_prev - rate_limit * dplant.dt, u_prev + rate_limit * dplant.dt),
+                    -limit, limit)
+        Y.append(dplant.C[io] @ x + dplant.M[io] @ w)
+        U.append(u)
+        xc = dctrl.A @ xc + dctrl.B @ ym
+        x = dplant.A @ x + dplant.B @ u + dplant.N @ w
+        u_prev = u
+    return np.array(Y), np.array(U)
+
+
+@pytest.mark.parametrize('chunk', [8192, 37])
+def test_limited_closed_loop_is_the_textbook_loop_in_any_chunking(monkeypatch, chunk):
+    from rail_core.control import evaluation as ev
+    from rail_core.sim.simulation import discretize
+    monkeypatch.setattr(ev, '_LIMITED_CHUNK', chunk)
+    Dc = np.zeros((4, 8))
+    Dc[[0, 1, 2, 3], [2, 3, 6, 7]] = -3e6                # big forces: both limits active
+    ctrl = static_gain_controller(Dc, force_limit_n=2000.0)
+    spec = EvalSpec(**SHORT, noise=None)
+    plant = discretize(ev.active_plant(spec, ctrl), 1e-3)
+    _, W, names = ev.run_inputs(spec.spectrum, spec.seed, 100.0, 1.0, None, spec.speed_kmh,
+                                None, 0.0, tuple(plant.meta['axle_x_m']), 1000.0)
+    W = W[:, [list(names).index(n) for n in plant.disturbance_names]]
+    measured = list(ctrl.input_names)
+    outs = list(ctrl.input_names[:4])
+    dctrl = ctrl.as_statespace()
+    Y, U, n_sat = ev._simulate_limited(plant, dctrl, measured, W, 2000.0, 2e6, outs)
+    Yr, Ur = _textbook_limited_loop(plant, dctrl, measured, W, 2000.0, 2e6, outs)
+    assert 0 < n_sat < len(W)
+    np.testing.assert_allclose(U, Ur, rtol=1e-9, atol=1e-9 * np.abs(Ur).max())
+    np.testing.assert_allclose(Y, Yr, rtol=1e-9, atol=1e-9 * np.abs(Yr).max())
+
+
 def test_criteria_margin_and_objective():
     pos = {p: dict(wz_ratio=0.7, deflection_ratio=0.9) for p in
            ('front_right', 'front_left', 'rear_right', 'rear_left')}

@@ -47,6 +47,15 @@ Kernels
     scratch of length ``ABN.shape[1]``). Returns ``1 * force_limited + 2 * rate_limited``.
 ``matvec2(A, x, B, w, out) -> None``
     ``out = A x + B w`` (outputs of a state-space model at one sample).
+``limited_loop(Ad, Bd, Cm, Co, Ac, Bc, Cc, Dc, NW, MmW, MoW, x, xc, u_prev, f, du, Y, U) -> int``
+    The offline closed loop of a discrete plant and controller with the command limited
+    (force ``+-f``, rate ``+-du`` per sample), over the rows of ``NW = W N_d'``, ``MmW = W
+    M_m'`` and ``MoW = W M_o'`` (the disturbance's share, one matrix product each, done by
+    the caller): per sample ``y_m = C_m x + MmW[k]``, ``u = clip(C_c x_c + D_c y_m)``,
+    ``Y[k] = C_o x + MoW[k]``, ``U[k] = u``, ``x_c <- A_c x_c + B_c y_m``, ``x <- A_d x +
+    B_d u + NW[k]``. ``x``, ``xc`` and ``u_prev`` carry the state in and out (so a long
+    run goes chunk by chunk); returns the number of samples at which a limit was active.
+    Not part of :func:`warm_up`: no node calls it.
 """
 from __future__ import annotations
 
@@ -113,11 +122,28 @@ def _matvec2_np(A, x, B, w, out):
     np.add(A @ x, B @ w, out=out)
 
 
+def _limited_loop_np(Ad, Bd, Cm, Co, Ac, Bc, Cc, Dc, NW, MmW, MoW, x, xc, u_prev, f, du,
+                     Y, U):
+    n_sat = 0
+    for k in range(NW.shape[0]):
+        ym = Cm @ x + MmW[k]
+        u = Cc @ xc + Dc @ ym
+        u_lim = np.clip(np.clip(u, u_prev - du, u_prev + du), -f, f)
+        n_sat += int(np.any(u_lim != u))
+        Y[k] = Co @ x + MoW[k]
+        U[k] = u_lim
+        xc[:] = Ac @ xc + Bc @ ym
+        x[:] = Ad @ x + Bd @ u_lim + NW[k]
+        u_prev[:] = u_lim
+    return n_sat
+
+
 #: the numpy reference of every kernel, by name
 REFERENCE = {'lti_limits': _lti_limits_np, 'all_finite': _all_finite_np,
              'checked_lti_limits': _checked_lti_limits_np,
              'frame_lti_limits': _frame_lti_limits_np,
-             'plant_step': _plant_step_np, 'matvec2': _matvec2_np}
+             'plant_step': _plant_step_np, 'matvec2': _matvec2_np,
+             'limited_loop': _limited_loop_np}
 
 
 # ---------------------------------------------------------------------------- compiled
@@ -263,10 +289,65 @@ def _compile_plant(jit) -> dict:
     return {'plant_step': plant_step, 'matvec2': matvec2}
 
 
+def _compile_offline(jit) -> dict:
+    """The offline kernel ``limited_loop`` (evaluation's closed loop with limits)."""
+
+    @jit
+    def _mv(A, v, out):
+        for r in range(A.shape[0]):
+            s = 0.0
+            for c in range(A.shape[1]):
+                s += A[r, c] * v[c]
+            out[r] = s
+
+    @jit
+    def limited_loop(Ad, Bd, Cm, Co, Ac, Bc, Cc, Dc, NW, MmW, MoW, x, xc, u_prev, f, du,
+                     Y, U):
+        nx, nc, nu, nm = Ad.shape[0], Ac.shape[0], Bd.shape[1], Cm.shape[0]
+        ym, u, t1, t2 = np.empty(nm), np.empty(nu), np.empty(nx), np.empty(nc)
+        tu, tm = np.empty(nu), np.empty(nx)
+        n_sat = 0
+        for k in range(NW.shape[0]):
+            _mv(Cm, x, ym)
+            for i in range(nm):
+                ym[i] += MmW[k, i]
+            _mv(Cc, xc, u)
+            _mv(Dc, ym, tu)
+            sat = False
+            for i in range(nu):
+                raw = u[i] + tu[i]
+                v = min(max(min(max(raw, u_prev[i] - du), u_prev[i] + du), -f), f)
+                if v != raw:
+                    sat = True
+                u[i] = v
+                U[k, i] = v
+            n_sat += 1 if sat else 0
+            for r in range(Co.shape[0]):
+                s = MoW[k, r]
+                for c in range(nx):
+                    s += Co[r, c] * x[c]
+                Y[k, r] = s
+            _mv(Ac, xc, t2)
+            for r in range(nc):
+                s = t2[r]
+                for c in range(nm):
+                    s += Bc[r, c] * ym[c]
+                xc[r] = s
+            _mv(Ad, x, t1)
+            _mv(Bd, u, tm)
+            for r in range(nx):
+                x[r] = t1[r] + tm[r] + NW[k, r]
+            for i in range(nu):
+                u_prev[i] = u[i]
+        return n_sat
+
+    return {'limited_loop': limited_loop}
+
+
 def _compile() -> dict:
     """Every kernel compiled (lazily, by numba), by name; ImportError without numba."""
     jit = _jit()
-    return {**_compile_controller(jit), **_compile_plant(jit)}
+    return {**_compile_controller(jit), **_compile_plant(jit), **_compile_offline(jit)}
 
 
 _compiled = None

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rail_core import compiled
 from rail_core.comfort import ride_index_wz
 from rail_core.control.controller_file import Controller
 from rail_core.model.actuator import (ActuatorModel, SensorNoise, with_actuator_dynamics,
@@ -126,33 +127,39 @@ def _noise(spec: EvalSpec, names, n_samples) -> np.ndarray:
     return rng.normal(size=(n_samples, len(names))) * std
 
 
-def _simulate_limited(dplant, dctrl, measured, W, limit, rate_limit, outputs):
-    """Step-by-step closed loop with force and rate limits on the command."""
+#: Samples per chunk of the limited closed loop: the disturbance's share is computed for a
+#: chunk at a time (a few MB), so a long run never holds it whole.
+_LIMITED_CHUNK = 8192
+
+
+def _simulate_limited(dplant, dctrl, measured, W, limit, rate_limit, outputs,
+                      use_compiled: bool = True):
+    """Closed loop with force and rate limits on the command, sample by sample.
+
+    The disturbance's share of the plant state, the measured and the evaluated outputs is
+    one matrix product per chunk; the recursion runs in the compiled ``limited_loop``
+    kernel (:mod:`rail_core.compiled`; its numpy twin without numba or when
+    ``use_compiled`` is false).
+    """
     im = dplant.output_index(measured)
     io = dplant.output_index(outputs)
-    Ad, Bd, Nd = dplant.A, dplant.B, dplant.N
-    Cm, Mm = dplant.C[im], dplant.M[im]
-    Co, Mo = dplant.C[io], dplant.M[io]
-    Ac, Bc, Cc, Dc = dctrl.A, dctrl.B, dctrl.C, dctrl.D
+    Cm, Mm = np.ascontiguousarray(dplant.C[im]), dplant.M[im]
+    Co, Mo = np.ascontiguousarray(dplant.C[io]), dplant.M[io]
+    mats = [np.ascontiguousarray(a, dtype=float) for a in
+            (dplant.A, dplant.B, Cm, Co, dctrl.A, dctrl.B, dctrl.C, dctrl.D)]
+    loop = compiled.get('limited_loop', compiled=use_compiled)
     x = np.zeros(dplant.n_states)
     xc = np.zeros(dctrl.n_states)
     u_prev = np.zeros(dplant.n_inputs)
-    du_max = rate_limit * dplant.dt
+    du_max = float(rate_limit * dplant.dt)
     T = W.shape[0]
     Y = np.empty((T, len(io)))
     U = np.empty((T, dplant.n_inputs))
     n_sat = 0
-    for k in range(T):
-        w = W[k]
-        ym = Cm @ x + Mm @ w
-        u = Cc @ xc + Dc @ ym
-        u_lim = np.clip(np.clip(u, u_prev - du_max, u_prev + du_max), -limit, limit)
-        n_sat += int(np.any(u_lim != u))
-        Y[k] = Co @ x + Mo @ w
-        U[k] = u_lim
-        xc = Ac @ xc + Bc @ ym
-        x = Ad @ x + Bd @ u_lim + Nd @ w
-        u_prev = u_lim
+    for k0 in range(0, T, _LIMITED_CHUNK):
+        Wk = W[k0:k0 + _LIMITED_CHUNK]
+        n_sat += int(loop(*mats, Wk @ dplant.N.T, Wk @ Mm.T, Wk @ Mo.T, x, xc, u_prev,
+                          float(limit), du_max, Y[k0:k0 + len(Wk)], U[k0:k0 + len(Wk)]))
     return Y, U, n_sat
 
 
