@@ -1,15 +1,19 @@
-"""Benchmark: the closed loop with force and rate limits (rail_core.control.evaluation).
+"""Benchmark: the closed loop with force and rate limits (rail_core.sim.limited).
 
 The run ``rail evaluate`` repeats sample by sample when a linear run would exceed the
 actuator's limits: the full vehicle model with the actuator model (the truth plant) in
 closed loop with a shipped controller file, on a generated track, with a force limit low
 enough that the limits act. Timed in the same process, alternated, best of ``--rounds``:
 
-- compiled: ``_simulate_limited`` with the compiled ``limited_loop`` kernel;
-- numpy: the same with the kernel's numpy twin (the per-sample numpy loop).
+- numpy: the kernel's numpy twin on the dense plant (the per-sample numpy loop, the
+  baseline);
+- compiled dense: the compiled ``limited_loop`` kernel on the dense plant;
+- compiled modal: the same on the plant in real modal form (O(n) per sample), what
+  ``rail evaluate`` runs when the form is well conditioned.
 
-Prints the real-time factor of each (simulated seconds per wall second) and their ratio;
-checks that both give the same forces. No timing assertions.
+Each includes its set-up (modal form, chunked products). Prints the real-time factor of
+each (simulated seconds per wall second) and the ratios to the baseline; checks that all
+give the same forces. No timing assertions.
 
 Run:  .venv/bin/python benchmarks/bench_closed_loop.py [--seconds 20] [--rounds 3]
 """
@@ -27,6 +31,7 @@ import numpy as np
 from rail_core import compiled
 from rail_core.control import evaluation as ev
 from rail_core.control.controller_file import load_controller
+from rail_core.sim.limited import simulate_limited
 from rail_core.sim.simulation import discretize
 
 CONTROLLER = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'controllers' / 'best-parallel.json'
@@ -52,24 +57,28 @@ def main(argv=None) -> int:
     print(f'plant {plant.n_states} states, controller {dctrl.n_states} states, '
           f'{len(W)} samples ({len(W) / ctrl.rate_hz:g} s), force limit {args.force_limit:g} N, '
           f'kernels {compiled.status()}')
-    ev._simulate_limited(plant, dctrl, measured, W[:10], args.force_limit, 2e6, outs)  # compile
-    best = {'compiled': np.inf, 'numpy': np.inf}
+    variants = {'numpy': dict(use_compiled=False, modal=False),
+                'compiled dense': dict(modal=False), 'compiled modal': dict(modal=True)}
+    for kw in variants.values():                                   # compile once
+        simulate_limited(plant, dctrl, measured, W[:10], args.force_limit, 2e6, outs, **kw)
+    best = {name: np.inf for name in variants}
     results = {}
     for _ in range(max(args.rounds, 1)):
-        for name in best:
+        for name, kw in variants.items():
             t0 = time.perf_counter()
-            _, U, n_sat = ev._simulate_limited(plant, dctrl, measured, W, args.force_limit,
-                                               2e6, outs, use_compiled=(name == 'compiled'))
+            _, U, n_sat = simulate_limited(plant, dctrl, measured, W, args.force_limit, 2e6,
+                                           outs, **kw)
             best[name] = min(best[name], time.perf_counter() - t0)
             results[name] = (U, n_sat)
-    dU = np.abs(results['compiled'][0] - results['numpy'][0]).max()
     sim_s = len(W) / ctrl.rate_hz
+    base = results['numpy'][0]
     for name in best:
-        print(f'{name:9s} {best[name]:8.3f} s   real-time factor {sim_s / best[name]:8.1f}x')
-    print(f'saturated samples {results["numpy"][1]} of {len(W)}; '
-          f'max |dU| compiled - numpy {dU:.3g} N')
-    print(f'RATIO numpy / compiled: {best["numpy"] / best["compiled"]:.2f}x; '
-          f'real-time factor {sim_s / best["compiled"]:.1f}x')
+        dU = np.abs(results[name][0] - base).max()
+        print(f'{name:15s} {best[name]:8.3f} s   real-time factor {sim_s / best[name]:8.1f}x'
+              f'   numpy / this {best["numpy"] / best[name]:6.2f}x   max |dU| {dU:.2g} N')
+    print(f'saturated samples {results["numpy"][1]} of {len(W)}')
+    print(f'RATIO numpy / compiled modal: {best["numpy"] / best["compiled modal"]:.2f}x; '
+          f'real-time factor {sim_s / best["compiled modal"]:.1f}x')
     return 0
 
 

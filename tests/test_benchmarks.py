@@ -28,7 +28,7 @@ CASES = [
     ('bench_simulation.py', ['--seconds', '1', '--states', '50', '--loop-seconds', '0.5'],
      rf'real-time factor {_NUMBER}x', False),
     ('bench_closed_loop.py', ['--seconds', '0.5', '--rounds', '1'],
-     rf'RATIO numpy / compiled: {_NUMBER}x; real-time factor {_NUMBER}x', False),
+     rf'RATIO numpy / compiled modal: {_NUMBER}x; real-time factor {_NUMBER}x', False),
     ('bench_bag_decode.py', ['--minutes', '0.05', '--generic-messages', '100', '--repeat',
                              '1'], rf'RATIO bulk/generic: {_NUMBER}x', False),
     ('bench_publish.py', ['--n', '20'],

@@ -188,18 +188,24 @@ def test_rail_numba_0_selects_the_numpy_twins(monkeypatch):
 
 
 def _limited_case(seed=3, T=400):
-    """A stable random discrete plant and controller whose command hits both limits."""
+    """A stable discrete plant in real modal form (its banded matrix and the same matrix
+    dense) and a controller: the command hits both limits at 60 % of its unlimited peaks."""
     rng = np.random.default_rng(seed)
-
-    def stable(n, rho):
-        A = rng.standard_normal((n, n))
-        return A * (rho / max(abs(np.linalg.eigvals(A))))
-    nx, nc, nu, nm, no, nw = 12, 5, 4, 8, 6, 3
-    mats = [stable(nx, 0.95), rng.standard_normal((nx, nu)) * 0.1,
-            rng.standard_normal((nm, nx)), rng.standard_normal((no, nx)),
-            stable(nc, 0.9), rng.standard_normal((nc, nm)) * 0.1,
-            rng.standard_normal((nu, nc)), rng.standard_normal((nu, nm))]
-    Ad, Bd, Cm, _, Ac, Bc, Cc, Dc = mats
+    nx, nc, nu, nm, nw = 12, 5, 4, 8, 3
+    d, e, f = np.zeros(nx), np.zeros(nx), np.zeros(nx)
+    for i in range(0, nx, 2):                       # pairs 0.95 exp(+-i theta), one real
+        if i == nx - 2:
+            d[i], d[i + 1] = 0.9, -0.5
+            continue
+        r, th = rng.uniform(0.8, 0.97), rng.uniform(0.05, 1.0)
+        d[i] = d[i + 1] = r * np.cos(th)
+        e[i], f[i + 1] = r * np.sin(th), -r * np.sin(th)
+    Ad = np.diag(d) + np.diag(e[:-1], 1) + np.diag(f[1:], -1)
+    Bd, Cm = rng.standard_normal((nx, nu)) * 0.1, rng.standard_normal((nm, nx))
+    Ac = rng.standard_normal((nc, nc))
+    Ac *= 0.9 / max(abs(np.linalg.eigvals(Ac)))
+    Bc, Cc, Dc = (rng.standard_normal((nc, nm)) * 0.1, rng.standard_normal((nu, nc)),
+                  rng.standard_normal((nu, nm)))
     for _ in range(60):                 # controller gains small enough for a stable loop
         cl = np.block([[Ad + Bd @ Dc @ Cm, Bd @ Cc], [Bc @ Cm, Ac]])
         if max(abs(np.linalg.eigvals(cl))) < 0.98:
@@ -207,28 +213,34 @@ def _limited_case(seed=3, T=400):
         Cc *= 0.7
         Dc *= 0.7
     W = rng.standard_normal((T, nw))
-    N, Mm, Mo = (rng.standard_normal((nx, nw)), rng.standard_normal((nm, nw)),
-                 rng.standard_normal((no, nw)))
-    return mats, W @ N.T, W @ Mm.T, W @ Mo.T, (nx, nc, nu, no)
+    NW, MmW = W @ rng.standard_normal((nx, nw)).T, W @ rng.standard_normal((nm, nw)).T
+    return dict(Ad=Ad, bands=(d, e, f), rest=(Bd, Cm, Ac, Bc, Cc, Dc), NW=NW, MmW=MmW)
 
 
-def _run_limited(fn, case, f, du):
-    mats, NW, MmW, MoW, (nx, nc, nu, no) = case
-    x, xc, up = np.zeros(nx), np.zeros(nc), np.zeros(nu)
-    Y, U = np.empty((len(NW), no)), np.empty((len(NW), nu))
-    n_sat = fn(*mats, NW, MmW, MoW, x, xc, up, f, du, Y, U)
-    return n_sat, Y, U, x, xc
+def _run_limited(fn, case, flim, du, banded=False):
+    A = np.zeros((0, 0)) if banded else case['Ad']
+    Bd, Cm, Ac = case['rest'][:3]
+    x, xc, up = np.zeros(Bd.shape[0]), np.zeros(Ac.shape[0]), np.zeros(Bd.shape[1])
+    n = len(case['NW'])
+    X, U = np.empty((n, Bd.shape[0])), np.empty((n, Bd.shape[1]))
+    n_sat = fn(A, *case['bands'], *case['rest'], case['NW'], case['MmW'], x, xc, up, flim,
+               du, X, U)
+    return n_sat, X, U, x, xc
 
 
-def test_limited_loop_matches_numpy_and_hits_both_limits():
+@pytest.mark.parametrize('banded', [False, True])
+def test_limited_loop_matches_numpy_and_hits_both_limits(banded):
     fast, ref = _pair('limited_loop')
     case = _limited_case()
     _, _, U0, _, _ = _run_limited(ref, case, np.inf, np.inf)        # no limit active
-    f, du = 0.6 * np.abs(U0).max(), 0.6 * np.abs(np.diff(U0, axis=0)).max()
-    out = {name: _run_limited(fn, case, f, du) for name, fn in (('fast', fast), ('ref', ref))}
-    assert out['fast'][0] == out['ref'][0] and 0 < out['ref'][0] < len(U0)
-    for a, b in zip(out['fast'][1:], out['ref'][1:]):
-        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * np.abs(b).max())
-    U = out['ref'][2]
-    assert np.abs(U).max() == pytest.approx(f)                   # the force limit is reached
+    flim, du = 0.6 * np.abs(U0).max(), 0.6 * np.abs(np.diff(U0, axis=0)).max()
+    dense = _run_limited(ref, case, flim, du)
+    out = {name: _run_limited(fn, case, flim, du, banded) for name, fn in
+           (('fast', fast), ('ref', ref))}
+    for name in out:                    # compiled and numpy, banded or dense: the same run
+        assert out[name][0] == dense[0] and 0 < dense[0] < len(U0)
+        for a, b in zip(out[name][1:], dense[1:]):
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * np.abs(b).max())
+    U = dense[2]
+    assert np.abs(U).max() == pytest.approx(flim)                # the force limit is reached
     assert np.abs(np.diff(U, axis=0)).max() == pytest.approx(du)  # and the rate limit

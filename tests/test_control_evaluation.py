@@ -95,11 +95,12 @@ def _textbook_limited_loop(dplant, dctrl, measured, W, limit, rate_limit, output
     return np.array(Y), np.array(U)
 
 
-@pytest.mark.parametrize('chunk', [8192, 37])
-def test_limited_closed_loop_is_the_textbook_loop_in_any_chunking(monkeypatch, chunk):
+@pytest.mark.parametrize('chunk, modal', [(8192, False), (8192, True), (37, True)])
+def test_limited_closed_loop_is_the_textbook_loop_in_any_chunking(monkeypatch, chunk, modal):
     from rail_core.control import evaluation as ev
+    from rail_core.sim import limited
     from rail_core.sim.simulation import discretize
-    monkeypatch.setattr(ev, '_LIMITED_CHUNK', chunk)
+    monkeypatch.setattr(limited, 'CHUNK', chunk)
     Dc = np.zeros((4, 8))
     Dc[[0, 1, 2, 3], [2, 3, 6, 7]] = -3e6                # big forces: both limits active
     ctrl = static_gain_controller(Dc, force_limit_n=2000.0)
@@ -111,7 +112,8 @@ def test_limited_closed_loop_is_the_textbook_loop_in_any_chunking(monkeypatch, c
     measured = list(ctrl.input_names)
     outs = list(ctrl.input_names[:4])
     dctrl = ctrl.as_statespace()
-    Y, U, n_sat = ev._simulate_limited(plant, dctrl, measured, W, 2000.0, 2e6, outs)
+    Y, U, n_sat = limited.simulate_limited(plant, dctrl, measured, W, 2000.0, 2e6, outs,
+                                           modal=modal)
     Yr, Ur = _textbook_limited_loop(plant, dctrl, measured, W, 2000.0, 2e6, outs)
     assert 0 < n_sat < len(W)
     np.testing.assert_allclose(U, Ur, rtol=1e-9, atol=1e-9 * np.abs(Ur).max())

@@ -316,3 +316,19 @@ def test_simulate_rejects_nan_from_w_callable():
 def test_simulate_rejects_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         simulate(discretize(msd(), DT), **kwargs)
+
+
+def test_real_modal_form_is_a_similarity_to_a_banded_matrix_or_none():
+    from rail_core.sim.limited import COND_LIMIT, real_modal_form
+    rng = np.random.default_rng(5)
+    A = rng.standard_normal((9, 9)) * 0.3
+    T, d, e, f = real_modal_form(A)
+    B = np.diag(d) + np.diag(e[:-1], 1) + np.diag(f[1:], -1)
+    # a similarity: A T = T B to the rounding of the eigenvectors (eps * cond(T) * |A|)
+    tol = 100 * np.finfo(float).eps * np.linalg.cond(T) * np.abs(A).max()
+    assert np.abs(A @ T - T @ B).max() <= tol
+    assert np.allclose(np.sort_complex(np.linalg.eigvals(B)), np.sort_complex(np.linalg.eigvals(A)))
+    assert np.count_nonzero(e) == np.count_nonzero(np.linalg.eigvals(A).imag > 0)
+    # a Jordan block has no modal form: refused, not returned badly conditioned
+    J = np.array([[0.5, 1.0, 0.0], [0.0, 0.5, 1.0], [0.0, 0.0, 0.5]])
+    assert real_modal_form(J) is None and COND_LIMIT < 1e12

@@ -47,15 +47,18 @@ Kernels
     scratch of length ``ABN.shape[1]``). Returns ``1 * force_limited + 2 * rate_limited``.
 ``matvec2(A, x, B, w, out) -> None``
     ``out = A x + B w`` (outputs of a state-space model at one sample).
-``limited_loop(Ad, Bd, Cm, Co, Ac, Bc, Cc, Dc, NW, MmW, MoW, x, xc, u_prev, f, du, Y, U) -> int``
+``limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev, flim, du, X, U) -> int``
     The offline closed loop of a discrete plant and controller with the command limited
-    (force ``+-f``, rate ``+-du`` per sample), over the rows of ``NW = W N_d'``, ``MmW = W
-    M_m'`` and ``MoW = W M_o'`` (the disturbance's share, one matrix product each, done by
-    the caller): per sample ``y_m = C_m x + MmW[k]``, ``u = clip(C_c x_c + D_c y_m)``,
-    ``Y[k] = C_o x + MoW[k]``, ``U[k] = u``, ``x_c <- A_c x_c + B_c y_m``, ``x <- A_d x +
-    B_d u + NW[k]``. ``x``, ``xc`` and ``u_prev`` carry the state in and out (so a long
-    run goes chunk by chunk); returns the number of samples at which a limit was active.
-    Not part of :func:`warm_up`: no node calls it.
+    (force ``+-flim``, rate ``+-du`` per sample): per sample ``y_m = C_m x + MmW[k]``,
+    ``u = clip(C_c x_c + D_c y_m)``, ``X[k] = x``, ``U[k] = u``, ``x_c <- A_c x_c + B_c
+    y_m``, ``x <- A x + B_d u + NW[k]``. ``A`` is ``Ad`` when it has rows, else the
+    banded matrix of a real modal form (diagonal ``d``, superdiagonal ``e[i]`` at ``(i,
+    i+1)``, subdiagonal ``f[i]`` at ``(i, i-1)``: the 2x2 blocks of complex pairs), whose
+    product costs O(n) instead of O(n^2). The disturbance's share (``NW = W N_d'``, ``MmW =
+    W M_m'``) and the outputs (from ``X``) are matrix products done by the caller. ``x``,
+    ``xc`` and ``u_prev`` carry the state in and out (a long run goes chunk by chunk);
+    returns the number of samples at which a limit was active. Not part of
+    :func:`warm_up`: no node calls it.
 """
 from __future__ import annotations
 
@@ -122,18 +125,24 @@ def _matvec2_np(A, x, B, w, out):
     np.add(A @ x, B @ w, out=out)
 
 
-def _limited_loop_np(Ad, Bd, Cm, Co, Ac, Bc, Cc, Dc, NW, MmW, MoW, x, xc, u_prev, f, du,
-                     Y, U):
+def _limited_loop_np(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev, flim, du,
+                     X, U):
     n_sat = 0
     for k in range(NW.shape[0]):
         ym = Cm @ x + MmW[k]
         u = Cc @ xc + Dc @ ym
-        u_lim = np.clip(np.clip(u, u_prev - du, u_prev + du), -f, f)
+        u_lim = np.clip(np.clip(u, u_prev - du, u_prev + du), -flim, flim)
         n_sat += int(np.any(u_lim != u))
-        Y[k] = Co @ x + MoW[k]
+        X[k] = x
         U[k] = u_lim
         xc[:] = Ac @ xc + Bc @ ym
-        x[:] = Ad @ x + Bd @ u_lim + NW[k]
+        if Ad.shape[0]:
+            Ax = Ad @ x
+        else:
+            Ax = d * x
+            Ax[:-1] += e[:-1] * x[1:]
+            Ax[1:] += f[1:] * x[:-1]
+        x[:] = Ax + Bd @ u_lim + NW[k]
         u_prev[:] = u_lim
     return n_sat
 
@@ -301,11 +310,12 @@ def _compile_offline(jit) -> dict:
             out[r] = s
 
     @jit
-    def limited_loop(Ad, Bd, Cm, Co, Ac, Bc, Cc, Dc, NW, MmW, MoW, x, xc, u_prev, f, du,
-                     Y, U):
-        nx, nc, nu, nm = Ad.shape[0], Ac.shape[0], Bd.shape[1], Cm.shape[0]
-        ym, u, t1, t2 = np.empty(nm), np.empty(nu), np.empty(nx), np.empty(nc)
-        tu, tm = np.empty(nu), np.empty(nx)
+    def limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev, flim, du,
+                     X, U):
+        nx, nc, nu, nm = Bd.shape[0], Ac.shape[0], Bd.shape[1], Cm.shape[0]
+        dense = Ad.shape[0] > 0
+        ym, u, tu = np.empty(nm), np.empty(nu), np.empty(nu)
+        t1, t2 = np.empty(nx), np.empty(nc)
         n_sat = 0
         for k in range(NW.shape[0]):
             _mv(Cm, x, ym)
@@ -316,27 +326,35 @@ def _compile_offline(jit) -> dict:
             sat = False
             for i in range(nu):
                 raw = u[i] + tu[i]
-                v = min(max(min(max(raw, u_prev[i] - du), u_prev[i] + du), -f), f)
+                v = min(max(min(max(raw, u_prev[i] - du), u_prev[i] + du), -flim), flim)
                 if v != raw:
                     sat = True
                 u[i] = v
                 U[k, i] = v
             n_sat += 1 if sat else 0
-            for r in range(Co.shape[0]):
-                s = MoW[k, r]
-                for c in range(nx):
-                    s += Co[r, c] * x[c]
-                Y[k, r] = s
+            for r in range(nx):
+                X[k, r] = x[r]
             _mv(Ac, xc, t2)
             for r in range(nc):
                 s = t2[r]
                 for c in range(nm):
                     s += Bc[r, c] * ym[c]
                 xc[r] = s
-            _mv(Ad, x, t1)
-            _mv(Bd, u, tm)
+            if dense:
+                _mv(Ad, x, t1)
+            else:
+                for r in range(nx):
+                    s = d[r] * x[r]
+                    if r + 1 < nx:
+                        s += e[r] * x[r + 1]
+                    if r > 0:
+                        s += f[r] * x[r - 1]
+                    t1[r] = s
             for r in range(nx):
-                x[r] = t1[r] + tm[r] + NW[k, r]
+                s = t1[r] + NW[k, r]
+                for c in range(nu):
+                    s += Bd[r, c] * u[c]
+                x[r] = s
             for i in range(nu):
                 u_prev[i] = u[i]
         return n_sat

@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rail_core import compiled
 from rail_core.comfort import ride_index_wz
 from rail_core.control.controller_file import Controller
 from rail_core.model.actuator import (ActuatorModel, SensorNoise, with_actuator_dynamics,
@@ -27,6 +26,7 @@ from rail_core.model.actuator import (ActuatorModel, SensorNoise, with_actuator_
 from rail_core.model.vehicle import build_vehicle_model
 from rail_core.signals import COMFORT_POINT_LABELS as COMFORT_POINTS
 from rail_core.signals import POSITIONS
+from rail_core.sim.limited import simulate_limited
 from rail_core.sim.simulation import closed_loop, discretize, simulate
 from rail_core.statespace import NamedStateSpace
 from rail_core.track.inputs import run_inputs
@@ -125,42 +125,6 @@ def _noise(spec: EvalSpec, names, n_samples) -> np.ndarray:
     rng = np.random.default_rng(spec.noise_seed)
     std = np.array([spec.noise.std_of(n) for n in names])
     return rng.normal(size=(n_samples, len(names))) * std
-
-
-#: Samples per chunk of the limited closed loop: the disturbance's share is computed for a
-#: chunk at a time (a few MB), so a long run never holds it whole.
-_LIMITED_CHUNK = 8192
-
-
-def _simulate_limited(dplant, dctrl, measured, W, limit, rate_limit, outputs,
-                      use_compiled: bool = True):
-    """Closed loop with force and rate limits on the command, sample by sample.
-
-    The disturbance's share of the plant state, the measured and the evaluated outputs is
-    one matrix product per chunk; the recursion runs in the compiled ``limited_loop``
-    kernel (:mod:`rail_core.compiled`; its numpy twin without numba or when
-    ``use_compiled`` is false).
-    """
-    im = dplant.output_index(measured)
-    io = dplant.output_index(outputs)
-    Cm, Mm = np.ascontiguousarray(dplant.C[im]), dplant.M[im]
-    Co, Mo = np.ascontiguousarray(dplant.C[io]), dplant.M[io]
-    mats = [np.ascontiguousarray(a, dtype=float) for a in
-            (dplant.A, dplant.B, Cm, Co, dctrl.A, dctrl.B, dctrl.C, dctrl.D)]
-    loop = compiled.get('limited_loop', compiled=use_compiled)
-    x = np.zeros(dplant.n_states)
-    xc = np.zeros(dctrl.n_states)
-    u_prev = np.zeros(dplant.n_inputs)
-    du_max = float(rate_limit * dplant.dt)
-    T = W.shape[0]
-    Y = np.empty((T, len(io)))
-    U = np.empty((T, dplant.n_inputs))
-    n_sat = 0
-    for k0 in range(0, T, _LIMITED_CHUNK):
-        Wk = W[k0:k0 + _LIMITED_CHUNK]
-        n_sat += int(loop(*mats, Wk @ dplant.N.T, Wk @ Mm.T, Wk @ Mo.T, x, xc, u_prev,
-                          float(limit), du_max, Y[k0:k0 + len(Wk)], U[k0:k0 + len(Wk)]))
-    return Y, U, n_sat
 
 
 def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
@@ -277,7 +241,7 @@ def _closed_loop_run(dplant, dctrl, seen, W, outs, fs, lim, rlim, preview: bool,
             raise ValueError('the linear run exceeds the force/rate limits and the step-by-step '
                              'limited simulation does not feed track inputs to a controller')
         say('limits reached: repeating step by step with force and rate limits')
-        Y, U, n_sat = _simulate_limited(dplant, dctrl, seen, W, lim, rlim, outs)
+        Y, U, n_sat = simulate_limited(dplant, dctrl, seen, W, lim, rlim, outs)
         return Y, U, True, n_sat
     return Y, U, False, 0
 

@@ -1,0 +1,183 @@
+"""The closed loop of a discrete plant and controller with the command limited.
+
+A force limit and a rate limit on the actuator command make the loop nonlinear, so it
+cannot be one linear model run by :func:`rail_core.sim.simulation.simulate`; it is run
+sample by sample (thesis Section 9.1: the actuator's rating bounds the force and its
+rate):
+
+.. math::
+
+    y_m = C_m x_k + M_m w_k, \\qquad
+    u_k = \\mathrm{clip}(C_c x_{c,k} + D_c y_m), \\qquad
+    x_{c,k+1} = A_c x_{c,k} + B_c y_m, \\qquad
+    x_{k+1} = A_d x_k + B_d u_k + N_d w_k
+
+with the clip first to ``u_{k-1} +- rate * dt``, then to ``+- limit``. What does not
+depend on the recursion is taken out of it: the disturbance's share ``N_d w_k``, ``M_m
+w_k`` and the outputs ``C_o x_k + M_o w_k`` are matrix products over a chunk of samples.
+The recursion runs in the compiled kernel ``limited_loop`` (:mod:`rail_core.compiled`),
+and the plant in real modal form when that form is well conditioned: ``x = T z`` with
+``T^-1 A_d T`` block diagonal (1x1 blocks of real eigenvalues, 2x2 blocks ``[[a, b], [-b,
+a]]`` of complex pairs ``a +- ib``), so its product costs O(n) per sample instead of
+O(n^2). The modal path is checked against the dense one on the run's first samples and
+is used only when the two agree to :data:`CHECK_TOL` relative to the peak.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from rail_core import compiled
+from rail_core.statespace import NamedStateSpace
+
+__all__ = ['simulate_limited', 'real_modal_form', 'CHUNK', 'COND_LIMIT', 'CHECK_TOL']
+
+#: Samples per chunk: the disturbance's share and the state trajectory of a chunk are held
+#: at a time (a few MB for the vehicle model), so a long run never holds them whole.
+CHUNK = 8192
+#: Largest condition number of the modal transform accepted (it bounds the rounding the
+#: transform adds, relative to the state's size: COND_LIMIT * eps).
+COND_LIMIT = 1e6
+#: The modal path must agree with the dense one to this, relative to the peak, on the
+#: first CHECK_SAMPLES samples of a run.
+CHECK_TOL = 1e-9
+CHECK_SAMPLES = 300
+
+
+def real_modal_form(A: np.ndarray):
+    """``(T, d, e, f)`` with ``T^-1 A T`` banded: diagonal ``d``, super- ``e``, sub- ``f``.
+
+    Real eigenvalues give 1x1 blocks, a complex pair ``a +- ib`` with eigenvector ``v``
+    the 2x2 block ``[[a, b], [-b, a]]`` on the columns ``Re v, Im v`` (``v`` of unit
+    norm, as ``numpy.linalg.eig`` gives it). Returns None when the condition number of
+    ``T`` exceeds
+    :data:`COND_LIMIT` (defective or nearly defective modes).
+    """
+    lam, V = np.linalg.eig(A)
+    n = A.shape[0]
+    T = np.empty((n, n))
+    d, e, f = np.zeros(n), np.zeros(n), np.zeros(n)
+    used = np.zeros(n, bool)
+    col = 0
+    for i in np.argsort(-np.abs(lam.imag), kind='stable'):
+        if used[i]:
+            continue
+        used[i] = True
+        if lam[i].imag == 0.0 or abs(lam[i].imag) <= 1e-14 * max(abs(lam[i]), 1e-300):
+            T[:, col] = V[:, i].real
+            d[col] = lam[i].real
+            col += 1
+            continue
+        j = int(np.argmin(np.where(used, np.inf, np.abs(lam - np.conj(lam[i])))))
+        used[j] = True
+        v = V[:, i] if lam[i].imag > 0 else V[:, j]
+        a, b = lam[i].real, abs(lam[i].imag)
+        T[:, col], T[:, col + 1] = v.real, v.imag
+        d[col] = d[col + 1] = a
+        e[col], f[col + 1] = b, -b
+        col += 2
+    if col != n:
+        return None
+    if not np.all(np.isfinite(T)) or np.linalg.cond(T) > COND_LIMIT:
+        return None
+    return T, d, e, f
+
+
+def _run(kernel, A, bands, Bd, Cm, ctrl, NW, MmW, state, flim, du, X, U) -> int:
+    d, e, f = bands
+    x, xc, u_prev = state
+    return int(kernel(A, d, e, f, Bd, Cm, *ctrl, NW, MmW, x, xc, u_prev, flim, du, X, U))
+
+
+def simulate_limited(dplant: NamedStateSpace, dcontroller: NamedStateSpace, measured,
+                     W: np.ndarray, limit: float, rate_limit: float, outputs, *,
+                     use_compiled: bool = True, modal: bool | None = None):
+    """``(Y, U, n_saturated)`` of the limited closed loop over the disturbance rows ``W``.
+
+    Parameters
+    ----------
+    dplant, dcontroller : NamedStateSpace
+        Discrete plant (inputs u = the commands) and controller (inputs = the plant
+        outputs ``measured``, outputs = u), same sample time.
+    measured : sequence of str
+        Plant outputs the controller reads, in its input order.
+    W : ndarray, shape (T, n_disturbances)
+        Plant disturbances per sample.
+    limit, rate_limit : float
+        Force limit (N) and rate limit (N/s) of the command.
+    outputs : sequence of str
+        Plant outputs returned in ``Y``.
+    use_compiled : bool
+        Compiled kernel (else its numpy twin).
+    modal : bool or None
+        Real modal form of the plant: None = when well conditioned and it passes the
+        check against the dense path, True = required (ValueError when not available),
+        False = dense.
+
+    Returns
+    -------
+    Y : ndarray (T, len(outputs)); U : ndarray (T, n_inputs); n_saturated : int
+    """
+    im, io = dplant.output_index(measured), dplant.output_index(outputs)
+    kernel = compiled.get('limited_loop', compiled=use_compiled)
+    ctrl = [np.ascontiguousarray(a, dtype=float) for a in
+            (dcontroller.A, dcontroller.B, dcontroller.C, dcontroller.D)]
+    Mm, Co, Mo = dplant.M[im], dplant.C[io], dplant.M[io]
+    dense = _Plant(np.ascontiguousarray(dplant.A), None, dplant.B, dplant.C[im], dplant.N, Co)
+    plant = dense
+    if modal is not False:
+        form = real_modal_form(dplant.A)
+        if form is None and modal:
+            raise ValueError('the plant has no well-conditioned real modal form')
+        if form is not None:
+            T, d, e, f = form
+            Tinv = np.linalg.inv(T)
+            cand = _Plant(np.zeros((0, 0)), (d, e, f), Tinv @ dplant.B, dplant.C[im] @ T,
+                          Tinv @ dplant.N, Co @ T)
+            if modal or _agrees(kernel, cand, dense, ctrl, W[:CHECK_SAMPLES], Mm, limit,
+                                rate_limit * dplant.dt):
+                plant = cand
+    T_ = W.shape[0]
+    nx, nu = dplant.n_states, dplant.n_inputs
+    Y = np.empty((T_, len(io)))
+    U = np.empty((T_, nu))
+    X = np.empty((min(CHUNK, T_), nx))
+    state = (np.zeros(nx), np.zeros(dcontroller.n_states), np.zeros(nu))
+    n_sat = 0
+    for k0 in range(0, T_, CHUNK):
+        Wk = W[k0:k0 + CHUNK]
+        n = len(Wk)
+        n_sat += plant.run(kernel, ctrl, Wk, Mm, state, float(limit),
+                           float(rate_limit * dplant.dt), X[:n], U[k0:k0 + n])
+        np.matmul(X[:n], plant.Co.T, out=Y[k0:k0 + n])
+        Y[k0:k0 + n] += Wk @ Mo.T
+    return Y, U, n_sat
+
+
+class _Plant:
+    """The plant's matrices in one coordinate system, for the kernel."""
+
+    def __init__(self, A, bands, Bd, Cm, N, Co):
+        self.A = A
+        n = Bd.shape[0]
+        self.bands = bands if bands is not None else (np.zeros(n), np.zeros(n), np.zeros(n))
+        self.Bd, self.Cm = np.ascontiguousarray(Bd), np.ascontiguousarray(Cm)
+        self.N, self.Co = N, np.ascontiguousarray(Co)
+
+    def run(self, kernel, ctrl, W, Mm, state, flim, du, X, U) -> int:
+        return _run(kernel, self.A, self.bands, self.Bd, self.Cm, ctrl, W @ self.N.T,
+                    W @ Mm.T, state, flim, du, X, U)
+
+
+def _agrees(kernel, cand: _Plant, dense: _Plant, ctrl, W, Mm, flim, du) -> bool:
+    """The modal and the dense path give the same outputs and commands on ``W``."""
+    out = []
+    for p in (cand, dense):
+        n, nx, nu = len(W), p.Bd.shape[0], p.Bd.shape[1]
+        X, U = np.empty((n, nx)), np.empty((n, nu))
+        state = (np.zeros(nx), np.zeros(ctrl[0].shape[0]), np.zeros(nu))
+        p.run(kernel, ctrl, W, Mm, state, flim, du, X, U)
+        out.append((X @ p.Co.T, U))
+    (Yc, Uc), (Yd, Ud) = out
+    scale_y, scale_u = max(np.abs(Yd).max(), 1e-300), max(np.abs(Ud).max(), 1e-300)
+    return bool(np.abs(Yc - Yd).max() <= CHECK_TOL * scale_y
+                and np.abs(Uc - Ud).max() <= CHECK_TOL * scale_u)
