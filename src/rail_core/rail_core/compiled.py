@@ -66,7 +66,7 @@ import os
 
 import numpy as np
 
-__all__ = ['get', 'numba_enabled', 'status', 'warm_up', 'REFERENCE']
+__all__ = ['get', 'numba_enabled', 'status', 'warm_up', 'REFERENCE', 'OFFLINE']
 
 
 # ---------------------------------------------------------------------------- numpy twins
@@ -147,6 +147,9 @@ def _limited_loop_np(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev
     return n_sat
 
 
+#: kernels no node runs: not compiled by :func:`warm_up`
+OFFLINE = ('limited_loop',)
+
 #: the numpy reference of every kernel, by name
 REFERENCE = {'lti_limits': _lti_limits_np, 'all_finite': _all_finite_np,
              'checked_lti_limits': _checked_lti_limits_np,
@@ -167,205 +170,200 @@ def _jit():
     return numba.njit(cache=True, nogil=False, fastmath=False, boundscheck=False)
 
 
-def _compile_controller(jit) -> dict:
-    """The controller kernels: ``lti_limits`` and its checked and from-bytes variants."""
+# The kernels in numba's dialect, at module level: compiled by _compile, which replaces each
+# _nb_<name> by its numba dispatcher, so a kernel calling another (``checked_lti_limits``
+# calls ``lti_limits``) refers to a module global, which numba's on-disk cache accepts (a
+# kernel that calls a jitted closure is compiled anew in every process).
+def _nb_lti_limits(M, z, y, nx, u_prev, du, f, u_out):
+    nu = u_out.shape[0]
+    ny = y.shape[0]
+    nc = M.shape[1]
+    for i in range(ny):
+        z[nx + i] = y[i]
+    sat = 0
+    for r in range(nu):
+        s = 0.0
+        for c in range(nc):
+            s += M[r, c] * z[c]
+        lo = max(u_prev[r] - du, -f)
+        hi = min(u_prev[r] + du, f)
+        v = min(max(s, lo), hi)
+        if v != s:
+            sat = 1
+        u_out[r] = v
+    xn = np.empty(nx)
+    for r in range(nx):
+        s = 0.0
+        for c in range(nc):
+            s += M[nu + r, c] * z[c]
+        xn[r] = s
+    for r in range(nx):
+        z[r] = xn[r]
+    return sat
 
-    @jit
-    def lti_limits(M, z, y, nx, u_prev, du, f, u_out):
-        nu = u_out.shape[0]
-        ny = y.shape[0]
-        nc = M.shape[1]
-        for i in range(ny):
-            z[nx + i] = y[i]
-        sat = 0
-        for r in range(nu):
-            s = 0.0
-            for c in range(nc):
-                s += M[r, c] * z[c]
-            lo = max(u_prev[r] - du, -f)
-            hi = min(u_prev[r] + du, f)
-            v = min(max(s, lo), hi)
-            if v != s:
-                sat = 1
-            u_out[r] = v
-        xn = np.empty(nx)
-        for r in range(nx):
-            s = 0.0
-            for c in range(nc):
-                s += M[nu + r, c] * z[c]
-            xn[r] = s
-        for r in range(nx):
-            z[r] = xn[r]
-        return sat
 
-    @jit
-    def all_finite(v):
-        for i in range(v.shape[0]):
-            if not np.isfinite(v[i]):
-                return False
-        return True
+def _nb_all_finite(v):
+    for i in range(v.shape[0]):
+        if not np.isfinite(v[i]):
+            return False
+    return True
 
-    @jit
-    def checked_lti_limits(M, z, y, nx, u_prev, du, f, u_out, y_keep):
-        # the measurement's finiteness check, its copy and the update in one call: after
-        # the loop's sleep a call costs more than the arithmetic it does
-        for i in range(y.shape[0]):
-            if not np.isfinite(y[i]):
-                return -1                # nothing written
-        for i in range(y.shape[0]):
-            y_keep[i] = y[i]
-        return lti_limits(M, z, y, nx, u_prev, du, f, u_out)
 
-    @jit
-    def frame_lti_limits(data, tmpl, at, stamp_ns, M, z, nx, u_prev, du, f, u_out, y_keep):
-        # the message's parse and checked_lti_limits in one call (little-endian host: the
-        # values are copied byte for byte into y_keep's float64)
-        nb = len(data)
-        n8 = 8 * y_keep.shape[0]
-        if nb != tmpl.shape[0] or at < 12 or at + n8 > nb:
+def _nb_checked_lti_limits(M, z, y, nx, u_prev, du, f, u_out, y_keep):
+    # the measurement's finiteness check, its copy and the update in one call: after
+    # the loop's sleep a call costs more than the arithmetic it does
+    for i in range(y.shape[0]):
+        if not np.isfinite(y[i]):
+            return -1                # nothing written
+    for i in range(y.shape[0]):
+        y_keep[i] = y[i]
+    return _nb_lti_limits(M, z, y, nx, u_prev, du, f, u_out)
+
+
+def _nb_frame_lti_limits(data, tmpl, at, stamp_ns, M, z, nx, u_prev, du, f, u_out, y_keep):
+    # the message's parse and checked_lti_limits in one call (little-endian host: the
+    # values are copied byte for byte into y_keep's float64)
+    nb = len(data)
+    n8 = 8 * y_keep.shape[0]
+    if nb != tmpl.shape[0] or at < 12 or at + n8 > nb:
+        return -2
+    for i in range(4):
+        if data[i] != tmpl[i]:
             return -2
-        for i in range(4):
-            if data[i] != tmpl[i]:
-                return -2
-        for i in range(12, at):
-            if data[i] != tmpl[i]:
-                return -2
-        for i in range(at + n8, nb):
-            if data[i] != tmpl[i]:
-                return -2
-        sec = np.int64(0)
-        nanosec = np.int64(0)
-        for i in range(4):
-            sec |= np.int64(data[4 + i]) << np.int64(8 * i)
-            nanosec |= np.int64(data[8 + i]) << np.int64(8 * i)
-        if sec >= np.int64(2147483648):
-            sec -= np.int64(4294967296)
-        if nanosec >= np.int64(1000000000) or \
-                sec * np.int64(1000000000) + nanosec != stamp_ns:
+    for i in range(12, at):
+        if data[i] != tmpl[i]:
             return -2
-        yb = y_keep.view(np.uint8)
-        for i in range(n8):
-            yb[i] = data[at + i]
-        return checked_lti_limits(M, z, y_keep, nx, u_prev, du, f, u_out, y_keep)
+    for i in range(at + n8, nb):
+        if data[i] != tmpl[i]:
+            return -2
+    sec = np.int64(0)
+    nanosec = np.int64(0)
+    for i in range(4):
+        sec |= np.int64(data[4 + i]) << np.int64(8 * i)
+        nanosec |= np.int64(data[8 + i]) << np.int64(8 * i)
+    if sec >= np.int64(2147483648):
+        sec -= np.int64(4294967296)
+    if nanosec >= np.int64(1000000000) or \
+            sec * np.int64(1000000000) + nanosec != stamp_ns:
+        return -2
+    yb = y_keep.view(np.uint8)
+    for i in range(n8):
+        yb[i] = data[at + i]
+    return _nb_checked_lti_limits(M, z, y_keep, nx, u_prev, du, f, u_out, y_keep)
 
-    return {'lti_limits': lti_limits, 'all_finite': all_finite,
-            'checked_lti_limits': checked_lti_limits, 'frame_lti_limits': frame_lti_limits}
+
+def _nb_plant_step(ABN, z, x, u, w, nu, f, du):
+    nx = x.shape[0]
+    flags_f = 0
+    flags_r = 0
+    for i in range(nu):
+        ui = u[i]
+        uf = min(max(ui, -f), f)
+        if uf != ui:
+            flags_f = 1
+        Fi = x[nx - nu + i]
+        ur = min(max(uf, Fi - du), Fi + du)
+        if ur != uf:
+            flags_r = 2
+        u[i] = ur
+    for i in range(nx):
+        z[i] = x[i]
+    for i in range(nu):
+        z[nx + i] = u[i]
+    nw = w.shape[0]
+    for i in range(nw):
+        z[nx + nu + i] = w[i]
+    nc = ABN.shape[1]
+    for r in range(nx):
+        s = 0.0
+        for c in range(nc):
+            s += ABN[r, c] * z[c]
+        x[r] = s
+    return flags_f + flags_r
 
 
-def _compile_plant(jit) -> dict:
-    """The plant kernels: ``plant_step`` and ``matvec2``."""
+def _nb_matvec2(A, x, B, w, out):
+    for r in range(out.shape[0]):
+        s = 0.0
+        for c in range(x.shape[0]):
+            s += A[r, c] * x[c]
+        for c in range(w.shape[0]):
+            s += B[r, c] * w[c]
+        out[r] = s
 
-    @jit
-    def plant_step(ABN, z, x, u, w, nu, f, du):
-        nx = x.shape[0]
-        flags_f = 0
-        flags_r = 0
+
+def _nb_mv(A, v, out):
+    for r in range(A.shape[0]):
+        s = 0.0
+        for c in range(A.shape[1]):
+            s += A[r, c] * v[c]
+        out[r] = s
+
+
+def _nb_limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev, flim, du,
+                 X, U):
+    nx, nc, nu, nm = Bd.shape[0], Ac.shape[0], Bd.shape[1], Cm.shape[0]
+    dense = Ad.shape[0] > 0
+    ym, u, tu = np.empty(nm), np.empty(nu), np.empty(nu)
+    t1, t2 = np.empty(nx), np.empty(nc)
+    n_sat = 0
+    for k in range(NW.shape[0]):
+        _nb_mv(Cm, x, ym)
+        for i in range(nm):
+            ym[i] += MmW[k, i]
+        _nb_mv(Cc, xc, u)
+        _nb_mv(Dc, ym, tu)
+        sat = False
         for i in range(nu):
-            ui = u[i]
-            uf = min(max(ui, -f), f)
-            if uf != ui:
-                flags_f = 1
-            Fi = x[nx - nu + i]
-            ur = min(max(uf, Fi - du), Fi + du)
-            if ur != uf:
-                flags_r = 2
-            u[i] = ur
-        for i in range(nx):
-            z[i] = x[i]
-        for i in range(nu):
-            z[nx + i] = u[i]
-        nw = w.shape[0]
-        for i in range(nw):
-            z[nx + nu + i] = w[i]
-        nc = ABN.shape[1]
+            raw = u[i] + tu[i]
+            v = min(max(min(max(raw, u_prev[i] - du), u_prev[i] + du), -flim), flim)
+            if v != raw:
+                sat = True
+            u[i] = v
+            U[k, i] = v
+        n_sat += 1 if sat else 0
         for r in range(nx):
-            s = 0.0
-            for c in range(nc):
-                s += ABN[r, c] * z[c]
+            X[k, r] = x[r]
+        _nb_mv(Ac, xc, t2)
+        for r in range(nc):
+            s = t2[r]
+            for c in range(nm):
+                s += Bc[r, c] * ym[c]
+            xc[r] = s
+        if dense:
+            _nb_mv(Ad, x, t1)
+        else:
+            for r in range(nx):
+                s = d[r] * x[r]
+                if r + 1 < nx:
+                    s += e[r] * x[r + 1]
+                if r > 0:
+                    s += f[r] * x[r - 1]
+                t1[r] = s
+        for r in range(nx):
+            s = t1[r] + NW[k, r]
+            for c in range(nu):
+                s += Bd[r, c] * u[c]
             x[r] = s
-        return flags_f + flags_r
-
-    @jit
-    def matvec2(A, x, B, w, out):
-        for r in range(out.shape[0]):
-            s = 0.0
-            for c in range(x.shape[0]):
-                s += A[r, c] * x[c]
-            for c in range(w.shape[0]):
-                s += B[r, c] * w[c]
-            out[r] = s
-
-    return {'plant_step': plant_step, 'matvec2': matvec2}
+        for i in range(nu):
+            u_prev[i] = u[i]
+    return n_sat
 
 
-def _compile_offline(jit) -> dict:
-    """The offline kernel ``limited_loop`` (evaluation's closed loop with limits)."""
-
-    @jit
-    def _mv(A, v, out):
-        for r in range(A.shape[0]):
-            s = 0.0
-            for c in range(A.shape[1]):
-                s += A[r, c] * v[c]
-            out[r] = s
-
-    @jit
-    def limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev, flim, du,
-                     X, U):
-        nx, nc, nu, nm = Bd.shape[0], Ac.shape[0], Bd.shape[1], Cm.shape[0]
-        dense = Ad.shape[0] > 0
-        ym, u, tu = np.empty(nm), np.empty(nu), np.empty(nu)
-        t1, t2 = np.empty(nx), np.empty(nc)
-        n_sat = 0
-        for k in range(NW.shape[0]):
-            _mv(Cm, x, ym)
-            for i in range(nm):
-                ym[i] += MmW[k, i]
-            _mv(Cc, xc, u)
-            _mv(Dc, ym, tu)
-            sat = False
-            for i in range(nu):
-                raw = u[i] + tu[i]
-                v = min(max(min(max(raw, u_prev[i] - du), u_prev[i] + du), -flim), flim)
-                if v != raw:
-                    sat = True
-                u[i] = v
-                U[k, i] = v
-            n_sat += 1 if sat else 0
-            for r in range(nx):
-                X[k, r] = x[r]
-            _mv(Ac, xc, t2)
-            for r in range(nc):
-                s = t2[r]
-                for c in range(nm):
-                    s += Bc[r, c] * ym[c]
-                xc[r] = s
-            if dense:
-                _mv(Ad, x, t1)
-            else:
-                for r in range(nx):
-                    s = d[r] * x[r]
-                    if r + 1 < nx:
-                        s += e[r] * x[r + 1]
-                    if r > 0:
-                        s += f[r] * x[r - 1]
-                    t1[r] = s
-            for r in range(nx):
-                s = t1[r] + NW[k, r]
-                for c in range(nu):
-                    s += Bd[r, c] * u[c]
-                x[r] = s
-            for i in range(nu):
-                u_prev[i] = u[i]
-        return n_sat
-
-    return {'limited_loop': limited_loop}
+#: Kernel name -> its numba-dialect function; helpers the kernels call are compiled too.
+_NUMBA_SOURCES = {'lti_limits': _nb_lti_limits, 'all_finite': _nb_all_finite,
+                  'checked_lti_limits': _nb_checked_lti_limits,
+                  'frame_lti_limits': _nb_frame_lti_limits, 'plant_step': _nb_plant_step,
+                  'matvec2': _nb_matvec2, 'mv': _nb_mv, 'limited_loop': _nb_limited_loop}
 
 
 def _compile() -> dict:
     """Every kernel compiled (lazily, by numba), by name; ImportError without numba."""
     jit = _jit()
-    return {**_compile_controller(jit), **_compile_plant(jit), **_compile_offline(jit)}
+    module = globals()
+    for name, fn in _NUMBA_SOURCES.items():
+        module[f'_nb_{name}'] = jit(fn)
+    return {name: module[f'_nb_{name}'] for name in _NUMBA_SOURCES if name in REFERENCE}
 
 
 _compiled = None
@@ -398,14 +396,15 @@ def status() -> str:
 
 def get(name: str, compiled: bool = True):
     """The kernel ``name``: compiled when ``compiled`` and :func:`numba_enabled`, else its
-    numpy twin. The first compiled kernel handed out compiles (or loads from the on-disk
+    numpy twin. The first node kernel handed out compiles (or loads from the on-disk
     cache) all of them with the hot-path types (:func:`warm_up`), so that a node pays it
-    at start-up, not at its first sample."""
+    at start-up, not at its first sample; the offline kernel (``limited_loop``) compiles
+    on its first call only."""
     if name not in REFERENCE:
         raise KeyError(f'no kernel {name!r}; kernels: {sorted(REFERENCE)}')
     if not (compiled and numba_enabled()):
         return REFERENCE[name]
-    if not _warm:
+    if not _warm and name not in OFFLINE:
         warm_up()
     return _compiled[name]
 

@@ -119,10 +119,9 @@ def simulate_limited(dplant: NamedStateSpace, dcontroller: NamedStateSpace, meas
     """
     im, io = dplant.output_index(measured), dplant.output_index(outputs)
     kernel = compiled.get('limited_loop', compiled=use_compiled)
-    ctrl = [np.ascontiguousarray(a, dtype=float) for a in
-            (dcontroller.A, dcontroller.B, dcontroller.C, dcontroller.D)]
+    ctrl = [_own(a) for a in (dcontroller.A, dcontroller.B, dcontroller.C, dcontroller.D)]
     Mm, Co, Mo = dplant.M[im], dplant.C[io], dplant.M[io]
-    dense = _Plant(np.ascontiguousarray(dplant.A), None, dplant.B, dplant.C[im], dplant.N, Co)
+    dense = _Plant(dplant.A, None, dplant.B, dplant.C[im], dplant.N, Co)
     plant = dense
     if modal is not False:
         form = real_modal_form(dplant.A)
@@ -153,19 +152,25 @@ def simulate_limited(dplant: NamedStateSpace, dcontroller: NamedStateSpace, meas
     return Y, U, n_sat
 
 
+def _own(a) -> np.ndarray:
+    """A writable C-ordered float64 copy: the one array type the kernel is compiled for (a
+    read-only or strided array would compile, and cache, another specialisation)."""
+    return np.array(a, dtype=float, order='C', copy=True)
+
+
 class _Plant:
     """The plant's matrices in one coordinate system, for the kernel."""
 
     def __init__(self, A, bands, Bd, Cm, N, Co):
-        self.A = A
+        self.A = _own(A)
         n = Bd.shape[0]
-        self.bands = bands if bands is not None else (np.zeros(n), np.zeros(n), np.zeros(n))
-        self.Bd, self.Cm = np.ascontiguousarray(Bd), np.ascontiguousarray(Cm)
-        self.N, self.Co = N, np.ascontiguousarray(Co)
+        bands = bands if bands is not None else (np.zeros(n), np.zeros(n), np.zeros(n))
+        self.bands = tuple(_own(b) for b in bands)
+        self.Bd, self.Cm, self.N, self.Co = _own(Bd), _own(Cm), _own(N), _own(Co)
 
     def run(self, kernel, ctrl, W, Mm, state, flim, du, X, U) -> int:
-        return _run(kernel, self.A, self.bands, self.Bd, self.Cm, ctrl, W @ self.N.T,
-                    W @ Mm.T, state, flim, du, X, U)
+        return _run(kernel, self.A, self.bands, self.Bd, self.Cm, ctrl, _own(W @ self.N.T),
+                    _own(W @ Mm.T), state, flim, du, X, U)
 
 
 def _agrees(kernel, cand: _Plant, dense: _Plant, ctrl, W, Mm, flim, du) -> bool:
