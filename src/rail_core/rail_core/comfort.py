@@ -56,6 +56,7 @@ and the crest factor is sqrt(2)).  For band-limited random signals the crest fac
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Callable
 
@@ -68,7 +69,7 @@ from rail_core.statespace import NamedStateSpace
 __all__ = [
     'WeightingFilter', 'FILTER_NAMES', 'get_filter', 'DIRECTIONS',
     'ride_index_wz', 'crest_factor', 'wz_sperling', 'a_w_iso', 'n_mv', 'evaluate',
-    'sperling_b', 'SPERLING_BAND_HZ',
+    'sperling_b', 'SPERLING_BAND_HZ', 'band_edges_hz', 'check_sample_rate',
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -531,6 +532,44 @@ def _check_fs(fs) -> float:
     return fs
 
 
+@functools.lru_cache(maxsize=None)
+def band_edges_hz(name: str) -> tuple[float, float]:
+    """Upper edges of a weighting's band: where its gain, above the peak, falls below
+    half (-6 dB) and a tenth (-20 dB) of the peak gain (Hz, on a 1/200-decade grid)."""
+    f = np.logspace(-2.0, 4.0, 1201)
+    g = get_filter(name).gain(f)
+    k = int(np.argmax(g))
+    edges = []
+    for ratio in (0.5, 0.1):
+        below = np.nonzero(g[k:] < ratio * g[k])[0]
+        edges.append(float(f[k + below[0]]) if below.size else float(f[-1]))
+    return edges[0], edges[1]
+
+
+def check_sample_rate(name: str, fs) -> list[str]:
+    """Whether a record sampled at ``fs`` can carry the band the weighting ``name`` weights.
+
+    Raises ``ValueError`` when the Nyquist frequency ``fs / 2`` is below the weighting's
+    -6 dB upper edge: the record does not contain frequencies the index weights with more
+    than half its peak gain, so any index computed from it is not that index.  Returns a
+    note (a list with one line) when ``fs / 2`` is below the -20 dB edge: the index is
+    computed, but misses the weighted content between ``fs / 2`` and that edge and is a
+    lower bound; an empty list otherwise.
+    """
+    fs = _check_fs(fs)
+    half, tenth = band_edges_hz(name)
+    if fs / 2.0 < half:
+        raise ValueError(f'fs {fs:g} Hz is too low for the {name} weighting: its Nyquist '
+                         f'frequency {fs / 2:g} Hz is below the weighting band (gain above '
+                         f'half the peak up to {half:.3g} Hz); sample at {2 * half:.3g} Hz '
+                         f'or more')
+    if fs / 2.0 < tenth:
+        return [f'{name}: the weighting band reaches {tenth:.3g} Hz (gain above a tenth of '
+                f'the peak) but the Nyquist frequency is {fs / 2:g} Hz: content between '
+                f'them is not in the record, the index is a lower bound']
+    return []
+
+
 def _as_signal(x, name: str = 'acc', min_len: int = 8) -> np.ndarray:
     try:
         arr = np.asarray(x, dtype=float)
@@ -587,7 +626,9 @@ def ride_index_wz(acc, fs: float, direction: str = 'z') -> float:
         (ends mirrored) and 100 converts it to cm/s^2.  For a sinusoid of amplitude A at
         f: Wz = (100 A / sqrt(2) |H_C(f)|)^0.3.
     """
-    y = _thesis_filter(direction).apply(_as_signal(acc), fs, mirror=True)
+    filt = _thesis_filter(direction)
+    check_sample_rate(filt.name, fs)
+    y = filt.apply(_as_signal(acc), fs, mirror=True)
     return float((100.0 * _rms(y)) ** 0.3)
 
 
@@ -597,7 +638,9 @@ def crest_factor(acc, fs: float, direction: str = 'z') -> float:
     Same filter as :func:`ride_index_wz` (ends mirrored).  ISO 2631-1: the r.m.s. method
     is adequate when it is below 9; a sinusoid gives sqrt(2).
     """
-    y = _thesis_filter(direction).apply(_as_signal(acc), fs, mirror=True)
+    filt = _thesis_filter(direction)
+    check_sample_rate(filt.name, fs)
+    y = filt.apply(_as_signal(acc), fs, mirror=True)
     r = _rms(y)
     if r == 0.0:
         raise ValueError('acc has zero weighted r.m.s.: crest factor undefined')
@@ -610,6 +653,7 @@ def a_w_iso(acc, fs: float, direction: str = 'z') -> float:
     Wk for 'z', Wd for 'y'/'x' (ends mirrored).
     """
     name = 'iso-wk' if _check_direction(direction) == 'z' else 'iso-wd'
+    check_sample_rate(name, fs)
     return _rms(get_filter(name).apply(_as_signal(acc), fs, mirror=True))
 
 
@@ -653,6 +697,7 @@ def wz_sperling(acc, fs: float, direction: str = 'z', segment_s: float = 5.0) ->
     x = _as_signal(acc)
     fs = _check_fs(fs)
     d = _check_direction(direction)
+    check_sample_rate(f'sperling-{"z" if d == "z" else "y"}', fs)
     if not (math.isfinite(segment_s) and segment_s > 0):
         raise ValueError(f'segment_s must be positive, got {segment_s!r}')
     n = x.size
@@ -719,8 +764,10 @@ def n_mv(fs: float, az=None, ay=None, ax=None, block_s: float = 5.0) -> float:
     if len(set(lengths.values())) > 1:
         raise ValueError(f'az/ay/ax must have equal lengths, got {lengths}')
     n = next(iter(lengths.values()))
+    for k in given:
+        check_sample_rate('en-wb' if k == 'az' else 'en-wd', fs)
     nb = int(round(block_s * fs))
-    if n < nb:
+    if nb < 1 or n < nb:
         raise ValueError(f'signal too short for N_MV: {n / fs:.3g} s is shorter than one '
                          f'{block_s:g} s block ({nb} samples at {fs:g} Hz)')
     total = 0.0
@@ -737,18 +784,21 @@ def evaluate(acc, fs: float, direction: str = 'z') -> dict:
     -------
     dict
         ``wz`` (thesis eq. 2.1), ``crest_factor``, ``wz_sperling``, ``a_w_iso`` (m/s^2),
-        ``n_mv`` (single-axis EN 12299 N_MV, other axes zero; ``None`` if the record is
-        shorter than one 5 s block), ``rms`` (unweighted, m/s^2), ``rms_weighted``
+        ``n_mv`` (single-axis EN 12299 N_MV, other axes zero), ``rms`` (unweighted, m/s^2), ``rms_weighted``
         (thesis filter, m/s^2), ``max_abs_weighted``, ``duration_s``, ``fs_hz``,
         ``n_samples``, ``direction``, ``filters`` (names used), ``notes``.
+        ``wz_sperling``, ``a_w_iso`` and ``n_mv`` are ``None``, with a note saying why,
+        when the record cannot carry them (shorter than one 5 s block or 2 s spectral
+        section; ``fs`` too low for their weighting, :func:`check_sample_rate`).  A
+        ``ValueError`` when ``fs`` is too low for the thesis filter of Wz.
     """
     x = _as_signal(acc)
     fs = _check_fs(fs)
     d = _check_direction(direction)
     filt = _thesis_filter(d)
+    notes = check_sample_rate(filt.name, fs)
     y = filt.apply(x, fs, mirror=True)
     r = _rms(y)
-    notes = []
     try:
         nmv = n_mv(fs, **{f'a{d}': x})
     except ValueError as exc:
@@ -759,12 +809,17 @@ def evaluate(acc, fs: float, direction: str = 'z') -> dict:
     except ValueError as exc:
         wzs = None
         notes.append(f'wz_sperling not computed: {exc}')
+    try:
+        aw = a_w_iso(x, fs, d)
+    except ValueError as exc:
+        aw = None
+        notes.append(f'a_w_iso not computed: {exc}')
     return {
         'direction': d,
         'wz': float((100.0 * r) ** 0.3),
         'crest_factor': float(np.max(np.abs(y)) / r) if r > 0 else None,
         'wz_sperling': wzs,
-        'a_w_iso': a_w_iso(x, fs, d),
+        'a_w_iso': aw,
         'n_mv': nmv,
         'rms': _rms(x),
         'rms_weighted': r,

@@ -271,7 +271,8 @@ class NamedStateSpace:
         """Read our own export or any state-space ``.mat``/``.npz`` with ``A``, ``B``, ``C``.
 
         Missing matrices follow the SLICOT benchmark convention: ``C = B'`` when ``C`` is
-        missing, ``D = 0``, no disturbance input when ``N``/``M`` are missing.
+        missing, ``D = 0``, no disturbance input when ``N``/``M`` are missing.  A matrix
+        with a non-zero imaginary part or a NaN/inf entry is refused (``ModelFileError``).
         """
         path = Path(path)
         if not path.exists():
@@ -293,10 +294,25 @@ class NamedStateSpace:
             raise ModelFileError(f'{path}: a state-space model needs at least A and B '
                                  f'(found {sorted(raw)})')
 
-        def dense(x):
+        def dense(x, key):
             if hasattr(x, 'toarray'):
                 x = x.toarray()
-            return np.asarray(x, dtype=float)
+            x = np.asarray(x)
+            if np.iscomplexobj(x):
+                if np.any(x.imag != 0):
+                    raise ModelFileError(f'{path}: {key} is complex; a state-space model '
+                                         f'here has real matrices')
+                x = x.real
+            try:
+                x = np.asarray(x, dtype=float)
+            except (TypeError, ValueError):
+                raise ModelFileError(f'{path}: {key} is not a numeric matrix '
+                                     f'(dtype {x.dtype})') from None
+            bad = ~np.isfinite(x)
+            if bad.any():
+                raise ModelFileError(f'{path}: {key} has {int(bad.sum())} non-finite '
+                                     f'entries (NaN or inf)')
+            return x
 
         def names(key):
             if key not in raw:
@@ -304,11 +320,11 @@ class NamedStateSpace:
             v = np.asarray(raw[key]).ravel()
             return [str(np.asarray(s).ravel()[0]) if np.asarray(s).size else '' for s in v]
 
-        A, B = dense(raw['A']), dense(raw['B'])
-        C = dense(raw['C']) if 'C' in raw else B.T.copy()
-        D = dense(raw['D']) if 'D' in raw else None
-        N = dense(raw['N']) if 'N' in raw else None
-        M = dense(raw['M']) if 'M' in raw else None
+        A, B = dense(raw['A'], 'A'), dense(raw['B'], 'B')
+        C = dense(raw['C'], 'C') if 'C' in raw else B.T.copy()
+        D = dense(raw['D'], 'D') if 'D' in raw else None
+        N = dense(raw['N'], 'N') if 'N' in raw else None
+        M = dense(raw['M'], 'M') if 'M' in raw else None
         if N is not None and N.size == 0:
             N = np.zeros((A.shape[0], 0))
         if M is not None and M.size == 0:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 __all__ = ['main', 'build_parser', 'CliError', 'COMMANDS']
@@ -62,6 +63,23 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except BrokenPipeError:
         return 0
+    except KeyboardInterrupt:
+        print('rail: interrupted', file=sys.stderr)
+        return 130
+    except MemoryError:
+        print('rail: error: out of memory; ask for a shorter or coarser run', file=sys.stderr)
+        return 2
+    except OSError as exc:
+        # a file-system failure the checks before the work did not foresee
+        where = f' {exc.filename}' if exc.filename else ''
+        print(f'rail: error:{where} {exc.strerror or exc}', file=sys.stderr)
+        return 2
+    except Exception as exc:   # the last resort: one line, the traceback on request
+        if os.environ.get('RAIL_TRACEBACK'):
+            raise
+        print(f'rail: internal error: {type(exc).__name__}: {exc} (RAIL_TRACEBACK=1 '
+              f'shows where)', file=sys.stderr)
+        return 1
 
 
 if __name__ == '__main__':  # pragma: no cover

@@ -127,7 +127,11 @@ def read_acc_csv(path: str | Path, column: str | None = None) -> np.ndarray:
     values = np.empty(len(rows))
     first_line = 2 if header is not None else 1
     for k, r in enumerate(rows):
-        cell = r[idx].strip() if idx < len(r) else ''
+        if len(r) != ncol:
+            raise CliError(f'{path}: line {k + first_line}: {len(r)} cells, but the '
+                           f'{"header has" if header is not None else "first line has"} '
+                           f'{ncol} (a decimal comma? write decimals with a point)')
+        cell = r[idx].strip()
         try:
             v = float(cell)
         except ValueError:

@@ -1,26 +1,50 @@
 """``rail design``, ``rail evaluate`` and ``rail tune``: controllers judged on the full model."""
 from __future__ import annotations
 
+import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
-from rail_core.cli import CliError
+from rail_core.cli import CliError, checks
 from rail_core.control.controller_file import ControllerFileError, load_controller, save_controller
 from rail_core.control.evaluation import EvalSpec, evaluate
-from rail_core.control.registry import get_method, method_names
+from rail_core.control.registry import check_options, get_method, method_names, options_help
 from rail_core.control.skyhook import SkyhookGains
 from rail_core.control.tuning import skyhook_parameterisation, tune
 from rail_core.report import format_table, print_json
-from rail_core.track.irregularities import TrackFileError
+from rail_core.track.irregularities import TrackFileError, spectrum_names
+
+#: ``rail design --help``: the ``--weights`` file, per method.
+WEIGHTS_HELP = """\
+--weights FILE.json holds one JSON object: the options of the --method, by key.  Keys the
+method does not take are refused; a list of 4 is per position (FR, FL, RR, RL) for the LQ
+weights and per mode (bounce, pitch, roll, warp) for skyhook, where one number stands
+for all four.  Keys not given keep their defaults.
+
+examples:
+  rail design --method skyhook --weights sky.json --out sky-ctrl.json
+      sky.json: {"c_sky": [3e5, 3e5, 1e5, 1e5], "hp_hz": 0.3, "c_flex": 2e4}
+  rail design --method h2 --weights h2.json --out h2-ctrl.json
+      h2.json: {"w_acc": 1.0, "w_defl": 2.0, "w_force": 10.0, "speed_kmh": 160}
+  rail design --method lq-kalman --weights lq.json --out lq-ctrl.json
+      lq.json: {"deflection": [300, 300, 300, 300], "acceleration": [1, 1, 1, 1]}
+
+keys per method (meaning, default):
+"""
 
 
 def register(sub) -> None:
-    d = sub.add_parser('design', help='design a controller and write a controller file')
+    d = sub.add_parser('design', help='design a controller and write a controller file',
+                       description='Design a controller by --method and write its controller '
+                                   'file.', epilog=WEIGHTS_HELP + options_help(),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     d.add_argument('--method', required=True, help='design method: ' + ', '.join(method_names()))
     d.add_argument('--model', metavar='FILE', help='design model file (model-based methods)')
     d.add_argument('--rate', type=float, default=1000.0, metavar='HZ', help='controller rate')
-    d.add_argument('--weights', metavar='FILE.json', help='method options / weights (JSON)')
+    d.add_argument('--weights', metavar='FILE.json',
+                   help='method options / weights (JSON object; keys per method below)')
     d.add_argument('--out', required=True, metavar='FILE.json')
     d.add_argument('--json', action='store_true')
     d.set_defaults(func=_design)
@@ -32,9 +56,9 @@ def register(sub) -> None:
     src = e.add_mutually_exclusive_group()
     src.add_argument('--case', type=int, choices=(1, 2, 3, 4, 5))
     src.add_argument('--track', metavar='FILE.csv')
-    e.add_argument('--speed', default='200', metavar='KMH',
+    e.add_argument('--speed', default=None, metavar='KMH',
                    help='speed (default 200 km/h; comma-separated list for a sweep)')
-    e.add_argument('--spectrum', default='erri-high',
+    e.add_argument('--spectrum', default=None,
                    help='generated track (default erri-high; comma-separated list for a sweep)')
     e.add_argument('--seed', type=int, default=1)
     e.add_argument('--length', type=float, default=2000.0, metavar='M')
@@ -59,23 +83,36 @@ def register(sub) -> None:
     t.set_defaults(func=_tune)
 
 
+def _read_weights(path) -> dict:
+    checks.input_file(path, '--weights')
+    try:
+        options = json.loads(Path(path).read_text())
+    except (UnicodeDecodeError, OSError) as exc:
+        raise CliError(f'--weights {path}: cannot read ({exc})') from None
+    except json.JSONDecodeError as exc:
+        raise CliError(f'--weights {path}: not valid JSON ({exc.msg}, line {exc.lineno})') \
+            from None
+    if not isinstance(options, dict):
+        raise CliError(f'--weights {path}: must hold a JSON object of method options '
+                       f'(rail design --help lists them)')
+    return options
+
+
 def _design(args) -> int:
     try:
         method = get_method(args.method)
     except KeyError:
         raise CliError(f'unknown --method {args.method!r}; known: {", ".join(method_names())}')
-    options = {}
-    if args.weights:
-        try:
-            options = json.loads(Path(args.weights).read_text())
-        except FileNotFoundError:
-            raise CliError(f'--weights {args.weights}: no such file')
-        except json.JSONDecodeError as exc:
-            raise CliError(f'--weights {args.weights}: not valid JSON ({exc.msg}, line {exc.lineno})')
-        if not isinstance(options, dict):
-            raise CliError('--weights must hold a JSON object of method options')
+    checks.output_file(args.out, '--out')
+    checks.positive(args.rate, '--rate', 'Hz')
+    options = _read_weights(args.weights) if args.weights else {}
     if args.model:
+        checks.input_file(args.model, '--model')
         options['model_file'] = args.model
+    try:
+        check_options(method, options)
+    except ValueError as exc:
+        raise CliError(f'--weights: {exc}') from None
     try:
         ctrl = method.design(options, args.rate)
     except (TypeError, ValueError, ControllerFileError) as exc:
@@ -94,6 +131,46 @@ def _design(args) -> int:
     return 0
 
 
+def _numbers(text: str, flag: str, kind=float) -> list:
+    try:
+        vals = [kind(v) for v in str(text).split(',') if v.strip()]
+    except ValueError:
+        raise CliError(f'{flag} takes {"integers" if kind is int else "numbers"} separated '
+                       f'by commas, got {text!r}') from None
+    if not vals:
+        raise CliError(f'{flag} is empty')
+    return vals
+
+
+def _speeds(text: str, flag: str) -> list[float]:
+    vals = _numbers(text, flag)
+    for v in vals:
+        if not (math.isfinite(v) and v > 0):
+            raise CliError(f'{flag}: {v:g} is not a positive speed in km/h')
+    return vals
+
+
+def _check_evaluate_args(args) -> None:
+    if args.track:
+        checks.input_file(args.track, '--track')
+    checks.positive(args.length, '--length', 'm')
+    if args.seed < 0:
+        raise CliError(f'--seed must be >= 0, got {args.seed}')
+    if args.case is not None and (args.speed is not None or args.spectrum is not None):
+        raise CliError('--case sets the speed and track; --speed and --spectrum go with '
+                       'a generated or --track run')
+    if args.track and args.spectrum is not None:
+        raise CliError('--track is the track; --spectrum goes with a generated one')
+    args.speed = '200' if args.speed is None else args.speed
+    args.spectrum = 'erri-high' if args.spectrum is None else args.spectrum
+    if args.case is None:
+        _speeds(args.speed, '--speed')
+        bad = [s for s in args.spectrum.split(',') if s not in spectrum_names()]
+        if bad:
+            raise CliError(f'--spectrum: unknown {", ".join(bad)}; known: '
+                           f'{", ".join(spectrum_names())}')
+
+
 def _specs_from_args(args, ctrl):
     scenario = args.scenario or ctrl.provenance.get('tuned_for_scenario', 'parallel')
     common = dict(seed=args.seed, length_m=args.length, scenario=scenario)
@@ -101,16 +178,16 @@ def _specs_from_args(args, ctrl):
         common['payload'] = args.payload
     if args.no_noise:
         common['noise'] = None
-    if args.case:
-        return [EvalSpec.for_case(args.case, **common)]
     try:
-        speeds = [float(v) for v in str(args.speed).split(',')]
-    except ValueError:
-        raise CliError(f'--speed takes km/h values separated by commas, got {args.speed!r}')
-    spectra = args.spectrum.split(',')
-    if args.track:
-        return [EvalSpec(track_file=args.track, speed_kmh=v, **common) for v in speeds]
-    return [EvalSpec(speed_kmh=v, spectrum=s, **common) for s in spectra for v in speeds]
+        if args.case:
+            return [EvalSpec.for_case(args.case, **common)]
+        speeds = _speeds(args.speed, '--speed')
+        if args.track:
+            return [EvalSpec(track_file=args.track, speed_kmh=v, **common) for v in speeds]
+        return [EvalSpec(speed_kmh=v, spectrum=s, **common)
+                for s in args.spectrum.split(',') for v in speeds]
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
 
 
 def table_rows(result: dict):
@@ -161,6 +238,7 @@ def summary_rows(results):
 
 
 def _evaluate(args) -> int:
+    _check_evaluate_args(args)
     results = []
     for path in args.controller.split(','):
         try:
@@ -192,7 +270,18 @@ def _evaluate(args) -> int:
     return 0
 
 
+def _check_tune_args(args) -> tuple[list[int], list[float]]:
+    checks.output_file(args.out, '--out')
+    checks.int_at_least(args.evaluations, '--evaluations', 1)
+    checks.positive(args.rate, '--rate', 'Hz')
+    seeds = _numbers(args.seeds, '--seeds', int)
+    if any(s < 0 for s in seeds):
+        raise CliError(f'--seeds must be >= 0, got {args.seeds!r}')
+    return seeds, _speeds(args.speeds, '--speeds')
+
+
 def _tune(args) -> int:
+    seeds, speeds = _check_tune_args(args)
     start = None
     if args.start:
         try:
@@ -203,15 +292,13 @@ def _tune(args) -> int:
         if not g:
             raise CliError(f'{args.start}: not a skyhook controller file (no gains in provenance)')
         start = SkyhookGains.from_dict(g)
-    try:
-        seeds = [int(s) for s in args.seeds.split(',')]
-        speeds = [float(s) for s in args.speeds.split(',')]
-    except ValueError:
-        raise CliError('--seeds and --speeds take comma-separated numbers')
     specs = [EvalSpec(seed=s, speed_kmh=v, scenario=args.scenario) for s in seeds for v in speeds]
     param = skyhook_parameterisation(start, rate_hz=args.rate, scenario=args.scenario)
-    res = tune(param, specs, args.evaluations,
-               progress=lambda m: print(f'[rail tune] {m}', file=sys.stderr))
+    try:
+        res = tune(param, specs, args.evaluations,
+                   progress=lambda m: print(f'[rail tune] {m}', file=sys.stderr))
+    except ValueError as exc:
+        raise CliError(f'tune: {exc}') from None
     res.controller.provenance.update(tuned=dict(evaluations=res.evaluations,
                                                 objective=res.objective,
                                                 seeds=seeds, speeds_kmh=speeds,

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rail_core.cli import CliError
+from rail_core.cli import CliError, checks
 from rail_core.cli.cmd_model import NOT_THESIS, add_vehicle_options, build_from_args
 from rail_core.coupling import (DECOUPLING_METHODS, decoupling_study, format_complex,
                                 pairing_analysis, plot_gains, rga_at)
@@ -134,6 +134,8 @@ def _pairing_json(pa: dict) -> dict:
 
 
 def _coupling(args) -> int:
+    if not args.no_plots:
+        checks.output_dir(args.out_dir, '--out-dir')
     freqs = _floats(args.freqs, '--freqs')
     crossovers = _floats(args.crossover, '--crossover', allow_zero=False)
     if not (math.isfinite(args.tol) and args.tol > 0):
@@ -224,6 +226,8 @@ def _fmt_band(b) -> str:
 
 
 def _validity(args) -> int:
+    if not args.no_plots:
+        checks.output_dir(args.out_dir, '--out-dir')
     try:
         grid = default_grid(args.fmin, args.fmax, args.per_decade)
         tol = dict(db=args.tol_db, deg=args.tol_deg, limit_db=args.tol_limit_db)

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rail_core.cli import CliError
-from rail_core.model.modes import modal_analysis, static_deflection
+from rail_core.cli import CliError, checks
+from rail_core.model.modes import modal_analysis, static_equilibrium
 from rail_core.model.parameters import ParameterError
 from rail_core.model.vehicle import VehicleConfig, build_assembly, build_vehicle_model
 from rail_core.report import format_table, print_json
@@ -42,7 +42,15 @@ def config_from_args(args):
                          form=getattr(args, 'form', None))
 
 
+def check_vehicle_args(args) -> None:
+    """The vehicle options' values (CliError on a bad one), before the model is built."""
+    checks.positive(args.speed, '--speed', 'km/h')
+    if args.passengers is not None and args.payload != 'full':
+        raise CliError('--passengers describes the full payload; give it with --payload full')
+
+
 def build_from_args(args):
+    check_vehicle_args(args)
     try:
         return build_vehicle_model(config_from_args(args))
     except (ParameterError, ValueError) as exc:
@@ -75,11 +83,11 @@ def model_summary(model, max_freq_hz: float = 40.0) -> dict:
     asm, _ = build_assembly(_config_of(model))
     mass_diag = np.diag(asm.assemble().M)
     modes = modal_analysis(model, mass_diag)
-    static, _ = static_deflection(model)
+    static, x_static, static_notes = static_equilibrium(model)
     ev = model.poles()
     osc = [m for m in modes if m.kind == 'oscillatory' and m.freq_hz <= max_freq_hz]
     keys = [k for k in static if k.startswith(('defl_', 'roll_'))]
-    prim = _primary_static(model)
+    prim = _primary_static(model, x_static)
     return dict(
         note=NOT_THESIS,
         config=model.meta.get('config'),
@@ -92,6 +100,7 @@ def model_summary(model, max_freq_hz: float = 40.0) -> dict:
                     motion=m.motion, energy_share=m.share) for m in osc],
         static_deflection_m={k: static[k] for k in keys},
         primary_static_deflection_m=prim,
+        static_deflection_notes=static_notes,
         wheelset_delays_s=model.meta.get('wheelset_delays_s'))
 
 
@@ -100,9 +109,11 @@ def _config_of(model):
     return VehicleConfig(**cfg)
 
 
-def _primary_static(model) -> float | None:
-    """Static compression of the primary suspension (bogie minus wheelset at the axle box)."""
-    _, x = static_deflection(model)
+def _primary_static(model, x=None) -> float | None:
+    """Static compression of the primary suspension (bogie minus wheelset at the axle box)
+    from the equilibrium state ``x`` (computed when not given)."""
+    if x is None:
+        x = static_equilibrium(model)[1]
     names = list(model.state_names)
     try:
         zb = x[names.index('bogie1.z.pos')]
@@ -113,6 +124,7 @@ def _primary_static(model) -> float | None:
 
 
 def _info(args) -> int:
+    checks.positive(args.max_freq, '--max-freq', 'Hz')
     model = build_from_args(args)
     s = model_summary(model, args.max_freq)
     if args.json:
@@ -134,20 +146,21 @@ def _info(args) -> int:
                          m['energy_share']) for i, m in enumerate(s['modes'])],
                        floatfmt='.3f', title=f'Oscillatory modes up to {args.max_freq:g} Hz'))
     print()
-    rows = [(k, v * 1000.0) for k, v in s['static_deflection_m'].items()
+    rows = [(k, 'not fixed' if v is None else v * 1000.0)
+            for k, v in s['static_deflection_m'].items()
             if k.startswith('defl_b') or k.startswith('defl_air') or k.startswith('roll')]
     if s['primary_static_deflection_m'] is not None:
         rows.append(('primary (bogie - wheelset, axle box)', s['primary_static_deflection_m'] * 1e3))
     print(format_table(['static deflection under gravity', 'mm (mrad)'], rows, floatfmt='.2f'))
+    for n in s['static_deflection_notes']:
+        print(f'note: {n}')
     print('(secondary: air springs are levelled in service; this is the linear model\'s '
           'equivalent static deflection, g / omega^2 of the suspension)')
     return 0
 
 
 def _export(args) -> int:
-    out = Path(args.out)
-    if out.suffix not in ('.mat', '.npz'):
-        raise CliError(f'--out must end in .mat or .npz, got {out.name!r}')
+    out = checks.output_file(args.out, '--out', ('.mat', '.npz'))
     model = build_from_args(args)
     out.parent.mkdir(parents=True, exist_ok=True)
     model.save(out)

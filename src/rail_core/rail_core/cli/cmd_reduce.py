@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from rail_core import reduction as red
-from rail_core.cli import CliError
+from rail_core.cli import CliError, checks
 from rail_core.model import vehicle
 from rail_core.report import format_table, print_json, to_jsonable
 from rail_core.signals import MEASUREMENT_CHANNELS
@@ -140,6 +140,8 @@ def _check_common(args) -> None:
         raise CliError(f'--f-max must be positive, got {args.f_max}')
     if args.order is not None and args.order < 0:
         raise CliError(f'--order must be >= 0, got {args.order}')
+    if args.model is not None:
+        checks.input_file(args.model, '--model')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -150,8 +152,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError('give --method (tailored-a, tailored-b, bt, fwbt) or --compare')
     if args.out is None:
         raise CliError('give --out FILE.mat (or .npz) for the reduced model')
-    if args.out.suffix not in ('.mat', '.npz'):
-        raise CliError(f'--out must end in .mat or .npz, got {args.out}')
+    checks.output_file(args.out, '--out', ('.mat', '.npz'))
     if args.order is not None and args.ctrb_limit is not None:
         raise CliError('--order and --ctrb-limit exclude each other (with --order the '
                        'controllability limit is searched)')
@@ -199,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
 def _run_compare(args) -> int:
     if args.out_dir is None:
         raise CliError('--compare needs --out-dir DIR')
+    checks.output_dir(args.out_dir, '--out-dir')
     try:
         orders = [int(s) for s in args.orders.split(',') if s.strip()]
     except ValueError:

@@ -2,15 +2,17 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import sys
 from pathlib import Path
 
 from scipy.signal import welch
 
-from rail_core.cli import CliError
+from rail_core.cli import CliError, checks
 from rail_core.report import format_table, print_json
-from rail_core.sim.cases import RunSpec, appendix_d_tables, case_spec, run_passive
-from rail_core.track.irregularities import TrackFileError
+from rail_core.sim.cases import (MAX_RUN_BYTES, RunSpec, appendix_d_tables, case_spec,
+                                 estimated_run_bytes, run_passive)
+from rail_core.track.irregularities import TrackFileError, spectrum_names
 
 
 def register(sub) -> None:
@@ -19,7 +21,8 @@ def register(sub) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument('--case', type=int, choices=(1, 2, 3, 4, 5))
     src.add_argument('--track', metavar='FILE.csv', help='track irregularity CSV (rail track)')
-    p.add_argument('--speed', type=float, metavar='KMH', help='speed (required with --track)')
+    p.add_argument('--speed', type=float, metavar='KMH',
+                   help="speed (required with --track; with --case it replaces the case's)")
     p.add_argument('--spectrum', default='erri-high',
                    help='generated track standing in for the measured one (default erri-high)')
     p.add_argument('--seed', type=int, default=1)
@@ -33,21 +36,52 @@ def register(sub) -> None:
     p.set_defaults(func=_run)
 
 
+def _check_args(args) -> None:
+    """Every value of the command line, before any work (CliError on the first bad one)."""
+    if args.out:
+        checks.output_dir(args.out, '--out')
+    if args.track:
+        checks.input_file(args.track, '--track')
+        if args.speed is None:
+            raise CliError('--track needs --speed KMH')
+    if args.speed is not None:
+        checks.positive(args.speed, '--speed', 'km/h')
+    checks.positive(args.length, '--length', 'm')
+    checks.positive(args.fs, '--fs', 'Hz')
+    if args.factor is not None:
+        checks.non_negative(args.factor, '--factor')
+    if args.seed < 0:
+        raise CliError(f'--seed must be >= 0, got {args.seed}')
+    if not args.track and args.spectrum not in spectrum_names():
+        raise CliError(f'--spectrum: unknown spectrum {args.spectrum!r}; known: '
+                       f'{", ".join(spectrum_names())}')
+
+
 def _spec_from_args(args):
-    over = {k: v for k, v in dict(spectrum=args.spectrum, seed=args.seed, length_m=args.length,
-                                  fs_hz=args.fs).items()}
+    _check_args(args)
+    over = dict(spectrum=args.spectrum, seed=args.seed, length_m=args.length, fs_hz=args.fs)
     if args.factor is not None:
         over['irregularity_factor'] = args.factor
     if args.payload:
         over['payload'] = args.payload
     if args.scenario:
         over['scenario'] = args.scenario
-    if args.case:
-        return case_spec(args.case, **over)
-    if args.speed is None or not args.speed > 0:
-        raise CliError('--track needs --speed KMH (a positive speed)')
-    return RunSpec(name=f'track {Path(args.track).name}', speed_kmh=args.speed,
-                   track_file=args.track, **over)
+    try:
+        if args.case:
+            if args.speed is not None:
+                over['speed_kmh'] = args.speed
+            spec = case_spec(args.case, **over)
+            if args.speed is not None:
+                spec = dataclasses.replace(spec, name=f'{spec.name} at {args.speed:g} km/h')
+        else:
+            spec = RunSpec(name=f'track {Path(args.track).name}', speed_kmh=args.speed,
+                           track_file=args.track, **over)
+    except ValueError as exc:
+        raise CliError(str(exc).replace('fs ', '--fs ', 1)) from None
+    checks.size_limit(estimated_run_bytes(spec), f'a run of {spec.length_m:g} m at '
+                      f'{spec.speed_kmh:g} km/h sampled at {spec.fs_hz:g} Hz',
+                      'give a shorter --length or a lower --fs', MAX_RUN_BYTES)
+    return spec
 
 
 def tables_markdown(d: dict) -> str:
@@ -123,8 +157,8 @@ def _run(args) -> int:
     print(f'[rail simulate] {spec.name}: building model and track ...', file=sys.stderr)
     try:
         run = run_passive(spec)
-    except TrackFileError as exc:
-        raise CliError(str(exc)) from exc
+    except (TrackFileError, ValueError) as exc:
+        raise CliError(str(exc)) from None
     print(f'[rail simulate] simulated {run.t.size} samples; computing tables ...', file=sys.stderr)
     d = appendix_d_tables(run)
     if args.out:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rail_core.cli import CliError
+from rail_core.cli import CliError, checks
 from rail_core.report import format_table, print_json
 from rail_core.track import irregularities as T
 
@@ -59,10 +59,20 @@ def register(subparsers) -> None:
 
 
 def _generate(args) -> int:
+    checks.output_file(args.out, '--out')
+    checks.positive(args.length, '--length', 'm')
+    checks.positive(args.dx, '--dx', 'm')
+    checks.size_limit(T.generated_track_bytes(args.length, args.dx),
+                      f'--length {args.length:g} at --dx {args.dx:g}',
+                      'give a shorter --length or a coarser --dx', T.MAX_TRACK_BYTES)
+    if args.spectrum not in T.spectrum_names():
+        raise CliError(f'--spectrum: unknown spectrum {args.spectrum!r}; known: '
+                       f'{", ".join(T.spectrum_names())}')
     try:
         rec = T.generate_track(args.spectrum, args.length, args.dx, args.seed,
                                (args.band_min, args.band_max),
                                random_amplitude=args.random_amplitude)
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         out = rec.to_csv(args.out)
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -94,6 +104,8 @@ def _generate(args) -> int:
 
 
 def _psd(args) -> int:
+    if args.out:
+        checks.output_dir(args.out, '--out')
     try:
         rec = T.TrackRecord.from_csv(args.file, check_units=not args.no_unit_check)
     except T.TrackFileError as exc:
@@ -103,14 +115,15 @@ def _psd(args) -> int:
         if args.spectrum:
             raise CliError(f'unknown spectrum {name!r}; known: {", ".join(T.spectrum_names())}')
         name = None
+    for flag, v in (('--band-min', args.band_min), ('--band-max', args.band_max)):
+        if v is not None:
+            checks.positive(v, flag, 'm')
     file_band = rec.meta.get('wavelength_band_m') or [1.0, 120.0]
     band = (args.band_min if args.band_min is not None else float(file_band[0]),
             args.band_max if args.band_max is not None else float(file_band[1]))
-    out_dir = Path(args.out) if args.out else Path(args.file).resolve().parent
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CliError(f'cannot create {out_dir}: {exc}') from None
+    out_dir = checks.output_dir(Path(args.out) if args.out else Path(args.file).resolve().parent,
+                                '--out')
+    out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / f'{Path(args.file).stem}_psd.png'
 
     rows, curves = [], {}

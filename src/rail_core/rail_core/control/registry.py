@@ -9,18 +9,78 @@ The table :data:`METHODS` names every method; the design modules know nothing of
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, field, fields
 from functools import partial
 from types import MappingProxyType
 from typing import Callable, Mapping
 
 from rail_core.control.controller_file import Controller
-from rail_core.control.h2 import design_h2
-from rail_core.control.lq import design_lq_kalman, design_lq_thesis
+from rail_core.control.h2 import H2_DEFAULTS, design_h2
+from rail_core.control.lq import (LQ_KALMAN_DEFAULTS, THESIS_WEIGHTS_3ACT, THESIS_WEIGHTS_4ACT,
+                                  design_lq_kalman, design_lq_thesis)
 from rail_core.control.preview import design_perfect_ff_bound, design_preview
-from rail_core.control.skyhook import design_skyhook_from_options
+from rail_core.control.skyhook import SkyhookGains, design_skyhook_from_options
 
-__all__ = ['DesignMethod', 'METHODS', 'get_method', 'method_names']
+__all__ = ['DesignMethod', 'METHODS', 'get_method', 'method_names', 'check_options',
+           'options_help']
+
+#: Options of the shared design model (:func:`rail_core.control.design_model.design_set`)
+#: and its Kalman filter, taken by every model-based method: key -> meaning (default).
+_MODEL_OPTIONS = {
+    'model_file': 'design model file instead of the reduced vehicle model (none; also '
+                  '--model)',
+    'scenario': "'parallel' or '1' (parallel)", 'speed_kmh': 'design speed, km/h (200)',
+    'payload': "'empty' or 'full' (empty)", 'order': 'reduced model order (30)',
+    'actuator_lag': 'model the actuator lag, true/false', 'reduction': "'bspa' or another "
+    "rail reduce method (bspa)", 'actuator_bandwidth_hz': 'actuator bandwidth, Hz (20)',
+    'spectrum': 'track spectrum of the disturbance model (erri-high)',
+    'pade_section_s': 'delay per Pade section, s (0.01)',
+    'irregularity_factor': 'track irregularity scale (1)',
+    'acc_noise_std': 'accelerometer noise std, m/s^2 (SensorNoise)',
+    'defl_noise_std': 'deflection sensor noise std, m (SensorNoise)',
+    'process_noise_scale': 'Kalman process noise factor (1)',
+    'measurement_noise_scale': 'Kalman measurement noise factor (1)',
+}
+_LQ_OPTIONS = {
+    'deflection': 'weights of the 4 deflections, list of 4 (FR, FL, RR, RL)',
+    'acceleration': 'weights of the 4 accelerations, list of 4',
+    'delta': 'force penalty of the criterion',
+}
+_H2_OPTIONS = {
+    'w_acc': 'comfort-filtered acceleration at the actuators', 'w_cp': 'comfort points',
+    'w_defl': 'band-passed deflections', 'w_force': 'force penalty (> 0)',
+    'w_front': 'factor on the front positions', 'w_rear': 'factor on the rear positions',
+}
+
+
+#: What each skyhook gain is (rail_core.control.skyhook); 4-lists are per mode (bounce,
+#: pitch, roll, warp), a single number is taken for all four.
+_SKYHOOK_MEANING = {
+    'c_sky': 'skyhook damping per mode, N s/m', 'c_rel': 'relative damping per mode, N s/m',
+    'k_rel': 'relative stiffness per mode, N/m', 'hp_hz': 'high-pass of the velocity '
+    'estimate, Hz', 'deriv_hz': 'filtered derivative of the deflection, Hz',
+    'c_flex': 'band-passed velocity gain on the first bending mode, N s/m',
+    'flex_hz': 'its band-pass centre, Hz', 'flex_q': 'its quality factor',
+    'c_hf': 'high-passed relative damping per mode (negative cancels the dampers)',
+    'hf_hz': 'corner of that high-pass, Hz', 'k_hf': 'high-passed relative stiffness per '
+    'mode', 'hp_order': 'order of the velocity high-pass, 1 or 2',
+}
+
+
+def _json(v) -> str:
+    return json.dumps([float(a) for a in v] if isinstance(v, (tuple, list)) else v)
+
+
+def _skyhook_options() -> dict:
+    d = SkyhookGains()
+    return {f.name: f'{_SKYHOOK_MEANING.get(f.name, f.name)} (default '
+                    f'{_json(getattr(d, f.name))})' for f in fields(SkyhookGains)}
+
+
+def _with_defaults(table: dict, defaults: dict) -> dict:
+    return {k: (f'{v} (default {_json(defaults[k])})' if k in defaults else v)
+            for k, v in table.items()}
 
 
 @dataclass(frozen=True)
@@ -38,38 +98,51 @@ class DesignMethod:
     bound : bool
         True for an upper bound that no controller can realise; ``rail design`` marks its
         file and output so.
+    options : mapping
+        The keys of its options (a ``rail design --weights`` file) with what each means and
+        its default; any other key is refused (:func:`check_options`).
     """
     name: str
     design: Callable[[dict, float], Controller]
     description: str
     bound: bool = False
+    options: Mapping[str, str] = field(default_factory=dict)
 
 
 _TABLE = (
     DesignMethod('skyhook', design_skyhook_from_options,
                  'modal skyhook (bounce, pitch, roll, warp) with high-pass, damper '
-                 'cancellation and a bending band-pass; measured signals only'),
+                 'cancellation and a bending band-pass; measured signals only',
+                 options=_skyhook_options()),
     DesignMethod('lq-thesis', design_lq_thesis,
                  'thesis LQ (eq. 9.12-9.13, Table 9.1 weights, delta penalty) on the reduced '
-                 'design model; state from a Kalman filter'),
+                 'design model; state from a Kalman filter',
+                 options={**_with_defaults(_LQ_OPTIONS, THESIS_WEIGHTS_4ACT), **_MODEL_OPTIONS}),
     DesignMethod('lq-thesis-3act', partial(design_lq_thesis, actuators=(0, 1, 2),
                                            method='lq-thesis-3act'),
                  'thesis LQ with the rear-left actuator removed (Section 9.3.1, Table 9.4 '
-                 'weights); state from a Kalman filter'),
+                 'weights); state from a Kalman filter',
+                 options={**_with_defaults(_LQ_OPTIONS, THESIS_WEIGHTS_3ACT), **_MODEL_OPTIONS}),
     DesignMethod('lq-kalman', design_lq_kalman,
                  'thesis LQ criterion on the design model + track shaping filters with a '
-                 'Kalman filter on the 8 measurements (realisable)'),
+                 'Kalman filter on the 8 measurements (realisable)',
+                 options={**_with_defaults(_LQ_OPTIONS, LQ_KALMAN_DEFAULTS), **_MODEL_OPTIONS}),
     DesignMethod('h2', design_h2,
                  'H2/LQG: comfort-filtered accelerations, band-pass deflections, force '
                  'penalty; reduced model with actuator lag + track model; Kalman filter on '
-                 'the 8 measurements (realisable)'),
+                 'the 8 measurements (realisable)',
+                 options={**_with_defaults(_H2_OPTIONS, H2_DEFAULTS), **_MODEL_OPTIONS}),
     DesignMethod('preview', design_preview,
                  'H2 with preview: front wheelset input estimated from the 8 measurements, '
                  'fed forward to the trailing wheelsets after (x1-xk)/v through a Pade delay '
-                 'line in the controller state (realisable)'),
+                 'line in the controller state (realisable)',
+                 options={**_with_defaults(_H2_OPTIONS, H2_DEFAULTS), **_MODEL_OPTIONS}),
     DesignMethod('perfect-ff-bound', design_perfect_ff_bound,
                  'NOT REALISABLE upper bound: preview H2 that reads the TRUE track inputs at '
-                 'every wheelset (thesis Section 9.3.3)', bound=True),
+                 'every wheelset (thesis Section 9.3.3)', bound=True,
+                 options={**_with_defaults(_H2_OPTIONS, H2_DEFAULTS), **_MODEL_OPTIONS,
+                          'track_measurement_std': 'noise std of the true track inputs it '
+                                                   'reads (1e-5)'}),
 )
 
 #: every design method by name
@@ -129,3 +202,26 @@ def method_names() -> list[str]:
     True
     """
     return sorted(METHODS)
+
+
+def check_options(method: DesignMethod, options: Mapping) -> None:
+    """Refuse option keys ``method`` does not take (``ValueError`` naming them and the
+    keys it does take)."""
+    unknown = sorted(set(options) - set(method.options))
+    if unknown:
+        raise ValueError(f'option(s) {", ".join(unknown)} not taken by {method.name}; it '
+                         f'takes: {", ".join(method.options)}')
+
+
+def options_help() -> str:
+    """The options of every method, as the text of ``rail design --help``."""
+    lines = []
+    for m in _TABLE:
+        lines.append(f'{m.name}:')
+        lines += [f'  {k}: {v}' for k, v in m.options.items()
+                  if m.name == 'skyhook' or k not in _MODEL_OPTIONS]
+        if m.name != 'skyhook':
+            lines.append('  + the design-model options below')
+    lines.append('design-model options (every method but skyhook):')
+    lines += [f'  {k}: {v}' for k, v in _MODEL_OPTIONS.items()]
+    return '\n'.join(lines)

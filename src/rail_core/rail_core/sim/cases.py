@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rail_core.comfort import crest_factor, ride_index_wz
+from rail_core.comfort import check_sample_rate, crest_factor, ride_index_wz
 from rail_core.model.parameters import load_parameters
 from rail_core.model.vehicle import VehicleConfig, build_vehicle_model
 from rail_core.signals import COMFORT_POINT_LABELS as COMFORT_POINTS
@@ -27,7 +27,18 @@ from rail_core.track.inputs import run_inputs
 from rail_core.track.layout import thesis_case
 
 __all__ = ['RunSpec', 'RunRecord', 'case_spec', 'run_passive', 'appendix_d_tables',
-           'COMFORT_POINTS']
+           'COMFORT_POINTS', 'MIN_RUN_S', 'MAX_RUN_BYTES', 'estimated_run_bytes']
+
+#: Shortest run the tables are computed from (s): one period of the lowest band limit of
+#: the comfort filters (0.4 Hz), the longest time scale the ride index weights.
+MIN_RUN_S = 1.0 / 0.4
+#: The largest memory a run's time series may take (bytes).
+MAX_RUN_BYTES = 2 * 1024 ** 3
+#: Track length added to a generated track beyond the run (m), see ``run_inputs``.
+_TRACK_MARGIN_M = 30.0
+#: Time series held per sample of a run: disturbances, outputs and work arrays of the
+#: default model (37 + 74 + room for the states and the block buffers).
+_SERIES_PER_SAMPLE = 256
 
 
 @dataclass(frozen=True)
@@ -48,6 +59,17 @@ class RunSpec:
     friction: float | None = None
     fidelity: str = 'default'
 
+    def __post_init__(self):
+        for name in ('speed_kmh', 'length_m', 'fs_hz'):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f'{name} must be a positive number, got {v!r}')
+        if not (np.isfinite(self.irregularity_factor) and self.irregularity_factor >= 0):
+            raise ValueError(f'irregularity_factor must be a finite number >= 0, got '
+                             f'{self.irregularity_factor!r}')
+        for axis in ('z', 'xy'):
+            check_sample_rate(f'thesis-{axis}', self.fs_hz)
+
     def vehicle_config(self) -> VehicleConfig:
         return VehicleConfig(fidelity=self.fidelity, scenario=self.scenario,
                              payload=self.payload, speed_kmh=self.speed_kmh)
@@ -61,6 +83,13 @@ def case_spec(case: int, **overrides) -> RunSpec:
                    payload='full' if c['payload'] == 'full' else 'empty',
                    radius_m=c['radius_m'], cant_m=c['cant_m'], friction=c['friction'])
     return dataclasses.replace(spec, **overrides)
+
+
+def estimated_run_bytes(spec: RunSpec) -> float:
+    """Memory (bytes) the time series of ``spec`` take, from its track length, speed and
+    sample rate (a track file is taken as ``spec.length_m`` long)."""
+    samples = (spec.length_m + _TRACK_MARGIN_M) / (spec.speed_kmh / 3.6) * spec.fs_hz
+    return samples * 8.0 * _SERIES_PER_SAMPLE
 
 
 @dataclass
@@ -93,6 +122,12 @@ def run_passive(spec: RunSpec, model: NamedStateSpace | None = None, controller=
                              tuple(model.meta['axle_x_m']), spec.fs_hz)
     if list(names) != list(model.disturbance_names):
         raise ValueError('track inputs and model disturbances are not in the same order')
+    duration = t.size / spec.fs_hz
+    if duration < MIN_RUN_S:
+        more = (MIN_RUN_S - duration) * spec.speed_kmh / 3.6
+        raise ValueError(f'the run lasts {duration:.3g} s (the track minus the wheelset '
+                         f'spacing at {spec.speed_kmh:g} km/h); the tables need at least '
+                         f'{MIN_RUN_S:g} s: a track about {more:.0f} m longer')
     dmodel = discretize(model, 1.0 / spec.fs_hz)
     if controller is not None:
         dmodel = closed_loop(dmodel, controller.as_statespace(), list(controller.input_names))
@@ -108,6 +143,7 @@ def run_passive(spec: RunSpec, model: NamedStateSpace | None = None, controller=
              + (f' (case value {spec.friction:g} not used).' if spec.friction else '.'),
              'Signals are deviations from static equilibrium on straight track; in curves the '
              'quasi-static lateral acceleration (cant deficiency) is an input.']
+    notes += check_sample_rate('thesis-z', spec.fs_hz)
     return RunRecord(spec, res.t, signals, units, spec.fs_hz, dict(model.meta), notes)
 
 

@@ -50,11 +50,17 @@ from scipy import signal
 __all__ = [
     'CHANNELS', 'CSV_COLUMNS', 'TWO_B0_M', 'TrackFileError', 'TrackRecord',
     'TrackSpectrum', 'spectrum', 'spectrum_names', 'spectrum_channels',
-    'generate_track', 'welch_psd', 'spectrum_fit',
+    'generate_track', 'generated_track_bytes', 'MAX_TRACK_BYTES', 'welch_psd',
+    'spectrum_fit',
 ]
 
 #: Irregularity channels, in CSV/record order.
 CHANNELS = ('vertical_m', 'lateral_m', 'cross_level_m', 'gauge_m')
+#: The largest working memory :func:`generate_track` may take (bytes).
+MAX_TRACK_BYTES = 2 * 1024 ** 3
+#: Arrays of the record's length that generation holds at once: distance and the four
+#: channels, the spectrum (complex, half length) and the inverse FFT's work arrays.
+_GENERATION_ARRAYS = 8
 #: CSV columns (exactly these, in this order when written).
 CSV_COLUMNS = ('distance_m',) + CHANNELS
 #: Distance between the nominal wheel-rail contact points, 2 b0 (thesis eq. 5.1).
@@ -189,9 +195,13 @@ class TrackRecord:
                 raise ValueError(f'meta key {key!r} must be an identifier to go in a CSV')
             lines.append(f'# {key} = {json.dumps(value, allow_nan=False)}')
         lines.append(','.join(CSV_COLUMNS))
-        data = np.column_stack([getattr(self, c) for c in CSV_COLUMNS])
-        body = '\n'.join(','.join(repr(float(v)) for v in row) for row in data)
-        path.write_text('\n'.join(lines) + '\n' + body + '\n', encoding='utf-8')
+        cols = [np.asarray(getattr(self, c), dtype=float) for c in CSV_COLUMNS]
+        block = 65536                   # rows per write: the text never holds the whole file
+        with path.open('w', encoding='utf-8') as fh:
+            fh.write('\n'.join(lines) + '\n')
+            for k0 in range(0, cols[0].size, block):
+                rows = zip(*(c[k0:k0 + block].tolist() for c in cols))
+                fh.write(''.join(','.join(map(repr, row)) + '\n' for row in rows))
         return path
 
     @classmethod
@@ -500,6 +510,12 @@ def spectrum(name: str, channel: str = 'vertical_m') -> TrackSpectrum:
 
 
 # =========================================================================== generation
+def generated_track_bytes(length_m: float, dx_m: float) -> float:
+    """Working memory (bytes) :func:`generate_track` takes for ``length_m`` at ``dx_m``:
+    ``(length_m / dx_m + 1)`` samples x 8 bytes x the arrays it holds at once."""
+    return (float(length_m) / float(dx_m) + 1.0) * 8.0 * _GENERATION_ARRAYS
+
+
 def generate_track(spectrum_spec, length_m: float, dx_m: float = 0.5, seed: int = 0,
                    wavelength_band_m=(1.0, 120.0), *, random_amplitude: bool = False,
                    start_m: float = 0.0, meta: Mapping | None = None) -> TrackRecord:
@@ -550,6 +566,13 @@ def generate_track(spectrum_spec, length_m: float, dx_m: float = 0.5, seed: int 
         raise ValueError(f'length_m must be at least one step dx_m={dx_m} m, got {length_m!r}')
     if not math.isfinite(start_m):
         raise ValueError(f'start_m must be finite, got {start_m!r}')
+    need = generated_track_bytes(length_m, dx_m)
+    if need > MAX_TRACK_BYTES:
+        raise ValueError(f'a track of {length_m:g} m at dx {dx_m:g} m would take '
+                         f'{need / 1024 ** 3:.3g} GiB to generate, above the limit of '
+                         f'{MAX_TRACK_BYTES / 1024 ** 3:g} GiB; generate at most '
+                         f'{MAX_TRACK_BYTES / (8.0 * _GENERATION_ARRAYS) * dx_m / 1e3:.4g} km '
+                         f'at this step')
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f'seed must be a non-negative integer, got {seed!r}')
     f_lo, f_hi = _band_freqs(wavelength_band_m)
