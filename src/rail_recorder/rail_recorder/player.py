@@ -10,8 +10,9 @@ channel list, the schedule and the statistics are the core's ROS-free
 Messages go out as recorded (serialized CDR, ``Publisher.publish(bytes)``, no
 deserialisation) on publishers of the recorded types, with the QoS the recorded
 publishers offered (the channel's ``offered_qos_profiles`` metadata).  Each message is
-published at its deadline (:func:`rail_core.bag.playback.due`): a coarse ``time.sleep``
-to :data:`SPIN_S` before it, then a busy wait.
+published at its deadline (:func:`rail_core.bag.playback.due`): coarse sleeps (none
+longer than :data:`rail_core.bag.playback.MAX_SLEEP_S`) to :data:`SPIN_S` before it, then
+a busy wait.  SIGINT and SIGTERM end the play within one such sleep at any rate.
 
 Exit codes as ``rail``: 0 (also when interrupted), 2 with ``rail: error: ...`` for bad
 arguments, an unreadable bag, a topic not in it or a type that is not installed.
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 import time
 from typing import Optional
@@ -27,6 +29,7 @@ from typing import Optional
 import rclpy
 import yaml
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from rail_core.bag import playback
 from rail_core.bag.errors import BagError
@@ -61,7 +64,11 @@ def qos_from_metadata(meta: dict) -> QoSProfile:
 
 def message_class(msg_type: str):
     """The installed message class of ``pkg/msg/Type`` (PlayError if it is not)."""
-    pkg, _, name = msg_type.split('/')
+    parts = msg_type.split('/')
+    if len(parts) != 3 or parts[1] != 'msg':
+        raise playback.PlayError(f'play: {msg_type!r} is not a ROS 2 message type '
+                                 f'(pkg/msg/Type)')
+    pkg, _, name = parts
     try:
         return getattr(importlib.import_module(f'{pkg}.msg'), name)
     except (ImportError, AttributeError):
@@ -70,10 +77,19 @@ def message_class(msg_type: str):
 
 def _publishers(node, path, topics, topic_map) -> dict:
     """Topic -> publisher of every topic to play (all of the bag's by default)."""
-    chans = playback.channels_of(path, topic_map)
-    return {t: node.create_publisher(message_class(chans[t].msg_type), t,
-                                     qos_from_metadata(chans[t].metadata))
-            for t in playback.select_topics(chans, topics)}
+    chans = playback.check_bag(path, topic_map, topics)
+    return {t: node.create_publisher(message_class(c.msg_type), t, qos_from_metadata(c.metadata))
+            for t, c in chans.items()}
+
+
+def _sleep_until(deadline: float) -> None:
+    """Sleep to ``deadline`` (monotonic clock) in slices of at most
+    :data:`~rail_core.bag.playback.MAX_SLEEP_S`, so a stop request ends any wait promptly."""
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return
+        time.sleep(min(left, playback.MAX_SLEEP_S))
 
 
 def _wait_for_subscribers(pubs: dict, count: int) -> None:
@@ -91,9 +107,7 @@ def _play_once(path, pubs: dict, topic_map, rate: float, late: list, counts: dic
         if first is None:
             first = logt
         target = playback.due(t0, logt, first, rate)
-        now = time.monotonic()
-        if target - now > SPIN_S:
-            time.sleep(target - now - SPIN_S)
+        _sleep_until(target - SPIN_S)
         while time.monotonic() < target:
             pass
         pubs[ch.topic].publish(data)
@@ -111,15 +125,15 @@ def play(path, rate: float = 1.0, topics=None, topic_map=None, loops: int = 1,
     node of its own, in rclpy's default context, shut down at the end).
     """
     own = node is None
-    if own:
-        rclpy.init()
+    if own:                 # signals are the caller's (main: SIGINT and SIGTERM end the play)
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         node = rclpy.create_node('rail_bag_play')
     try:
         pubs = _publishers(node, path, topics, topic_map)
         if wait_subscribers > 0:
             _wait_for_subscribers(pubs, wait_subscribers)
         if delay_s > 0:
-            time.sleep(delay_s)
+            _sleep_until(time.monotonic() + delay_s)
         late, counts, loop_i, warnings = [], {t: 0 for t in pubs}, 0, []
         t_begin = time.monotonic()
         while loops == 0 or loop_i < loops:
@@ -133,6 +147,11 @@ def play(path, rate: float = 1.0, topics=None, topic_map=None, loops: int = 1,
             rclpy.try_shutdown()
 
 
+def _stop(signum, frame) -> None:
+    """SIGTERM: end the play as Ctrl-C does (the sleeps are short, so at once)."""
+    raise KeyboardInterrupt
+
+
 def main(argv: Optional[list] = None) -> int:
     """``rail bag play`` (its flags, output and exit codes)."""
     parser = argparse.ArgumentParser(prog='rail bag play',
@@ -140,6 +159,7 @@ def main(argv: Optional[list] = None) -> int:
                                                  'original timing.')
     playback.add_arguments(parser)
     args = parser.parse_args(argv)
+    signal.signal(signal.SIGTERM, _stop)
     try:
         loops, topic_map = playback.check(args)
         stats = play(args.bag, args.rate, args.topics, topic_map, loops, args.delay,

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -23,8 +24,14 @@ from mcap.reader import make_reader
 from rail_core.bag.reader import BagReader, ChannelInfo, normalise_type, parse_topic_map
 from rail_core.report import format_table
 
-__all__ = ['PlayError', 'add_arguments', 'check', 'player_argv', 'channels_of',
-           'select_topics', 'due', 'statistics', 'summary']
+__all__ = ['PlayError', 'add_arguments', 'check', 'check_bag', 'player_argv', 'channels_of',
+           'select_topics', 'due', 'statistics', 'summary', 'MAX_SLEEP_S']
+
+#: The longest single sleep of the player (s): a signal is acted on within this time
+#: whatever the rate, also when it reaches another thread than the sleeping one.
+MAX_SLEEP_S = 0.05
+#: A ROS 2 message type name, ``pkg/msg/Type``.
+_ROS_TYPE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*/msg/[A-Za-z][A-Za-z0-9_]*$')
 
 
 class PlayError(ValueError):
@@ -53,10 +60,14 @@ def check(args) -> Tuple[int, Dict[str, str]]:
     """``(loops, topic map)`` of parsed arguments (loops 0: until interrupted).
 
     Raises :class:`PlayError` for a rate that is not a positive factor, a negative loop
-    count or a malformed ``--topic-map``.
+    count, delay or subscriber count, or a malformed ``--topic-map``.
     """
     if not (math.isfinite(args.rate) and args.rate > 0):
         raise PlayError(f'--rate: must be a positive factor, got {args.rate}')
+    if not (math.isfinite(args.delay) and args.delay >= 0):
+        raise PlayError(f'--delay: must be a finite number of seconds >= 0, got {args.delay}')
+    if args.wait_subscribers < 0:
+        raise PlayError(f'--wait-subscribers: must be >= 0, got {args.wait_subscribers}')
     loops = 0 if args.loop else (args.loops if args.loops is not None else 1)
     if loops < 0:
         raise PlayError('--loops: must be >= 0')
@@ -64,6 +75,26 @@ def check(args) -> Tuple[int, Dict[str, str]]:
         return loops, parse_topic_map(args.topic_map)
     except ValueError as exc:
         raise PlayError(str(exc)) from None
+
+
+def check_bag(path, topic_map: Optional[Dict[str, str]], topics: Optional[Sequence[str]]
+              ) -> Dict[str, ChannelInfo]:
+    """Topic -> channel of the topics to play, every one a ROS 2 message in CDR.
+
+    Raises :class:`PlayError` for a topic not in the bag and for a channel that cannot be
+    republished on ROS 2: another message encoding (JSON, protobuf ...) or a schema that
+    is not a ROS 2 type name ``pkg/msg/Type``; ``BagError``/``OSError`` for a bag that
+    cannot be read.
+    """
+    chans = channels_of(path, topic_map)
+    chosen = {t: chans[t] for t in select_topics(chans, topics)}
+    for t, c in chosen.items():
+        if c.encoding != 'cdr' or not _ROS_TYPE.match(c.msg_type or ''):
+            raise PlayError(f'play: topic {t} holds {c.encoding or "unknown"}-encoded '
+                            f'messages of type {c.msg_type or "(no schema)"!r}; only ROS 2 '
+                            f'messages (CDR, type pkg/msg/Type) can be republished '
+                            f'(choose others with --topics)')
+    return chosen
 
 
 def player_argv(args) -> List[str]:

@@ -165,9 +165,10 @@ def _cmd_compare(args) -> int:
 
 # ---------------------------------------------------------------------------- play
 def _cmd_play(args) -> int:
-    try:
-        playback.check(args)            # bad arguments fail here, before the hand-over
-    except playback.PlayError as exc:
+    try:                                # bad arguments and bags fail here, before the hand-over
+        _, topic_map = playback.check(args)
+        playback.check_bag(args.bag, topic_map, args.topics)
+    except (playback.PlayError, *BAG_ERRORS) as exc:
         raise CliError(str(exc)) from None
     sys.stdout.flush()
     sys.stderr.flush()
