@@ -90,6 +90,7 @@ def files(tmp_path_factory) -> Path:
     _mcap(d / 'json.mcap', 'json', ('Foo', 'jsonschema', b'{}'))
     _mcap(d / 'noschema.mcap', 'cdr', None)
     _ros_mcap(d / 'ros.mcap')
+    _ros_mcap(d / 'run.mcap', 2000, 1_000_000)
     (d / 'params_bad.toml').write_text('this is = not [ toml')
     return d
 
@@ -358,6 +359,8 @@ ROWS = [
      r'topic'),
     ('bag-analyze-missing', ['bag', 'analyze', '{d}/nope.mcap'], r'nope.mcap'),
     ('bag-analyze-garbage', ['bag', 'analyze', '{d}/garbage.mcap'], r'garbage.mcap'),
+    ('bag-analyze-report-under-file', ['bag', 'analyze', '{d}/run.mcap', '--report',
+                                       '{d}/file.txt/report'], r'file.txt.*: Not a directory'),
     ('bag-compare-missing', ['bag', 'compare', '{d}/nope.mcap', '{d}/ros.mcap'],
      r'nope.mcap'),
     ('bag-compare-one', ['bag', 'compare', '{d}/ros.mcap'], r'required: OTHER.mcap'),

@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except OSError as exc:
         # a file-system failure the checks before the work did not foresee
-        where = f' {exc.filename}' if exc.filename else ''
+        where = f' {exc.filename}:' if exc.filename else ''
         print(f'rail: error:{where} {exc.strerror or exc}', file=sys.stderr)
         return 2
     except Exception as exc:   # the last resort: one line, the traceback on request
