@@ -66,3 +66,32 @@ def test_closed_loop_stability_check_on_design_model(tmp_path):
     bad = save_controller(static_gain_controller(Dc), tmp_path / 'bad.json')
     with pytest.raises(ControllerFileError, match='closed loop is unstable'):
         load_controller(bad, design_model=model)
+
+
+def test_declared_units_must_be_the_channels_units(tmp_path):
+    """A controller made for other units (mm for a deflection, g for an acceleration, kN
+    for a force) is refused with the channel and both units; undeclared units are taken
+    as the channels'."""
+    for side, i, unit, channel in (('input', 2, 'mm', 'defl_front_right'),
+                                   ('input', 0, 'g', 'acc_front_right'),
+                                   ('output', 1, 'kN', 'act_front_left')):
+        d = _dynamic_controller().to_json()
+        d[f'{side}_units'][i] = unit
+        path = tmp_path / f'{unit}.json'
+        path.write_text(json.dumps(d))
+        with pytest.raises(ControllerFileError,
+                           match=f"{side} {channel} is declared in '{unit}'"):
+            load_controller(path)
+    d = _dynamic_controller().to_json()
+    del d['input_units']
+    path = tmp_path / 'undeclared.json'
+    path.write_text(json.dumps(d))
+    assert load_controller(path).input_units == ('m/s^2', 'm/s^2', 'm', 'm') * 2
+
+
+def test_a_file_made_for_another_rate_is_refused_for_a_node_at_its_rate(tmp_path):
+    path = save_controller(_dynamic_controller(), tmp_path / 'c.json')
+    assert load_controller(path, rate_hz=1000.0).rate_hz == 1000.0
+    with pytest.raises(ControllerFileError, match='made for 1000 Hz, but it would run at '
+                                                  '500 Hz'):
+        load_controller(path, rate_hz=500.0)

@@ -740,6 +740,7 @@ def test_controller_rejects_nan_wrong_length_and_malformed_bytes_and_counts_them
         m.position = [float(v) for v in values]
         pub.publish(m)
     good = np.linspace(0.1, 0.8, 8)
+    good[[2, 3, 6, 7]] *= 0.1                            # deflections (m) within the stroke
     send(1, good)
     send(2, np.r_[np.nan, good[1:]])
     send(3, good[:7], MEASUREMENT_CHANNELS[:7])          # wrong length
@@ -797,6 +798,7 @@ def test_controller_reads_the_steady_stream_in_one_call_and_checks_everything_el
 
     def send(k, names=CH, answered=True):
         y = 0.2 * rng.standard_normal(8)                # within the force limit
+        y[[2, 3, 6, 7]] *= 0.1                          # deflections (m) within the stroke
         v = y[[1, 0, 2, 3, 4, 5, 6, 7]] if names is swapped else y
         pub.publish(writers[names].fill_serialized(v, k * 10 ** 6))
         if answered:

@@ -13,10 +13,18 @@ any of the sections).  The run lasts
 ``--duration`` seconds of simulated time (the simulator stops itself); then the
 controller and the recorder get SIGINT (SIGTERM, then SIGKILL after a timeout) and the bag
 path is printed.  Ctrl-C stops everything the same way.
+
+Before any node starts, the parameter files are checked (one line and exit code 2 for
+the first fault): valid YAML, node sections ``rail_sim``, ``rail_controller``,
+``rail_recorder`` (or a wildcard) only, every value accepted by its node's schema. The
+controller is told the simulator's ``rate_hz`` (a controller file made for another rate
+is refused) and writes a summary of its run, from which the last line says whether the
+run was degraded.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import subprocess
@@ -28,9 +36,29 @@ from typing import Callable
 
 from ament_index_python.packages import get_package_share_directory
 
+from rail_controller_node.controller_node import EXIT_DEGRADED
+from rail_controller_node.params import SCHEMA as CONTROLLER_SCHEMA
 from rail_core.control.controller_file import save_controller, zero_controller
+from rail_msgs_py.params import ParamsFileError, check_params_files
+from rail_recorder.recorder_node import SCHEMA as RECORDER_SCHEMA
+from rail_sim_node.params import SCHEMA as SIM_SCHEMA
 
-__all__ = ['main', 'build_commands', 'params_dir', 'stop_process', 'catches_stop_requests']
+__all__ = ['main', 'build_commands', 'params_dir', 'stop_process', 'catches_stop_requests',
+           'params_files', 'check_params', 'EXIT_OK', 'EXIT_FAILED', 'EXIT_BAD_INPUT',
+           'EXIT_DEGRADED', 'EXIT_INTERRUPTED', 'verdict']
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+SCHEMAS = {'rail_sim': SIM_SCHEMA, 'rail_controller': CONTROLLER_SCHEMA,
+           'rail_recorder': RECORDER_SCHEMA}
+EXIT_CODES = f'''exit codes (the last line says the same: "[launch] result: ..."):
+  {EXIT_OK}    the run completed and was not degraded
+  {EXIT_FAILED}    the run failed: a node exited early, the run overran its time limit, the
+       simulator failed, or the bag was not written
+  {EXIT_BAD_INPUT}    bad input, before any node started (an option, a parameter file, a value)
+  {EXIT_DEGRADED}    DEGRADED: the run completed, but the controller was locked out, faulted or
+       its measurement stream interrupted or taken over for part of it (the line
+       says why)
+  {EXIT_INTERRUPTED}  interrupted (Ctrl-C, SIGTERM)'''
 
 ROOT = Path(os.environ.get('RAIL_ROOT', Path(__file__).resolve().parents[3]))
 
@@ -95,13 +123,34 @@ def stop_process(proc: subprocess.Popen, name: str, timeout_s: float = 5.0,
     return proc.wait()
 
 
-def build_commands(args, controller_file: str, bag: str | None) -> dict[str, list[str]]:
-    py = sys.executable
+def params_files(args) -> list[str]:
+    """The parameter files applied, in order: the defaults, then ``--params``."""
     files = [str(params_dir() / 'sim.yaml'), str(params_dir() / 'controller.yaml')]
     files = [f for f in files if Path(f).is_file()]
     if args.params:
         files.append(str(Path(args.params).resolve()))
+    return files
+
+
+def check_params(args) -> dict[str, dict]:
+    """The merged sections of the parameter files, every one checked against its node's
+    schema (ParamsFileError with one line)."""
+    return check_params_files(params_files(args), SCHEMAS)
+
+
+def sim_rate_hz(sections: dict) -> float:
+    """The simulator's rate as its parameter files set it (else its default)."""
+    rate = sections.get('rail_sim', {}).get('rate_hz', SIM_SCHEMA['rate_hz'].default)
+    return float(rate)
+
+
+def build_commands(args, controller_file: str, bag: str | None,
+                   summary_file: str | None = None,
+                   sections: dict | None = None) -> dict[str, list[str]]:
+    py = sys.executable
+    files = params_files(args)
     pf = [a for f in files for a in ('--params-file', f)]
+    sections = check_params_files(files, SCHEMAS) if sections is None else sections
     cmds = {}
     sim = [py, '-m', 'rail_sim_node.sim_node', '--ros-args', *pf]
     if args.mode:
@@ -113,6 +162,10 @@ def build_commands(args, controller_file: str, bag: str | None) -> dict[str, lis
     cmds['sim'] = sim
     ctl = [py, '-m', 'rail_controller_node.controller_node', '--ros-args', *pf,
            '-p', f'controller_file:={controller_file}']
+    if 'rate_hz' not in sections.get('rail_controller', {}):
+        ctl += ['-p', f'rate_hz:={sim_rate_hz(sections)}']
+    if summary_file:
+        ctl += ['-p', f'summary_file:={summary_file}']
     if args.mode:
         ctl += ['-p', f'mode:={args.mode}']
     cmds['controller'] = ctl
@@ -123,7 +176,9 @@ def build_commands(args, controller_file: str, bag: str | None) -> dict[str, lis
 
 
 def _parse_args(argv):
-    ap = argparse.ArgumentParser(prog='launch.sh', description=__doc__.split('\n')[0])
+    ap = argparse.ArgumentParser(prog='launch.sh', description=__doc__.split('\n')[0],
+                                 epilog=EXIT_CODES,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--mode', choices=('realtime', 'lockstep'), default=None,
                     help='clock mode (default: the params files, else realtime)')
     ap.add_argument('--duration', type=float, default=10.0,
@@ -145,11 +200,11 @@ def _parse_args(argv):
     return args
 
 
-def _controller_file(args, directory: str) -> str:
-    """The controller file to run: ``--controller``, else a zero-force one in
-    ``directory``."""
+def _controller_file(args, directory: str, rate_hz: float = 1000.0) -> str:
+    """The controller file to run: ``--controller``, else a zero-force one at ``rate_hz``
+    in ``directory``."""
     if args.passive or not args.controller:
-        controller_file = str(save_controller(zero_controller(),
+        controller_file = str(save_controller(zero_controller(rate_hz),
                                               Path(directory) / 'passive.json'))
         _log('controller: passive (zero force)' + ('' if args.passive else
                                                     ' -- no --controller given'))
@@ -192,16 +247,57 @@ def _wait_for_run(procs: dict[str, subprocess.Popen], args,
     return 0
 
 
+def verdict(code: int, summary: dict | None) -> tuple[int, str]:
+    """The exit code and the last line's text of a run that ended with ``code`` (0, 1 or
+    130 so far), given the controller's summary (None: none written)."""
+    if code == EXIT_INTERRUPTED:
+        return code, 'INTERRUPTED'
+    if code:
+        return code, 'FAILED (see above)'
+    if summary is None:
+        return EXIT_FAILED, 'FAILED: the controller wrote no summary of its run'
+    if summary.get('degraded'):
+        return EXIT_DEGRADED, 'DEGRADED: controller: ' + '; '.join(summary['degraded'])
+    rejected = summary.get('rejected') or {}
+    note = (' (controller rejected ' + ', '.join(f'{n} {k}' for k, n in rejected.items())
+            + ')') if rejected else ''
+    return EXIT_OK, 'OK' + note
+
+
+def _read_summary(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def main(argv=None) -> int:
     args = _parse_args(argv)
+    try:
+        sections = check_params(args)
+    except ParamsFileError as exc:
+        print(f'launch.sh: error: {exc}', file=sys.stderr)
+        _log(f'result: BAD INPUT (exit code {EXIT_BAD_INPUT})')
+        return EXIT_BAD_INPUT
     tmp = tempfile.TemporaryDirectory(prefix='rail_launch_')
-    controller_file = _controller_file(args, tmp.name)
+    try:
+        code, text = _run(args, sections, Path(tmp.name))
+    finally:
+        tmp.cleanup()
+    _log(f'result: {text} (exit code {code})')
+    return code
+
+
+def _run(args, sections: dict, tmp: Path) -> tuple[int, str]:
+    """Run the stack; ``(exit code, verdict text)``."""
+    controller_file = _controller_file(args, str(tmp), sim_rate_hz(sections))
+    summary_file = tmp / 'controller_summary.json'
     bag = _bag_path(args)
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
     env['PYTHONUNBUFFERED'] = '1'
-    cmds = build_commands(args, controller_file, bag)
+    cmds = build_commands(args, controller_file, bag, str(summary_file), sections)
     procs: dict[str, subprocess.Popen] = {}
     interrupted = False
 
@@ -232,14 +328,14 @@ def main(argv=None) -> int:
             if p.poll() is None:
                 stop_process(p, name, 2.0, 2.0)
         signal.signal(signal.SIGINT, old)
-        tmp.cleanup()
     if bag:
         if Path(bag).is_file():
             _log(f'bag: {bag} ({Path(bag).stat().st_size / 1e6:.2f} MB)')
         else:
             _log(f'bag: {bag} was not written')
             code = code or 1
-    return 130 if interrupted and not code else code
+    code = EXIT_INTERRUPTED if interrupted and not code else code
+    return verdict(code, _read_summary(summary_file))
 
 
 if __name__ == '__main__':

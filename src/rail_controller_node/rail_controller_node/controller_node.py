@@ -28,12 +28,27 @@ Parameters (:data:`rail_controller_node.params.SCHEMA`, all read-only)
     ``diagnostics_period_s`` (0.5), ``timing_log`` ('' or .npz path for benchmarks).
     ``rt_priority`` (SCHED_FIFO), ``cpu_affinity`` (CPUs, as for ``taskset -c``): a HIL
     machine's settings for its loop processes.
+    ``rate_hz`` (0 = the file's): a controller file made for another rate is refused.
+    Defences of the stream (:mod:`rail_controller_node.runtime`): ``max_stamp_lead_s``,
+    ``resync_samples``, ``plausible_acc_m_s2``, ``plausible_defl_m``,
+    ``implausible_fault_samples``; the ROS graph is watched: every publisher on the
+    measurement topic and every other node's on the command topic is named on
+    ``/diagnostics`` (``measurement_publishers``, ``command_publishers``), more than one
+    source is a WARN, and with ``exclusive_source`` a fault (forces at zero, ERROR).
+    ``summary_file``: the run's summary (degraded and why, counters) written at exit.
+
+Exit code after a stop: 0, or :data:`EXIT_DEGRADED` when the run was degraded
+(:meth:`ControllerRuntime.degraded`: the stream interrupted or taken over, faults), with
+one line ``controller_node: DEGRADED: ...`` on stderr; 2 for a bad controller file or
+parameters.
 """
 from __future__ import annotations
 
+import json
 import math
 import sys
 import time
+from pathlib import Path
 from typing import List, Optional
 
 import numpy as np
@@ -53,18 +68,22 @@ from rail_msgs_py.node import RailNode
 from rail_msgs_py.qos import qos_for
 
 from .params import SCHEMA
-from .runtime import LOOP_STALL_S, ControllerRuntime, WatchdogState
+from .runtime import LOOP_STALL_S, ControllerRuntime, WatchdogState, plausible_limits
 
-__all__ = ['ControllerNode', 'load_node_controller', 'main']
+__all__ = ['ControllerNode', 'load_node_controller', 'main', 'EXIT_DEGRADED']
+
+#: exit code of a run that was degraded (the launcher's too)
+EXIT_DEGRADED = 3
 
 
-def load_node_controller(path: str) -> Controller:
+def load_node_controller(path: str, rate_hz: float = 0.0) -> Controller:
     """The controller file ``path``, checked to be wired as the node wires it: the 8
-    measurements in, the 4 actuator forces out (ControllerFileError with the reason)."""
+    measurements in, the 4 actuator forces out, and (``rate_hz`` > 0) made for that rate
+    (ControllerFileError with the reason)."""
     if not path:
         raise ControllerFileError('no controller_file parameter given (use -p '
                                   'controller_file:=<file.json>)')
-    c = load_controller(path)
+    c = load_controller(path, rate_hz=rate_hz or None)
     if tuple(c.input_names) != ch.MEASUREMENT_CHANNELS:
         raise ControllerFileError(
             f'{path}: controller inputs {list(c.input_names)} are not the 8 measurements '
@@ -83,7 +102,7 @@ class ControllerNode(RailNode):
         p = self.declare_schema(SCHEMA)
         self.mode = p['mode']
         self.trigger = p['trigger'] if self.mode == 'realtime' else 'measurement'
-        self.controller = load_node_controller(p['controller_file'])
+        self.controller = load_node_controller(p['controller_file'], p['rate_hz'])
         self.rt = self._make_runtime(p)
         self._init_state(p)
         self._create_interfaces(p)
@@ -103,7 +122,11 @@ class ControllerNode(RailNode):
             self.controller,
             stale_timeout_s=p['stale_timeout_s'] if realtime else p['lockstep_stale_timeout_s'],
             ramp_time_s=p['ramp_time_s'], force_limit_n=p['force_limit_n'],
-            rate_limit_n_per_s=p['rate_limit_n_per_s'], deadlines=realtime)
+            rate_limit_n_per_s=p['rate_limit_n_per_s'], deadlines=realtime,
+            max_stamp_lead_s=p['max_stamp_lead_s'], resync_samples=p['resync_samples'],
+            plausible=plausible_limits(self.controller.input_units, p['plausible_acc_m_s2'],
+                                       p['plausible_defl_m']),
+            implausible_fault_samples=p['implausible_fault_samples'])
 
     def _init_state(self, p: dict) -> None:
         self._last_answer: Optional[tuple] = None
@@ -119,6 +142,11 @@ class ControllerNode(RailNode):
         self._frame = None
         self._last_periodic: Optional[float] = None
         self._zero_logged = 0
+        self._exclusive = p['exclusive_source']
+        self._summary_file = p['summary_file']
+        self._logged = {'resyncs': 0, 'implausible_faults': 0}
+        self._sources = {'measurement_publishers': '', 'command_publishers': '',
+                         'reason': ''}
 
     def _create_interfaces(self, p: dict) -> None:
         """Publishers, the measurement subscription, the loop's and the diagnostics'
@@ -186,6 +214,44 @@ class ControllerNode(RailNode):
                 f'the loop stalled: its {self._period * 1e3:g} ms timer ran '
                 f'{now - last:.3f} s after the last run')
 
+    def _log_defences(self) -> None:
+        """One line per re-synchronisation and per fault on implausible measurements."""
+        rt = self.rt
+        if rt.resyncs != self._logged['resyncs']:
+            self._logged['resyncs'] = rt.resyncs
+            self.get_logger().warning(
+                f're-synchronised on another stamp stream at {rt.y_stamp_ns} ns '
+                f'({rt.resyncs} times so far): the controller restarts from a zero state')
+        if rt.implausible_faults != self._logged['implausible_faults']:
+            self._logged['implausible_faults'] = rt.implausible_faults
+            self.get_logger().error(f'{rt.fault_reason}: forces ramp to zero')
+
+    def _watch_sources(self, now: float) -> None:
+        """The ROS graph: every publisher on the measurement topic and every other node's
+        on the command topic, by node name; more than one source is a WARN on
+        /diagnostics, with ``exclusive_source`` a fault of the runtime."""
+        me = self.get_fully_qualified_name()
+        meas = sorted(_qualified(i) for i in self.get_publishers_info_by_topic(tp.MEASUREMENTS))
+        cmd = sorted(n for n in (_qualified(i) for i in self.get_publishers_info_by_topic(
+            tp.ACTUATOR_FORCES_STAMPED)) if n != me)
+        extra = []
+        if len(meas) > 1:
+            extra.append(f"{len(meas)} publishers on {tp.MEASUREMENTS} ({', '.join(meas)})")
+        if cmd:
+            extra.append(f"another node publishes on {tp.ACTUATOR_FORCES_STAMPED} "
+                         f"({', '.join(cmd)})")
+        reason = '; '.join(extra)
+        if reason != self._sources['reason']:
+            if reason:
+                self.get_logger().error(f'second source: {reason}' + (
+                    ': forces at zero (exclusive_source)' if self._exclusive else ''))
+            else:
+                self.get_logger().info('a single source again')
+        self._sources = {'measurement_publishers': ', '.join(meas),
+                         'command_publishers': ', '.join(cmd), 'reason': reason}
+        if self._exclusive:
+            self.rt.set_source_fault(f'second source: {reason}' if reason else '', now)
+
     def _log_zero(self) -> None:
         """Once per watchdog trip, when the ramp reached zero: the log line says how long
         after the newest measurement (the controller's clock), with the loop's stalls."""
@@ -237,6 +303,7 @@ class ControllerNode(RailNode):
                 f'measurement period {(stamp_ns - self.rt.y_stamp_ns) / 1e9:g} s is not a '
                 f'multiple of the controller period {self.controller.dt:g} s')
         u = self.rt.step_sample(y, stamp_ns, now, realtime=self.mode == 'realtime')
+        self._log_defences()
         if u is None:
             self._rejected(self.rt.last_reject_reason)
             return
@@ -270,7 +337,7 @@ class ControllerNode(RailNode):
         t1 = time.perf_counter()
         self._publish(u, self.rt.y_stamp_ns or 0)
         t2 = time.perf_counter()
-        if self.rt.state == WatchdogState.STALE:
+        if self.rt.tripped:
             self._log_zero()
         self.rt.record_compute(t1 - t0)
         if self._timing_log:
@@ -285,8 +352,8 @@ class ControllerNode(RailNode):
         self._periodic(now)
         was = self.rt.state
         self.rt.check_watchdog(now)
-        if self.rt.state == WatchdogState.STALE:
-            if was != WatchdogState.STALE:
+        if self.rt.tripped:
+            if was != WatchdogState.STALE and self.rt.state == WatchdogState.STALE:
                 self.get_logger().warning('measurement stream stale: forces ramp to zero')
             u = self.rt.update(now)
             self.rt.reset_timing()
@@ -294,8 +361,16 @@ class ControllerNode(RailNode):
             self._log_zero()
 
     def _publish_diagnostics(self) -> None:
-        level, message, values = self.rt.status(time.monotonic())
+        now = time.monotonic()
+        self._watch_sources(now)
+        level, message, values = self.rt.status(now)
+        reason = self._sources['reason']
+        if reason and level < 2:
+            level, message = 1, f'second source: {reason}'
         values['mode'] = self.mode
+        values['measurement_publishers'] = self._sources['measurement_publishers']
+        values['command_publishers'] = self._sources['command_publishers']
+        values['exclusive_source'] = self._exclusive
         # 0: the unstamped forward command is not being published (nobody subscribes)
         values['forward_command_subscribers'] = self.pub_cmd.get_subscription_count()
         st = DiagnosticStatus(name=f'{self.get_name()}: loop', message=message,
@@ -309,6 +384,33 @@ class ControllerNode(RailNode):
         arr.status = [st]
         self.pub_diag.publish(arr)
 
+    @property
+    def exit_code(self) -> int:
+        """:data:`EXIT_DEGRADED` when the run was degraded, else 0."""
+        return EXIT_DEGRADED if self.rt.degraded() else 0
+
+    def summary(self) -> dict:
+        """The run's summary: degraded and why, the counters of the runtime."""
+        rt = self.rt
+        return {'degraded': rt.degraded(), 'updates': rt.updates,
+                'rejected': dict(sorted(rt.rejected.items())),
+                'watchdog_trips': rt.watchdog_trips, **rt.defence_counters(),
+                'last_reject_reason': rt.last_reject_reason,
+                'measurement_publishers': self._sources['measurement_publishers'],
+                'command_publishers': self._sources['command_publishers']}
+
+    def at_exit(self) -> None:
+        """At the end of the run: the summary file, and one DEGRADED line on stderr."""
+        s = self.summary()
+        if self._summary_file:
+            try:
+                Path(self._summary_file).write_text(json.dumps(s, indent=1))
+            except OSError as exc:
+                print(f'controller_node: summary not written: {exc}', file=sys.stderr)
+        if s['degraded']:
+            print(f"controller_node: DEGRADED: {'; '.join(s['degraded'])}", file=sys.stderr,
+                  flush=True)
+
     def write_timing_log(self) -> None:
         if self._timing_log:
             np.savez(self._timing_log, tick_s=np.asarray(self._tick_log),
@@ -318,9 +420,14 @@ class ControllerNode(RailNode):
                      answer_log=np.asarray(self._answer_log, dtype=float).reshape(-1, 3))
 
 
+def _qualified(info) -> str:
+    """The fully qualified node name of a graph endpoint."""
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+
+
 def main(args: Optional[List[str]] = None) -> int:
-    """Console entry point; 0 after a stop (SIGINT/SIGTERM, also during start-up), 2 on a
-    bad controller file or parameters."""
+    """Console entry point; 0 after a stop (SIGINT/SIGTERM, also during start-up),
+    :data:`EXIT_DEGRADED` after a degraded run, 2 on a bad controller file or parameters."""
     return run_loop_node('controller_node', ControllerNode,
                          (ControllerFileError, ValueError, OSError, ParameterException), args)
 

@@ -32,4 +32,29 @@ SCHEMA = Schema(
           "('1', '2-3'; a HIL machine gives the loop processes cores of their own, "
           "isolcpus); '' = not pinned"),
     Param('timing_log', '', "write loop timing samples (.npz) at exit; '' = none"),
+    Param('rate_hz', 0.0, 'the rate the node runs at (Hz): a controller file made for another '
+          "rate is refused; 0 = the file's rate (the launcher sets the simulator's)",
+          range=(0.0, 100e3)),
+    Param('max_stamp_lead_s', 1.0, 'a measurement stamped further ahead of the newest '
+          'accepted one than this is rejected and counted (s): one message cannot move the '
+          "stream's clock ahead and lock the real stream out", range=(1e-3, 3600.0)),
+    Param('resync_samples', 10, 'rejected measurements in a row with consistent stamps (and '
+          'as many sample periods without an accepted one) after which the controller '
+          're-synchronises on them (a restarted or taken-over stream); a burst of other '
+          'stamps cannot take over a stream that keeps coming', range=(1, 100000)),
+    Param('plausible_acc_m_s2', 0.0, '|acceleration| above which a measurement in m/s^2 is '
+          'implausible and rejected; 0 = 5 g (49.03 m/s^2: beyond it a reading is a sensor '
+          'fault, a collision or forged, not ride)', range=(0.0, 1e9)),
+    Param('plausible_defl_m', 0.0, '|deflection| above which a measurement in m is '
+          'implausible and rejected; 0 = twice the vertical stroke of the secondary '
+          'suspension (secondary.vertical_stroke of the vehicle parameter file '
+          'rail_core/data/vehicle_default.toml: 2 x 0.10 m = 0.2 m)', range=(0.0, 1e9)),
+    Param('implausible_fault_samples', 20, 'implausible measurements in a row that are a '
+          'fault: forces ramp to zero (ERROR) until a plausible one comes',
+          range=(1, 1000000)),
+    Param('exclusive_source', False, 'a second publisher on the measurement topic, or another '
+          "node's on the command topic, is a fault (forces at zero, ERROR) instead of a "
+          'warning'),
+    Param('summary_file', '', "write the run's summary (.json: degraded or not and why, the "
+          "counters) at exit, for the launcher; '' = none"),
 )

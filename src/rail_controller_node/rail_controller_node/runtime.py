@@ -18,6 +18,29 @@ non-finite values are rejected with a reason and counted, never used. A named me
 (:meth:`ControllerRuntime.in_channel_order`, :class:`ChannelOrder`): reordered names are
 taken in order, wrong names or counts rejected.
 
+Defences of the stream (a second publisher, a forged or corrupt message):
+
+- a stamp more than ``max_stamp_lead_s`` ahead of the newest accepted one is rejected
+  (``stamp_ahead``), as one older than it is (``out_of_order``): no single message can
+  move the stream's clock far ahead and lock the real stream out;
+- re-synchronisation: ``resync_samples`` rejected samples in a row that are consistent
+  among themselves (stamps advancing by at most :attr:`ControllerRuntime.max_bridge`
+  periods), while no sample has been accepted for as many sample periods, are the stream
+  now: the runtime forgets the old stamp, restarts the controller from a zero state and
+  takes them (``resyncs``). While the accepted stream keeps coming, a burst of other
+  stamps cannot take it over;
+- plausibility: a value beyond the plausible limit of its channel
+  (:func:`plausible_limits`: by the channel's unit) is rejected (``implausible``);
+  ``implausible_fault_samples`` of them in a row are a fault (``FAULT``, ERROR): the
+  output ramps to zero as after a watchdog trip, and the first plausible sample restarts
+  the controller;
+- a source fault set by the caller (:meth:`ControllerRuntime.set_source_fault`: a second
+  publisher where one source is required) rejects every sample (``source_fault``) and
+  holds the output at zero (``FAULT``) until it is cleared.
+
+:meth:`ControllerRuntime.degraded` says whether a run was degraded and why (watchdog trips
+with the stream still coming, re-synchronisations, faults, a stream rejected at the end).
+
 Sample clock (:meth:`ControllerRuntime.step_sample`, the measurement-triggered loop): the
 measurement stamps are ``k * dt``; in realtime a gap of ``n`` sample periods since the
 newest accepted stamp (samples lost in a best-effort transport) is bridged with ``n - 1``
@@ -41,18 +64,33 @@ reason, saturations, watchdog trips, stalls of the loop
 from __future__ import annotations
 
 import math
+import struct
 import sys
 from collections import Counter
+from operator import mul
 
 import numpy as np
 
 from rail_core import compiled
+from rail_core.model.parameters import load_parameters
 
 __all__ = ['ChannelOrder', 'ControllerRuntime', 'WatchdogState', 'OK', 'WARN', 'ERROR',
-           'LOOP_STALL_S']
+           'LOOP_STALL_S', 'plausible_limits', 'PLAUSIBLE_ACC_G', 'STROKE_FACTOR', 'G_M_S2',
+           'suspension_stroke_m']
 
 OK, WARN, ERROR = 0, 1, 2          # diagnostic_msgs/DiagnosticStatus levels
 LOOP_STALL_S = 0.05                # the loop's callback later than this: a stall (s)
+
+G_M_S2 = 9.80665                   # standard gravity (m/s^2)
+#: plausible car-body acceleration, in g: beyond it a reading is a sensor fault, a
+#: collision or a forged message, not ride
+PLAUSIBLE_ACC_G = 5.0
+#: plausible deflection, in strokes of the secondary suspension: the suspension cannot
+#: deflect further than its stroke; twice it leaves room for a sensor offset
+STROKE_FACTOR = 2.0
+#: rejected samples in a row at the end of a run that make it degraded (the stream was
+#: still coming, and none of it was taken)
+REJECTED_RUN_DEGRADED = 10
 
 
 _F64 = np.dtype(np.float64)
@@ -94,10 +132,31 @@ class ChannelOrder:
         return None, 'wrong_channels', f'measurement channels {list(names)}'
 
 
+def suspension_stroke_m(parameter_file=None) -> float:
+    """The vertical stroke of the secondary suspension (m): ``secondary.vertical_stroke``
+    of the vehicle parameter file (the default one when ``parameter_file`` is None)."""
+    return float(load_parameters(parameter_file)['secondary.vertical_stroke'])
+
+
+def plausible_limits(units, acc_m_s2: float = 0.0, defl_m: float = 0.0) -> np.ndarray:
+    """The largest plausible ``|value|`` of each channel, by its unit: ``m/s^2``
+    ``acc_m_s2`` (0: ``PLAUSIBLE_ACC_G`` g), ``m`` ``defl_m`` (0: ``STROKE_FACTOR`` times
+    the secondary suspension's stroke, :func:`suspension_stroke_m`); other units none
+    (inf)."""
+    acc = float(acc_m_s2) or PLAUSIBLE_ACC_G * G_M_S2
+    defl = float(defl_m) or STROKE_FACTOR * suspension_stroke_m()
+    by_unit = {'m/s^2': acc, 'm': defl}
+    for nm, v in (('acc_m_s2', acc), ('defl_m', defl)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f'plausible {nm} must be a positive number, got {v!r}')
+    return np.array([by_unit.get(u, math.inf) for u in units])
+
+
 class WatchdogState:
     WAITING = 'waiting'      # no measurement yet: zero output
     RUNNING = 'running'
     STALE = 'stale'          # measurement stream stale: ramp to zero / zero
+    FAULT = 'fault'          # implausible measurements / source fault: ramp to zero / zero
 
 
 class ControllerRuntime:
@@ -116,13 +175,26 @@ class ControllerRuntime:
     compiled_kernels : bool
         Run the update as one compiled call (:mod:`rail_core.compiled`, the default when
         numba is available); False = its numpy twin (the same arithmetic, for comparison).
+    max_stamp_lead_s : float
+        A stamp further ahead of the newest accepted one than this is rejected (s).
+    resync_samples : int
+        Consistent rejected samples in a row (and as many sample periods without an
+        accepted one) after which the runtime re-synchronises on them.
+    plausible : sequence of float, optional
+        Largest plausible ``|value|`` per input channel (:func:`plausible_limits`); None:
+        no limit.
+    implausible_fault_samples : int
+        Implausible samples in a row that are a fault (forces to zero).
     """
 
     def __init__(self, controller, *, stale_timeout_s: float = 0.05, ramp_time_s: float = 0.02,
                  force_limit_n: float | None = None, rate_limit_n_per_s: float | None = None,
-                 compiled_kernels: bool = True, deadlines: bool = True):
+                 compiled_kernels: bool = True, deadlines: bool = True,
+                 max_stamp_lead_s: float = 1.0, resync_samples: int = 10,
+                 plausible=None, implausible_fault_samples: int = 20):
         for nm, v, lo in (('stale_timeout_s', stale_timeout_s, 0.0),
-                          ('ramp_time_s', ramp_time_s, -1.0)):
+                          ('ramp_time_s', ramp_time_s, -1.0),
+                          ('max_stamp_lead_s', max_stamp_lead_s, 0.0)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > lo):
                 raise ValueError(f'{nm} must be a {"positive" if lo == 0 else "non-negative"} '
                                  f'number of seconds, got {v!r}')
@@ -131,6 +203,20 @@ class ControllerRuntime:
         self.n_in = len(controller.input_names)
         self.n_out = len(controller.output_names)
         self.stale_timeout_s = float(stale_timeout_s)
+        for nm, v in (('resync_samples', resync_samples),
+                      ('implausible_fault_samples', implausible_fault_samples)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f'{nm} must be a positive integer, got {v!r}')
+        self.max_lead_ns = int(round(max_stamp_lead_s * 1e9))
+        self.resync_samples = resync_samples
+        self.implausible_fault_samples = implausible_fault_samples
+        self.plausible = np.full(self.n_in, math.inf) if plausible is None else \
+            np.array(plausible, dtype=float).reshape(self.n_in)
+        if not np.all(self.plausible > 0):
+            raise ValueError(f'plausible limits must be positive, got {self.plausible}')
+        self._check_plausible = bool(np.isfinite(self.plausible).any())
+        self._inv_plausible = tuple(1.0 / self.plausible)
+        self._unpack = struct.Struct(f'<{self.n_in}d').unpack_from
         self.ramp_time_s = float(ramp_time_s)
         self.force_limit_n = self._limit('force_limit_n', force_limit_n, controller.force_limit_n)
         self.rate_limit_n_per_s = self._limit('rate_limit_n_per_s', rate_limit_n_per_s,
@@ -183,6 +269,18 @@ class ControllerRuntime:
         self.loop_stall_max_s = 0.0
         self.loop_stall_total_s = 0.0
         self._last_tick: float | None = None
+        # defences of the stream (module docstring)
+        self.resyncs = 0
+        self._cand_stamp: int | None = None   # newest rejected stamp of another stream
+        self._cand_n = 0                       # its consistent samples in a row
+        self.implausible_run = 0               # implausible samples in a row
+        self.implausible_faults = 0
+        self.source_fault = ''                 # set_source_fault's reason while it holds
+        self.source_faults = 0
+        self.fault_reason = ''                 # why the state is FAULT
+        self.interruptions = 0                 # watchdog trips with the stream still coming
+        self._trip_open = False                # a trip no sample has come after yet
+        self.rejected_run = 0                  # rejected samples since the last accepted
         self._periods: list[float] = []
         self._computes: list[float] = []
         self._win = Counter()
@@ -201,7 +299,7 @@ class ControllerRuntime:
     # ------------------------------------------------------------------ inputs
     def accept(self, y, stamp_ns: int | None, now_s: float) -> str | None:
         """Take a measurement; returns None, or the reason it was rejected (counted)."""
-        v, reason = self._check(y, stamp_ns)
+        v, reason = self._check(y, stamp_ns, now_s)
         if reason is None and not self._k_finite(v):
             reason = self._reject_non_finite(v)
         if reason is not None:
@@ -212,8 +310,12 @@ class ControllerRuntime:
         self._new = True
         return None
 
-    def _check(self, y, stamp_ns: int | None):
-        """``(array, None)``, or ``(None, reason)`` counted: all checks but finiteness."""
+    def _check(self, y, stamp_ns: int | None, now_s: float):
+        """``(array, None)``, or ``(None, reason)`` counted: all checks but finiteness
+        (and the non-finite values found by the plausibility check)."""
+        if self._trip_open:                     # a sample after a watchdog trip
+            self._trip_open = False
+            self.interruptions += 1
         try:
             v = y if type(y) is np.ndarray and y.dtype is _F64 else np.asarray(y, dtype=float)
         except (TypeError, ValueError):
@@ -222,10 +324,68 @@ class ControllerRuntime:
         if v.shape != self._y_shape:
             return None, self.reject('wrong_length',
                                      f'measurement has {v.size} values, expected {self.n_in}')
-        if stamp_ns is not None and self.y_stamp_ns is not None and stamp_ns < self.y_stamp_ns:
-            return None, self.reject('out_of_order', f'measurement stamp {stamp_ns} ns is '
-                                     f'older than the last {self.y_stamp_ns} ns')
+        if self.source_fault:
+            return None, self.reject('source_fault', self.source_fault)
+        if self._check_plausible and not self._plausible(v):
+            if not self._k_finite(v):
+                return None, self._reject_non_finite(v)
+            return None, self._implausible(v, now_s)
+        prev = self.y_stamp_ns
+        if stamp_ns is not None and prev is not None and \
+                (stamp_ns < prev or stamp_ns - prev > self.max_lead_ns):
+            if self._resync_due(stamp_ns, now_s):
+                self._resync()
+            elif stamp_ns < prev:
+                return None, self.reject('out_of_order', f'measurement stamp {stamp_ns} ns is '
+                                         f'older than the last {prev} ns')
+            else:
+                return None, self.reject(
+                    'stamp_ahead', f'measurement stamp {stamp_ns} ns is '
+                    f'{(stamp_ns - prev) / 1e9:.6g} s ahead of the last {prev} ns (more than '
+                    f'max_stamp_lead_s {self.max_lead_ns / 1e9:g} s)')
         return v, None
+
+    def _plausible(self, v: np.ndarray) -> bool:
+        """Whether every value is within its plausible limit (NaN counts as within: the
+        finiteness check rejects it)."""
+        return not (np.abs(v) > self.plausible).any()
+
+    def _implausible(self, v: np.ndarray, now_s: float) -> str:
+        """Count and reject an implausible sample; a run of ``implausible_fault_samples``
+        trips the FAULT state."""
+        i = int(np.argmax(np.abs(v) > self.plausible))
+        name, unit = self.c.input_names[i], self.c.input_units[i]
+        reason = self.reject('implausible', f'measurement {name} = {v[i]:.6g} {unit} is '
+                             f'beyond the plausible {self.plausible[i]:g} {unit}')
+        self.implausible_run += 1
+        if self.implausible_run >= self.implausible_fault_samples and \
+                self.state != WatchdogState.FAULT:
+            self.implausible_faults += 1
+            self._trip(now_s, WatchdogState.FAULT,
+                       f'{self.implausible_run} implausible measurements in a row ({reason})')
+        return reason
+
+    def _resync_due(self, stamp_ns: int, now_s: float) -> bool:
+        """Track the rejected stamps as another stream; True when it has been consistent
+        for ``resync_samples`` samples and no sample was accepted for as many periods."""
+        c = self._cand_stamp
+        if c is not None and 0 <= stamp_ns - c <= self.max_bridge * self.dt_ns:
+            if stamp_ns > c:                    # a repeat (a resend) neither counts nor breaks
+                self._cand_n += 1
+        else:
+            self._cand_n = 1
+        self._cand_stamp = stamp_ns
+        quiet = self.y_time_s is None or now_s - self.y_time_s >= self.resync_samples * self.dt
+        return self._cand_n >= self.resync_samples and quiet
+
+    def _resync(self) -> None:
+        """Forget the old stream's stamp and restart from a zero state on the new one."""
+        self.resyncs += 1
+        self._win['resyncs'] += 1
+        self.y_stamp_ns = None
+        self._cand_stamp, self._cand_n = None, 0
+        self.xc[:] = 0.0
+        self._last_tick = None
 
     def _reject_non_finite(self, v) -> str:
         bad = [int(i) for i in np.flatnonzero(~np.isfinite(v))]
@@ -236,6 +396,8 @@ class ControllerRuntime:
         self.y_stamp_ns = stamp_ns
         self.y_time_s = now_s
         self.state = WatchdogState.RUNNING
+        self.implausible_run = self.rejected_run = self._cand_n = 0
+        self._cand_stamp = None
 
     def in_channel_order(self, names, values):
         """``values`` (one per name of ``names``) in the controller's input order, or None
@@ -250,6 +412,7 @@ class ControllerRuntime:
         """Count a rejected input of ``kind`` (message-layer errors come here too)."""
         self.rejected[kind] += 1
         self._win['rejected'] += 1
+        self.rejected_run += 1
         self.last_reject_reason = reason
         return reason
 
@@ -257,14 +420,37 @@ class ControllerRuntime:
     def is_stale(self, now_s: float) -> bool:
         return self.y_time_s is not None and now_s - self.y_time_s > self.stale_timeout_s
 
+    @property
+    def tripped(self) -> bool:
+        """Whether the output ramps to / stays at zero (STALE or FAULT)."""
+        return self.state in (WatchdogState.STALE, WatchdogState.FAULT)
+
     def check_watchdog(self, now_s: float) -> None:
         if self.state == WatchdogState.RUNNING and self.is_stale(now_s):
-            self.state = WatchdogState.STALE
             self.watchdog_trips += 1
+            self._trip(now_s, WatchdogState.STALE, '')
+            self._trip_open = True
+
+    def _trip(self, now_s: float, state: str, reason: str) -> None:
+        """Enter ``state`` (STALE or FAULT): the output ramps from its value now to zero."""
+        if not self.tripped:
             self._zero_pending = True
             self._ramp_from = self.u.copy()
             self._ramp_t0 = now_s
-            self.xc[:] = 0.0
+        self.state = state
+        self.fault_reason = reason
+        self.xc[:] = 0.0
+
+    def set_source_fault(self, reason: str, now_s: float) -> None:
+        """A fault of the source (e.g. a second publisher where one is required): while
+        ``reason`` is set every sample is rejected and the output is held at zero; ''
+        clears it (the next accepted sample restarts the controller)."""
+        if reason and not self.source_fault:
+            self.source_faults += 1
+            self._trip(now_s, WatchdogState.FAULT, reason)
+        elif not reason and self.source_fault and self.state == WatchdogState.FAULT:
+            self.fault_reason = ''
+        self.source_fault = reason
 
     def update(self, now_s: float) -> np.ndarray:
         """One fixed-rate tick (realtime): LTI update with the newest measurement, or the
@@ -273,7 +459,7 @@ class ControllerRuntime:
         self.check_watchdog(now_s)
         if self.state == WatchdogState.WAITING:
             self.u = np.zeros(self.n_out)
-        elif self.state == WatchdogState.STALE:
+        elif self.tripped:
             if self.ramp_time_s <= 0:
                 frac = 0.0
             else:
@@ -299,7 +485,7 @@ class ControllerRuntime:
         Returns the forces, or None when the measurement was rejected (nothing to answer;
         the reason is counted and in ``last_reject_reason``).
         """
-        v, reason = self._check(y, stamp_ns)
+        v, reason = self._check(y, stamp_ns, now_s)
         if reason is not None:
             return None
         if self.state != WatchdogState.RUNNING:
@@ -337,6 +523,12 @@ class ControllerRuntime:
         """
         if self.state != WatchdogState.RUNNING or self.y_stamp_ns is None or not _LITTLE_ENDIAN:
             return None
+        if self._check_plausible:
+            # the values against their limits as Python floats: a fraction of the numpy
+            # calls' overhead on 8 values (NaN passes: the compiled call rejects it)
+            if len(data) < at + 8 * self.n_in or max(map(
+                    abs, map(mul, self._unpack(data, at), self._inv_plausible))) > 1.0:
+                return None                     # step() tells why
         stamp_ns = self.y_stamp_ns + self.dt_ns
         y_own, u = np.empty(self.n_in), np.empty(self.n_out)
         sat = self._k_frame(data, template, at, stamp_ns, self._M, self._z, self._nx, self.u,
@@ -363,6 +555,8 @@ class ControllerRuntime:
         prev = self.y_stamp_ns
         if prev is None or stamp_ns - prev == self.dt_ns:
             return False
+        if stamp_ns - prev > self.max_lead_ns:
+            return False                        # rejected as too far ahead
         gap = (stamp_ns - prev) / self.dt_ns
         return gap > 0 and abs(gap - round(gap)) > 1e-3
 
@@ -486,7 +680,8 @@ class ControllerRuntime:
              'window_rejected': self._win['rejected'],
              'window_saturations': self._win['saturations'],
              'window_deadline_misses': self._win['deadline_misses'],
-             'window_loop_stalls': self._win['loop_stalls']}
+             'window_loop_stalls': self._win['loop_stalls'],
+             'window_resyncs': self._win['resyncs']}
         if reset:
             self._periods, self._computes, self._win = [], [], Counter()
         return s
@@ -500,8 +695,15 @@ class ControllerRuntime:
             level = ERROR
             msg = (f'measurement stream stale ({age:.3f} s > {self.stale_timeout_s:g} s): '
                    f'forces {"ramping to" if np.any(self.u) else "at"} zero')
+        elif self.state == WatchdogState.FAULT:
+            level = ERROR
+            msg = (f'{self.fault_reason}: forces '
+                   f'{"ramping to" if np.any(self.u) else "at"} zero')
         elif self.state == WatchdogState.WAITING:
             level, msg = WARN, 'waiting for measurements (output zero)'
+        elif win['window_resyncs']:
+            level, msg = WARN, (f're-synchronised on another stamp stream ({self.resyncs} '
+                                f'times so far)')
         elif win['window_loop_stalls']:
             level, msg = WARN, f'the loop stalled ({self.loop_stall_max_s:.3f} s at most)'
         elif win['window_rejected']:
@@ -525,5 +727,37 @@ class ControllerRuntime:
                       loop_stall_total_s=self.loop_stall_total_s,
                       force_max_abs_n=float(np.max(np.abs(self.u))) if self.n_out else 0.0,
                       force_limit_n=self.force_limit_n,
-                      rate_limit_n_per_s=self.rate_limit_n_per_s)
+                      rate_limit_n_per_s=self.rate_limit_n_per_s,
+                      **self.defence_counters(),
+                      fault_reason=self.fault_reason,
+                      max_stamp_lead_s=self.max_lead_ns / 1e9,
+                      plausible_limits=', '.join(
+                          f'{u}: {lim:g}' for u, lim in sorted(dict(
+                              zip(self.c.input_units, self.plausible)).items())))
         return level, msg, values
+
+    def defence_counters(self) -> dict:
+        """The counters of the stream's defences (module docstring)."""
+        return dict(resyncs=self.resyncs, implausible_faults=self.implausible_faults,
+                    source_faults=self.source_faults, interruptions=self.interruptions,
+                    rejected_in_a_row=self.rejected_run)
+
+    def degraded(self) -> list[str]:
+        """Why the run so far was degraded (empty: it was not): watchdog trips with the
+        stream still coming (the forces at zero meanwhile), re-synchronisations on
+        another stamp stream, implausible-measurement and source faults, and
+        ``REJECTED_RUN_DEGRADED`` or more rejected samples in a row at the end. A trip
+        that no sample followed (the stream ended) is none."""
+        out = []
+        for n, what in ((self.interruptions, 'watchdog trip(s) with the stream still '
+                         'coming (forces at zero meanwhile)'),
+                        (self.resyncs, 're-synchronisation(s) on another stamp stream '
+                         '(the stream was taken over or lost)'),
+                        (self.implausible_faults, 'fault(s) on implausible measurements'),
+                        (self.source_faults, 'source fault(s) (a second publisher)')):
+            if n:
+                out.append(f'{n} {what}')
+        if self.rejected_run >= REJECTED_RUN_DEGRADED:
+            out.append(f'{self.rejected_run} samples rejected in a row at the end '
+                       f'({self.last_reject_reason})')
+        return out

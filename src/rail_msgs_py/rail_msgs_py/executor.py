@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import gc
 import os
+import re
 import signal
 import sys
 import time
@@ -23,11 +24,14 @@ from typing import Callable, Optional, Sequence, Tuple, Type
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
+
+from .params import ParamsFileError, check_params_files, params_file_args
 
 __all__ = ['EXECUTORS', 'executor_kind', 'make_executor', 'freeze_heap',
            'parse_cpu_list', 'set_cpu_affinity', 'set_niceness', 'set_realtime_priority',
-           'spin_until', 'StopRequests', 'run_loop_node']
+           'spin_until', 'StopRequests', 'run_loop_node', 'init_rclpy']
 
 EXECUTORS = ('events', 'single')
 ENV_VAR = 'RAIL_EXECUTOR'
@@ -201,6 +205,24 @@ class StopRequests:
         self.raise_on = None
 
 
+def init_rclpy(prog: str, args: Optional[Sequence[str]] = None) -> Optional[int]:
+    """``rclpy.init`` with our signal handling, after checking the parameter files of the
+    arguments (:func:`rail_msgs_py.params.check_params_files`); a bad file or argument
+    prints one line ``<prog>: error: ...`` (rcl's own error without its source
+    locations when rcl refuses what the check let pass) and returns 2, else None."""
+    try:
+        check_params_files(params_file_args(sys.argv if args is None else args))
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except ParamsFileError as exc:
+        print(f'{prog}: error: {exc}', file=sys.stderr)
+        return 2
+    except _rclpy.RCLError as exc:
+        text = re.sub(r',? at \S+:\d+', '', str(exc)).strip()
+        print(f'{prog}: error: {text}', file=sys.stderr)
+        return 2
+    return None
+
+
 def run_loop_node(prog: str, make_node: Callable[[], object],
                   bad_input: Tuple[Type[BaseException], ...],
                   args: Optional[Sequence[str]] = None) -> int:
@@ -211,11 +233,15 @@ def run_loop_node(prog: str, make_node: Callable[[], object],
     ``write_timing_log()`` method, and may have ``done`` (the run ended by itself: spinning
     stops, and the last messages get 0.2 s to leave) and ``exit_code``. Returns 2 after
     printing ``<prog>: error: ...`` when ``make_node`` raises one of ``bad_input`` (a bad
-    parameter or file), 0 after a stop (SIGINT/SIGTERM through :class:`StopRequests`, also
-    during start-up: ``<prog>: stopped during start-up``; a second request breaks a long
-    start-up off), else the node's ``exit_code`` (0 if it has none).
+    parameter or file, a malformed parameter file: :func:`init_rclpy`), 0 after a stop
+    (SIGINT/SIGTERM through :class:`StopRequests`, also during start-up: ``<prog>: stopped
+    during start-up``; a second request breaks a long start-up off), else the node's
+    ``exit_code`` (0 if it has none). A node's ``at_exit()``, if it has one, runs once its
+    loop has ended (a summary of the run).
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    bad = init_rclpy(prog, args)
+    if bad is not None:
+        return bad
     stops = StopRequests.install(raise_on=2)
     node = None
     code = 0
@@ -244,6 +270,8 @@ def run_loop_node(prog: str, make_node: Callable[[], object],
     finally:
         stops.ignore_further()           # a further request must not cut clean-up
         if node is not None:
+            if hasattr(node, 'at_exit'):
+                node.at_exit()
             node.write_timing_log()
             node.destroy_node()
         rclpy.try_shutdown()

@@ -28,7 +28,8 @@ ROS 2 also ignores, without a word, a value given for a parameter the node does 
 declare: ``speed_km: 160`` (for ``speed_kmh``) in a parameter file runs at the default
 200 km/h. :meth:`RailNode.warn_undeclared_overrides`, called once a node has declared its
 parameters (:meth:`RailNode.declare_schema` calls it), logs a WARN naming each such value
-and the closest declared name.
+and the closest declared name. A mapping given for a declared parameter (``speed_kmh:
+{value: 160}``, which ROS reads as ``speed_kmh.value``) is refused with a ValueError.
 """
 from __future__ import annotations
 
@@ -104,6 +105,11 @@ class RailNode(Node):
             raise RuntimeError(f'{self.get_name()}: a parameter schema is declared already')
         self._schema = schema
         self.add_on_set_parameters_callback(self._check_set)
+        for name in sorted(self._parameter_overrides):
+            head = name.split('.', 1)[0]
+            if name not in schema and head in schema:
+                raise ValueError(f'{head} is given as a mapping ({name}); expected a '
+                                 f'{schema[head].kind}')
         for p in schema:
             self._check_override(p)
             if p.kind == 'string_array':

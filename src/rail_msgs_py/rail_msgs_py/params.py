@@ -12,14 +12,30 @@ for code without a node (an offline run built from the same parameters).
 
 Types follow the default: ``bool``, ``int``, ``float``, ``str``, or a tuple of strings (a
 string array; the empty tuple declares an empty one).
+
+Parameter files (ROS 2 YAML, one section per node) are checked before rclpy reads them
+(:func:`check_params_files`, :func:`params_file_args`): malformed YAML, a file that is not
+``node: {ros__parameters: {...}}``, and a section whose name is a misspelling of one of
+our nodes' (:data:`NODE_NAMES`; ROS 2 would ignore it without a word) are a
+:class:`ParamsFileError` with one line naming the file and the fault; with ``schemas``
+(node name -> :class:`Schema`, the launcher's check) every value is checked against its
+node's schema too, and a section for no node of ``schemas`` is refused.
 """
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
-from typing import Any, Callable, Dict, Iterator, Optional, Tuple
+from pathlib import Path
+from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tuple
 
-__all__ = ['Param', 'Schema', 'kind_of', 'choices_text']
+import yaml
+
+__all__ = ['Param', 'Schema', 'kind_of', 'choices_text', 'NODE_NAMES', 'ParamsFileError',
+           'params_file_args', 'check_params_files', 'read_params_file']
+
+#: the names of our nodes, the sections of their parameter files
+NODE_NAMES = ('rail_sim', 'rail_controller', 'rail_recorder')
 
 #: the kinds of parameter a schema holds, by the type of the default
 KINDS = ('bool', 'integer', 'double', 'string', 'string_array')
@@ -162,3 +178,110 @@ class Schema:
             if reason:
                 raise ValueError(reason)
         return full
+
+
+class ParamsFileError(ValueError):
+    """A parameter file that cannot be read, is not ROS 2 parameter YAML, names a section
+    wrongly or holds a value its node's schema refuses (one line: file and fault)."""
+
+
+def params_file_args(argv: Sequence[str]) -> List[str]:
+    """The files of the ``--params-file FILE`` arguments in ``argv`` (ROS arguments)."""
+    argv = list(argv)
+    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--params-file']
+
+
+def read_params_file(path: str) -> Dict[str, Dict[str, Any]]:
+    """The sections of a ROS 2 parameter file: ``{node name: {parameter: value}}``
+    (a namespaced section ``/ns/node`` or ``ns: {node: ...}`` by its node name, nested
+    parameter mappings as dotted names, as rcl reads them). ParamsFileError with the
+    reason."""
+    try:
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParamsFileError(f'{path}: cannot read the parameter file ({exc})') from None
+    try:
+        tree = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+        raise ParamsFileError(f'{path}: not valid YAML ({problem}{where})') from None
+    if tree is None:
+        return {}
+    if not isinstance(tree, dict):
+        raise ParamsFileError(f'{path}: not a ROS 2 parameter file (expected node sections '
+                              f'"<node>: {{ros__parameters: {{...}}}}", got a '
+                              f'{type(tree).__name__})')
+    sections: Dict[str, Dict[str, Any]] = {}
+    _sections(path, tree, '', sections)
+    return sections
+
+
+def _sections(path: str, tree: dict, prefix: str, out: dict) -> None:
+    for key, value in tree.items():
+        name = f'{prefix}/{key}'.lstrip('/') if prefix else str(key).lstrip('/')
+        if not isinstance(value, dict):
+            raise ParamsFileError(f'{path}: section {name!r} is not a mapping (expected '
+                                  f'"{name}: {{ros__parameters: {{...}}}}")')
+        if 'ros__parameters' in value:
+            params = value['ros__parameters']
+            if params is None:
+                params = {}
+            if not isinstance(params, dict):
+                raise ParamsFileError(f'{path}: {name}: ros__parameters is not a mapping')
+            flat: Dict[str, Any] = {}
+            _flatten(params, '', flat)
+            out.setdefault(name.rsplit('/', 1)[-1], {}).update(flat)
+        else:
+            _sections(path, value, name, out)       # a namespace level
+
+
+def _flatten(params: dict, prefix: str, out: dict) -> None:
+    for k, v in params.items():
+        name = f'{prefix}{k}'
+        if isinstance(v, dict):
+            _flatten(v, name + '.', out)
+        else:
+            out[name] = v
+
+
+def check_params_files(files: Sequence[str], schemas: Optional[Dict[str, 'Schema']] = None,
+                       node_names: Sequence[str] = NODE_NAMES) -> Dict[str, Dict[str, Any]]:
+    """Check the parameter files (module docstring); returns the merged sections (later
+    files over earlier ones). ParamsFileError with one line for the first fault."""
+    merged: Dict[str, Dict[str, Any]] = {}
+    known = tuple(schemas) if schemas is not None else tuple(node_names)
+    for f in files:
+        for name, params in read_params_file(f).items():
+            if '*' in name or name in known:
+                pass
+            elif schemas is not None or difflib.get_close_matches(name, known, n=1):
+                close = difflib.get_close_matches(name, known, n=1)
+                raise ParamsFileError(
+                    f"{f}: section {name!r} names no node here ({', '.join(known)})"
+                    + (f"; did you mean {close[0]!r}?" if close else '')
+                    + ' (its parameters would be ignored)')
+            if schemas is not None:
+                for target in (known if '*' in name else (name,)):
+                    _check_values(f, target, params, schemas[target], wildcard='*' in name)
+            merged.setdefault(name, {}).update(params)
+    return merged
+
+
+def _check_values(path: str, node: str, params: dict, schema: 'Schema',
+                  wildcard: bool) -> None:
+    for pname, value in params.items():
+        head = pname.split('.', 1)[0]
+        if pname not in schema:
+            if '.' in pname and head in schema:
+                raise ParamsFileError(f'{path}: {node}: {head} is given as a mapping '
+                                      f'({pname}); expected a {schema[head].kind}')
+            continue                 # not this node's (the node warns about its own)
+        p = schema[pname]
+        if isinstance(value, int) and not isinstance(value, bool):
+            value = float(value) if p.kind == 'double' else \
+                str(value) if p.kind == 'string' else value
+        reason = p.validate(value)
+        if reason is not None and not wildcard:
+            raise ParamsFileError(f'{path}: {node}: {reason}')

@@ -79,10 +79,10 @@ from rclpy.exceptions import InvalidHandle, ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 
 from rail_msgs_py import schemas as _schemas
-from rail_msgs_py.executor import StopRequests, make_executor, set_niceness, spin_until
+from rail_msgs_py.executor import (StopRequests, init_rclpy, make_executor, set_niceness,
+                                   spin_until)
 from rail_msgs_py.node import RailNode
 from rail_msgs_py.params import Param, Schema
 from rail_msgs_py.qos import adapt_request_to_offers
@@ -393,7 +393,9 @@ def main(args: Optional[List[str]] = None) -> int:
     """Console entry point ``recorder``; returns 0 on a clean stop, 2 on bad parameters."""
     # our own signal handlers: rclpy's would raise KeyboardInterrupt anywhere (inside a
     # write) and shut the context down before the queues are drained
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    bad = init_rclpy('recorder', args)      # a malformed parameter file: one line, 2
+    if bad is not None:
+        return bad
     stops = StopRequests.install()   # the first ends recording, a second the draining
     node = None
     rc = 0

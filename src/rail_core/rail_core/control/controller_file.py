@@ -15,8 +15,10 @@ File format (``.json``, human-readable): ``{"format": "rail-controller", "versio
 "rate_hz", "input_names", "input_units", "output_names", "output_units", "Ac", "Bc", "Cc",
 "Dc", "limits": {"force_limit_n", "rate_limit_n_per_s"}, "provenance": {...}}``.
 :func:`load_controller` validates everything (shapes, finite values, rate, channel names,
-limits, and -- when a design model is given -- closed-loop stability) and raises
-:class:`ControllerFileError` with a message that says what is wrong.
+the declared units against the channels' units, limits, and -- when a design model is
+given -- closed-loop stability; for a node running at a given rate, that the file was
+made for it) and raises :class:`ControllerFileError` with a message that says what is
+wrong.
 """
 from __future__ import annotations
 
@@ -27,13 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
-from rail_core.signals import ACTUATOR_CHANNELS, MEASUREMENT_CHANNELS, MEASUREMENT_UNITS
+from rail_core.signals import ACTUATOR_CHANNELS, MEASUREMENT_CHANNELS, MEASUREMENT_UNITS, UNITS
 from rail_core.sim.simulation import closed_loop, discretize
 from rail_core.statespace import NamedStateSpace
 
 __all__ = ['Controller', 'ControllerFileError', 'load_controller', 'save_controller',
            'check_closed_loop_stability', 'FORMAT', 'VERSION', 'zero_controller',
-           'static_gain_controller']
+           'static_gain_controller', 'check_rate']
 
 FORMAT = 'rail-controller'
 VERSION = 1
@@ -174,6 +176,7 @@ def _validate(c: Controller, where: str) -> None:
         raise ControllerFileError(f'{where}: one unit per channel needed')
     if len(set(c.input_names)) != ny or len(set(c.output_names)) != nu:
         raise ControllerFileError(f'{where}: channel names must be unique')
+    _check_units(c, where)
     for nm in ('force_limit_n', 'rate_limit_n_per_s'):
         v = getattr(c, nm)
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -187,6 +190,33 @@ def _validate(c: Controller, where: str) -> None:
     c.input_names, c.output_names = tuple(c.input_names), tuple(c.output_names)
     c.input_units, c.output_units = tuple(c.input_units), tuple(c.output_units)
     c.rate_hz = float(c.rate_hz)
+
+
+def _check_units(c: Controller, where: str) -> None:
+    """Every declared unit of a known channel (:data:`rail_core.signals.UNITS`) is that
+    channel's unit; an undeclared one (``''``) is taken as the channel's."""
+    for side in ('input', 'output'):
+        names, units = getattr(c, f'{side}_names'), list(getattr(c, f'{side}_units'))
+        for i, (name, unit) in enumerate(zip(names, units)):
+            want = UNITS.get(name)
+            if want is None:
+                continue
+            if unit == '':
+                units[i] = want
+            elif unit != want:
+                raise ControllerFileError(
+                    f'{where}: {side} {name} is declared in {unit!r}, but the channel is in '
+                    f'{want!r}: the controller was made for other units')
+        setattr(c, f'{side}_units', tuple(units))
+
+
+def check_rate(c: Controller, rate_hz: float, where: str = 'controller') -> None:
+    """ControllerFileError unless ``c`` was made for ``rate_hz`` (a discrete controller
+    run at another rate than its own is another controller: its poles and gains move)."""
+    if not math.isclose(c.rate_hz, rate_hz, rel_tol=1e-9):
+        raise ControllerFileError(
+            f'{where}: the controller was made for {c.rate_hz:g} Hz, but it would run at '
+            f'{rate_hz:g} Hz: design it (or resample it) for {rate_hz:g} Hz')
 
 
 def save_controller(controller: Controller, path: str | Path) -> Path:
@@ -230,7 +260,8 @@ def save_controller(controller: Controller, path: str | Path) -> Path:
     return path
 
 
-def load_controller(path: str | Path, design_model=None) -> Controller:
+def load_controller(path: str | Path, design_model=None,
+                    rate_hz: float | None = None) -> Controller:
     """Read and validate a controller file.
 
     Parameters
@@ -241,19 +272,24 @@ def load_controller(path: str | Path, design_model=None) -> Controller:
         Continuous or discrete, with the controller's input names among its outputs and its
         output names as its inputs: adds the check that the closed loop on it is stable
         (:func:`check_closed_loop_stability`).
+    rate_hz : float, optional
+        The rate the controller is to run at: a file made for another rate is refused
+        (:func:`check_rate`).
 
     Returns
     -------
     Controller
-        Missing ``input_units`` default to ``''``, ``output_units`` to ``'N'``, limits to
-        37 kN and 2 MN/s.
+        Missing ``input_units`` default to the channels' units (``''`` for an unknown
+        channel), ``output_units`` to ``'N'``, limits to 37 kN and 2 MN/s.
 
     Raises
     ------
     ControllerFileError
         The file is missing, unreadable, not JSON, not a controller file, of another
         version, lacks a field, fails the validation of :class:`Controller`, or (with
-        ``design_model``) closes an unstable loop; the message names the file and the fault.
+        ``design_model``) closes an unstable loop, declares a unit other than its
+        channel's, or (with ``rate_hz``) was made for another rate; the message names the
+        file and the fault.
 
     See Also
     --------
@@ -300,6 +336,8 @@ def load_controller(path: str | Path, design_model=None) -> Controller:
                        d.get('provenance', {}))
     except ControllerFileError as exc:
         raise ControllerFileError(str(exc).replace('controller:', f'{where}:', 1)) from None
+    if rate_hz is not None:
+        check_rate(c, rate_hz, where)
     if design_model is not None:
         check_closed_loop_stability(c, design_model, where)
     return c

@@ -1,0 +1,184 @@
+"""ControllerRuntime's defences of the measurement stream (no ROS): stamps far ahead,
+re-synchronisation on a consistent stream, plausibility by unit, source faults, and the
+judgement of a degraded run."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rail_core.control.controller_file import static_gain_controller
+from rail_core.signals import MEASUREMENT_UNITS
+from rail_controller_node.runtime import (ERROR, WARN, G_M_S2, PLAUSIBLE_ACC_G,
+                                         STROKE_FACTOR, ControllerRuntime, WatchdogState,
+                                         plausible_limits, suspension_stroke_m)
+from rail_sim_node.params import build_plant, defaults
+
+DT_NS = 1_000_000
+GOOD = np.array([0.5, -0.4, 0.01, -0.02, 0.3, 0.2, 0.015, -0.01])   # m/s^2 and m
+
+
+def _controller():
+    Dc = np.zeros((4, 8))
+    for j, i in enumerate((0, 1, 4, 5)):
+        Dc[j, i] = -1500.0
+    return static_gain_controller(Dc)
+
+
+def _runtime(**kw):
+    kw.setdefault('plausible', plausible_limits(MEASUREMENT_UNITS))
+    return ControllerRuntime(_controller(), **kw)
+
+
+def _stream(rt, k0, k1, y=GOOD, stamp_offset_ns=0, t_offset=0.0):
+    """Samples k0..k1-1 of a 1 kHz stream (stamp k ms, wall time k ms): the forces."""
+    return [rt.step_sample(y, k * DT_NS + stamp_offset_ns, k * 1e-3 + t_offset)
+            for k in range(k0, k1)]
+
+
+def test_a_stamp_far_ahead_is_rejected_and_the_stream_goes_on():
+    rt = _runtime()
+    assert all(u is not None for u in _stream(rt, 0, 50))
+    forged = rt.step_sample(GOOD, 50 * DT_NS + 100 * 10 ** 9, 0.0495)     # +100 s
+    assert forged is None and 'ahead' in rt.last_reject_reason
+    after = _stream(rt, 50, 150)
+    assert all(u is not None and np.any(u != 0) for u in after)            # never locked out
+    assert rt.rejected == {'stamp_ahead': 1} and rt.resyncs == 0
+    level, msg, vals = rt.status(0.15)
+    assert level == WARN and 'ahead' in msg and vals['rejected_stamp_ahead'] == 1
+    assert rt.degraded() == []          # one rejected message: fended off, not degraded
+
+
+def test_without_the_lead_check_one_stamp_locks_the_stream_out_until_a_resync():
+    """The lock-out of the stream seen without the lead check (max_stamp_lead_s very
+    large: the forged stamp is taken) lasts ``resync_samples`` samples, then the runtime
+    takes the real stream again by itself; with re-synchronisation disabled too it lasts
+    to the end (what the defences are for)."""
+    for resync, locked in ((10, 10), (100000, 100)):
+        rt = _runtime(max_stamp_lead_s=3600.0, resync_samples=resync)
+        _stream(rt, 0, 50)
+        assert rt.step_sample(GOOD, 50 * DT_NS + 100 * 10 ** 9, 0.0495) is not None
+        after = _stream(rt, 50, 150)
+        n_rejected = sum(u is None for u in after)
+        assert n_rejected == min(locked, 100) and all(u is None for u in after[:n_rejected])
+        assert all(u is not None and np.any(u != 0) for u in after[n_rejected:])
+        assert rt.rejected['out_of_order'] == n_rejected
+        if resync < 100:
+            assert rt.resyncs == 1 and rt.y_stamp_ns == 149 * DT_NS
+            assert any('1 re-synchronisation' in d for d in rt.degraded())
+        else:
+            assert rt.resyncs == 0 and any('rejected in a row' in d for d in rt.degraded())
+
+
+def test_a_burst_of_other_stamps_cannot_take_over_a_stream_that_keeps_coming():
+    rt = _runtime()
+    _stream(rt, 0, 20)
+    for k in range(20, 60):            # the real sample, then a forged one 10 s ahead
+        assert rt.step_sample(GOOD, k * DT_NS, k * 1e-3) is not None
+        assert rt.step_sample(GOOD * 2, k * DT_NS + 10 ** 10, k * 1e-3 + 1e-4) is None
+    assert rt.resyncs == 0 and rt.rejected['stamp_ahead'] == 40
+    assert rt.y_stamp_ns == 59 * DT_NS
+
+
+def test_a_restarted_stream_is_taken_after_resync_samples():
+    """A stream that starts again at stamp 0 (a restarted simulator) after a pause."""
+    rt = _runtime(resync_samples=5)
+    _stream(rt, 0, 100)
+    restart = _stream(rt, 0, 20, t_offset=1.0)
+    assert [u is None for u in restart] == [True] * 4 + [False] * 16
+    assert rt.resyncs == 1 and rt.state == WatchdogState.RUNNING
+
+
+def test_implausible_values_are_rejected_and_a_run_of_them_is_a_fault():
+    rt = _runtime(implausible_fault_samples=5, ramp_time_s=0.0)
+    _stream(rt, 0, 10)
+    forged = GOOD.copy()
+    forged[0], forged[2] = 1000.0, 1000.0                  # 1000 m/s^2 / 1000 m
+    assert rt.step_sample(forged, 10 * DT_NS, 0.010) is None
+    assert 'acc_front_right = 1000 m/s^2 is beyond the plausible 49.0' in rt.last_reject_reason
+    assert rt.state == WatchdogState.RUNNING               # one: rejected, no fault
+    assert rt.step_sample(GOOD, 11 * DT_NS, 0.011) is not None
+    for k in range(12, 17):
+        assert rt.step_sample(forged, k * DT_NS, k * 1e-3) is None
+    assert rt.state == WatchdogState.FAULT and rt.implausible_faults == 1
+    assert np.all(rt.update(0.0171) == 0.0)                # forces at zero
+    level, msg, vals = rt.status(0.0172)
+    assert level == ERROR and 'implausible measurements in a row' in msg
+    assert vals['rejected_implausible'] == 6 and vals['implausible_faults'] == 1
+    u = rt.step_sample(GOOD, 17 * DT_NS, 0.017)            # plausible again: restart
+    assert u is not None and rt.state == WatchdogState.RUNNING
+    assert rt.degraded() == ['1 fault(s) on implausible measurements']
+
+
+def test_non_finite_values_stay_non_finite_rejections():
+    rt = _runtime()
+    _stream(rt, 0, 3)
+    assert rt.step_sample(np.r_[np.inf, GOOD[1:]], 3 * DT_NS, 0.003) is None
+    assert rt.step_sample(np.r_[np.nan, GOOD[1:]], 4 * DT_NS, 0.004) is None
+    assert rt.rejected == {'non_finite': 2}
+
+
+def test_the_steady_stream_read_in_one_call_is_checked_for_plausibility():
+    from rail_core.signals import MEASUREMENT_CHANNELS
+    from rail_msgs_py.convert import JointStateParser, JointStateWriter
+    rt = _runtime()
+    w, parser = JointStateWriter(MEASUREMENT_CHANNELS), JointStateParser()
+    data = w.fill_serialized(GOOD, 0)
+    assert rt.step(parser(data).position, 0, 0.0) is not None
+    fr = parser.frame
+    assert rt.step_frame(w.fill_serialized(GOOD, DT_NS), fr.template, fr.at, 0.001) is not None
+    bad = GOOD.copy()
+    bad[3] = 5.0                                           # 5 m deflection
+    assert rt.step_frame(w.fill_serialized(bad, 2 * DT_NS), fr.template, fr.at, 0.002) is None
+    assert rt.step(bad, 2 * DT_NS, 0.002) is None and rt.rejected == {'implausible': 1}
+    assert rt.frame_steps == 1
+
+
+def test_a_source_fault_holds_the_forces_at_zero_until_cleared():
+    rt = _runtime(ramp_time_s=0.0)
+    _stream(rt, 0, 10)
+    rt.set_source_fault('second source: 2 publishers on /rail/measurements', 0.0095)
+    assert all(u is None for u in _stream(rt, 10, 20))
+    assert np.all(rt.update(0.020) == 0.0) and rt.rejected['source_fault'] == 10
+    level, msg, _ = rt.status(0.020)
+    assert level == ERROR and '2 publishers' in msg
+    rt.set_source_fault('', 0.0205)
+    assert all(u is not None for u in _stream(rt, 21, 30))
+    assert rt.degraded() == ['1 source fault(s) (a second publisher)']
+
+
+def test_a_run_is_degraded_by_a_trip_the_stream_outlived_not_by_its_end():
+    rt = _runtime(stale_timeout_s=0.05)
+    _stream(rt, 0, 100)
+    rt.check_watchdog(0.2)                                 # the stream ended: trip
+    assert rt.state == WatchdogState.STALE and rt.degraded() == []
+    _stream(rt, 300, 310)                                  # ... and it was only a gap
+    assert rt.degraded() == ['1 watchdog trip(s) with the stream still coming (forces at '
+                             'zero meanwhile)']
+    assert rt.status(0.31)[2]['interruptions'] == 1
+
+
+def test_plausible_limits_follow_the_units_and_the_stroke():
+    lim = plausible_limits(MEASUREMENT_UNITS + ('N',))
+    acc, defl = PLAUSIBLE_ACC_G * G_M_S2, STROKE_FACTOR * suspension_stroke_m()
+    assert list(lim) == [acc, acc, defl, defl, acc, acc, defl, defl, np.inf]
+    assert list(plausible_limits(('m/s^2', 'm'), 20.0, 0.5)) == [20.0, 0.5]
+    with pytest.raises(ValueError, match='positive'):
+        plausible_limits(('m',), 0.0, -1.0)
+
+
+def test_the_default_limits_are_far_above_what_the_model_gives_on_erri_high_at_250():
+    """The simulated measurements on the ERRI high track at 250 km/h (scenario 1, which
+    keeps neither anti-roll bars nor vertical dampers: the largest deflections) stay
+    below a third of the plausible limits."""
+    p = defaults()
+    p.update(scenario='scenario1', speed_kmh=250.0, track_spectrum='erri-high')
+    plant, feed, _ = build_plant(p)
+    peak = np.zeros(8)
+    for _ in range(5000):
+        w = feed.w(plant.k)
+        y, _ = plant.measure(w)
+        peak = np.maximum(peak, np.abs(y))
+        plant.step(None, w)
+    lim = plausible_limits(MEASUREMENT_UNITS)
+    print('peak / limit:', np.round(peak / lim, 3))
+    assert np.all(peak < lim / 3), peak / lim
