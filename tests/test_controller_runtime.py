@@ -109,6 +109,15 @@ def test_implausible_values_are_rejected_and_a_run_of_them_is_a_fault():
     assert rt.degraded() == ['1 fault(s) on implausible measurements']
 
 
+def test_a_fault_before_any_accepted_sample_ramps_to_zero_too():
+    rt = _runtime(implausible_fault_samples=3)
+    for k in range(3):
+        assert rt.step_sample(GOOD * 1e4, k * DT_NS, k * 1e-3) is None
+    assert rt.state == WatchdogState.FAULT
+    assert np.all(rt.update(0.01) == 0.0) and rt.stale_to_zero_s is None
+    assert rt.status(0.01)[0] == ERROR
+
+
 def test_non_finite_values_stay_non_finite_rejections():
     rt = _runtime()
     _stream(rt, 0, 3)
@@ -148,6 +157,7 @@ def test_a_source_fault_holds_the_forces_at_zero_until_cleared():
 
 def test_a_run_is_degraded_by_a_trip_the_stream_outlived_not_by_its_end():
     rt = _runtime(stale_timeout_s=0.05)
+    assert rt.degraded() == []          # nothing yet: a stop before any run is no fault
     _stream(rt, 0, 100)
     rt.check_watchdog(0.2)                                 # the stream ended: trip
     assert rt.state == WatchdogState.STALE and rt.degraded() == []

@@ -198,7 +198,9 @@ def test_with_exclusive_source_a_second_publisher_is_a_fault_until_it_leaves(
 
 
 def _launch(env, tmp_path, *extra):
-    return subprocess.run([sys.executable, '-m', 'rail_bringup.launcher', '--duration', '1.0',
+    # 3 s: time for discovery on a loaded host (a controller that never got a sample is a
+    # degraded run too)
+    return subprocess.run([sys.executable, '-m', 'rail_bringup.launcher', '--duration', '3.0',
                            '--no-record', *extra], env=env, capture_output=True, text=True,
                           timeout=240)
 
@@ -219,3 +221,17 @@ def test_the_launcher_says_a_degraded_run_is_degraded(ros_env, tmp_path):
     last = r.stdout.strip().splitlines()[-1]
     assert r.returncode == 0 and last.startswith('[launch] result: OK'), \
         r.stdout[-3000:] + r.stderr[-3000:]
+
+
+def test_the_verdict_of_a_run_from_the_controllers_summary():
+    from rail_bringup.launcher import verdict
+    ok = {'degraded': [], 'updates': 3000, 'rejected': {}}
+    assert verdict(0, ok) == (0, 'OK')
+    assert verdict(0, dict(ok, rejected={'stamp_ahead': 1})) == \
+        (0, 'OK (controller rejected 1 stamp_ahead)')
+    assert verdict(0, dict(ok, degraded=['1 re-synchronisation(s) on another stamp stream'])) \
+        == (3, 'DEGRADED: controller: 1 re-synchronisation(s) on another stamp stream')
+    code, text = verdict(0, dict(ok, updates=0))
+    assert code == 3 and 'no update in the whole run (no measurement taken: none' in text
+    assert verdict(1, ok) == (1, 'FAILED (see above)')
+    assert verdict(0, None)[0] == 1 and verdict(130, ok) == (130, 'INTERRUPTED')

@@ -56,8 +56,8 @@ EXIT_CODES = f'''exit codes (the last line says the same: "[launch] result: ..."
        simulator failed, or the bag was not written
   {EXIT_BAD_INPUT}    bad input, before any node started (an option, a parameter file, a value)
   {EXIT_DEGRADED}    DEGRADED: the run completed, but the controller was locked out, faulted or
-       its measurement stream interrupted or taken over for part of it (the line
-       says why)
+       its measurement stream interrupted or taken over for part of it, or it never
+       ran (no measurement taken); the line says why
   {EXIT_INTERRUPTED}  interrupted (Ctrl-C, SIGTERM)'''
 
 ROOT = Path(os.environ.get('RAIL_ROOT', Path(__file__).resolve().parents[3]))
@@ -256,9 +256,14 @@ def verdict(code: int, summary: dict | None) -> tuple[int, str]:
         return code, 'FAILED (see above)'
     if summary is None:
         return EXIT_FAILED, 'FAILED: the controller wrote no summary of its run'
-    if summary.get('degraded'):
-        return EXIT_DEGRADED, 'DEGRADED: controller: ' + '; '.join(summary['degraded'])
     rejected = summary.get('rejected') or {}
+    why = list(summary.get('degraded') or [])
+    if not summary.get('updates'):
+        why.insert(0, 'no update in the whole run (no measurement taken: ' + (
+            f"{sum(rejected.values())} rejected, {summary.get('last_reject_reason')})"
+            if rejected else 'none received)'))
+    if why:
+        return EXIT_DEGRADED, 'DEGRADED: controller: ' + '; '.join(why)
     note = (' (controller rejected ' + ', '.join(f'{n} {k}' for k, n in rejected.items())
             + ')') if rejected else ''
     return EXIT_OK, 'OK' + note

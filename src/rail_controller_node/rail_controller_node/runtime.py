@@ -434,7 +434,8 @@ class ControllerRuntime:
     def _trip(self, now_s: float, state: str, reason: str) -> None:
         """Enter ``state`` (STALE or FAULT): the output ramps from its value now to zero."""
         if not self.tripped:
-            self._zero_pending = True
+            # the age of the newest measurement at zero force: a watchdog trip's figure
+            self._zero_pending = state == WatchdogState.STALE
             self._ramp_from = self.u.copy()
             self._ramp_t0 = now_s
         self.state = state
