@@ -409,16 +409,18 @@ def test_recorder_takes_in_batches_in_time_order_with_the_receive_time(
 
 @pytest.mark.ros
 def test_recorder_counts_what_its_full_queue_dropped(tmp_path, ros_node):
-    """A recorder that falls queue_depth messages behind loses the oldest (DDS drops them
-    from its queue); the gap in the publisher's sequence numbers counts them, and a topic
-    with two publishers interleaving is reported as not judged, not as losses."""
+    """A recorder that falls queue_depth messages behind best-effort publishers loses the
+    oldest (DDS drops them from its queue); the gap in the publisher's sequence numbers
+    counts them, and a topic with two publishers interleaving is reported as not judged,
+    not as losses."""
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
     from rail_msgs_py.executor import make_executor
     from rail_recorder.recorder_node import RecorderNode, lost_summary
     one, two = '/rail_test/lost_one', '/rail_test/lost_two'
-    pub = ros_node.node.create_publisher(JointState, one, _reliable(100))
-    pubs2 = [ros_node.node.create_publisher(JointState, two, _reliable(100))
+    best_effort = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+    pub = ros_node.node.create_publisher(JointState, one, best_effort)
+    pubs2 = [ros_node.node.create_publisher(JointState, two, best_effort)
              for _ in range(2)]
     rec = RecorderNode('rec_lost', context=ros_node.context, parameter_overrides=[
         Parameter('output', value=str(tmp_path / 'lost.mcap')),
@@ -612,3 +614,144 @@ def test_recorder_declares_exactly_its_schema(tmp_path, ros_node):
         with pytest.raises(ValueError, match=re.escape(reason)):
             RecorderNode('rec_schema_bad', context=ros_node.context,
                          parameter_overrides=overrides + [Parameter(name, value=value)])
+
+
+# ----------------------------------------------------------------------------- lock-step
+def _busy_loops(n: int, seconds: float) -> list:
+    """``n`` processes spinning a core each, ended by ``timeout`` after ``seconds`` at the
+    latest (the caller also kills them)."""
+    import subprocess
+    return [subprocess.Popen(['timeout', str(int(seconds)), 'sh', '-c', 'while :; do :; done'])
+            for _ in range(n)]
+
+
+@pytest.mark.ros
+def test_lockstep_run_under_load_with_a_stalled_recorder_records_every_sample(
+        tmp_path, ros_env):
+    """A lock-step run has no deadline: beside two busy loops, and with the recorder
+    stopped (SIGSTOP) for longer than a keep-last writer history of the lock-step topics
+    lasts (1000 samples at 1 kHz), every stamped topic holds every sample, the last ones
+    too (the nodes wait for the recorder's acknowledgements before they exit), and
+    ``rail bag info`` says the bag is complete with its duration and rate from the
+    stamps."""
+    import os
+    import subprocess
+    from rail_core.bag.info import bag_info
+    from rail_bringup.launcher import params_dir
+    rate = yaml.safe_load((params_dir() / 'sim.yaml').read_text())[
+        'rail_sim']['ros__parameters']['rate_hz']
+    duration, stall_s = 4.0, 2.5
+    n = int(round(duration * rate))
+    bag, log_path = tmp_path / 'loaded.mcap', tmp_path / 'launch.log'
+    busy = _busy_loops(2, 240)
+    recorder_pid = None
+    log = open(log_path, 'w+')
+    try:
+        launch = subprocess.Popen(
+            [sys.executable, '-m', 'rail_bringup.launcher', '--mode', 'lockstep',
+             '--duration', str(duration), '--bag', str(bag)], env=ros_env, stdout=log,
+            stderr=subprocess.STDOUT, start_new_session=True)
+
+        def output():
+            log.flush()
+            return log_path.read_text()
+        assert wait_for(lambda: 'lock-step start' in output() or launch.poll() is not None,
+                        180), output()
+        m = re.search(r'started recorder \(pid (\d+)\)', output())
+        assert m, output()
+        recorder_pid = int(m.group(1))
+        os.kill(recorder_pid, signal.SIGSTOP)       # the slowest reader there can be
+        time.sleep(stall_s)
+        os.kill(recorder_pid, signal.SIGCONT)
+        assert launch.wait(timeout=600) == 0, output()
+    finally:
+        if recorder_pid is not None:
+            try:
+                os.kill(recorder_pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+        for p in busy:
+            p.kill()
+            p.wait()
+        log.close()
+    stamps = {}
+    with open(bag, 'rb') as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            stamps.setdefault(channel.topic, []).append(header_stamp_ns(message.data))
+    grid = [int(round(k * 1e9 / rate)) for k in range(n)]
+    for topic in (topics.MEASUREMENTS, topics.ACTUATOR_FORCES_STAMPED, topics.PLANT_FORCES,
+                  topics.COMFORT_ACCELERATIONS):
+        got = stamps.get(topic, [])
+        assert sorted(set(got)) == grid, (topic, len(got), len(set(got)), log_path.read_text())
+    # one each (the measurements may hold a re-sent sample twice)
+    for topic in (topics.ACTUATOR_FORCES_STAMPED, topics.PLANT_FORCES,
+                  topics.COMFORT_ACCELERATIONS):
+        assert len(stamps[topic]) == n, topic
+    info = bag_info(bag)
+    assert info['complete'] and info['mode'] == 'lockstep', info['warnings']
+    assert info['duration_s'] == pytest.approx((n - 1) / rate)
+    assert info['rate_hz'] == pytest.approx(rate)
+    assert 'no message lost' in log_path.read_text()
+
+
+_HOLDING_READER = """
+import sys, time, rclpy
+from sensor_msgs.msg import JointState
+from rail_msgs_py import qos
+from rail_msgs_py.executor import make_executor
+from rail_recorder.mcap_bag import header_stamp_ns
+topic, n = sys.argv[1], int(sys.argv[2])
+rclpy.init()
+node = rclpy.create_node('holding_reader')
+got = []
+node.create_subscription(JointState, topic, lambda d: got.append(header_stamp_ns(d)),
+                         qos.adapt_request_to_offers([qos.LOCKSTEP_QOS]), raw=True)
+ex = make_executor()
+ex.add_node(node)
+print('ready', flush=True)
+sys.stdin.readline()                     # holds back (no spinning) until told to take
+t_end = time.monotonic() + 120
+while len(got) < n and time.monotonic() < t_end:
+    ex.spin_once(timeout_sec=0.05)
+ok = got == [k * 1_000_000 for k in range(n)]
+print('result', len(got), len(set(got)), ok, flush=True)
+"""
+
+
+@pytest.mark.ros
+def test_publish_waiting_holds_a_sample_until_a_full_reader_takes(ros_node, ros_env):
+    """A keep-all writer whose reader (another process) holds back refuses a publish once
+    the reader's and its own history are full; publish_waiting retries until it is
+    accepted (the reader is told to take at the first refusal), and the reader then has
+    every sample, in order, none twice."""
+    import subprocess
+    from sensor_msgs.msg import JointState
+    topic, n = '/rail_test/keep_all', 30000
+    reader = subprocess.Popen([sys.executable, '-c', _HOLDING_READER, topic, str(n)],
+                              env=ros_env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              text=True)
+    pub = ros_node.node.create_publisher(JointState, topic, qos.LOCKSTEP_QOS)
+    meas = convert.JointStateWriter(channels.MEASUREMENT_CHANNELS)
+    refused = []
+
+    def on_refused(i, k):
+        if not refused:
+            reader.stdin.write('take\n')
+            reader.stdin.flush()
+        refused.append((k, i))
+
+    try:
+        assert reader.stdout.readline() == 'ready\n'
+        assert ros_node.spin_until(lambda: pub.get_subscription_count() >= 1, 20)
+        ros_node.spin_until(lambda: False, 0.3)
+        for k in range(n):
+            qos.publish_waiting(pub, meas.fill_serialized(np.zeros(8), k * 1_000_000),
+                                on_refused=lambda i, k=k: on_refused(i, k))
+        assert refused, 'the writer never refused: the histories are larger than the test'
+        out, _ = reader.communicate(timeout=180)
+        assert f'result {n} {n} True' in out, out
+    finally:
+        if reader.poll() is None:
+            reader.kill()
+            reader.wait()
+        ros_node.node.destroy_publisher(pub)

@@ -53,6 +53,7 @@ from typing import List, Optional
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -65,7 +66,7 @@ from rail_msgs_py.convert import (CommandWriter, JointStateParser, JointStateWri
                                   MessageError)
 from rail_msgs_py.executor import run_loop_node
 from rail_msgs_py.node import RailNode
-from rail_msgs_py.qos import qos_for
+from rail_msgs_py.qos import publish_waiting, qos_for
 
 from .params import SCHEMA
 from .runtime import LOOP_STALL_S, ControllerRuntime, WatchdogState, plausible_limits
@@ -189,12 +190,13 @@ class ControllerNode(RailNode):
     def _publish(self, u: np.ndarray, stamp_ns: int) -> None:
         t0 = time.perf_counter()
         try:
-            self.pub_st.publish(self.w_st.fill_serialized(u, stamp_ns))
+            # lock-step (keep all): waits while a reader is a full history behind
+            publish_waiting(self.pub_st, self.w_st.fill_serialized(u, stamp_ns))
             # the unstamped forward command only when something subscribes to it (real
             # hardware, a recorder told to record it): asking is cheap, a publish nobody
             # receives is not (the simulator reads the stamped copy)
             if self.pub_cmd.get_subscription_count():
-                self.pub_cmd.publish(self.w_cmd.fill_serialized(u))
+                publish_waiting(self.pub_cmd, self.w_cmd.fill_serialized(u))
         except MessageError as exc:          # cannot happen with finite u; never publish junk
             self.get_logger().error(f'command not published: {exc}')
         blocked = time.perf_counter() - t0
@@ -357,7 +359,11 @@ class ControllerNode(RailNode):
                 self.get_logger().warning('measurement stream stale: forces ramp to zero')
             u = self.rt.update(now)
             self.rt.reset_timing()
-            self._publish(u, self.rt.y_stamp_ns or 0)
+            # lock-step: the simulator takes only the answer to its current sample (and
+            # runs passive by itself when none comes); a ramp restamped with an answered
+            # sample would only reach a recorder as a second, different answer to it
+            if self.mode != 'lockstep':
+                self._publish(u, self.rt.y_stamp_ns or 0)
             self._log_zero()
 
     def _publish_diagnostics(self) -> None:
@@ -383,6 +389,15 @@ class ControllerNode(RailNode):
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [st]
         self.pub_diag.publish(arr)
+
+    def destroy_node(self) -> None:
+        # lock-step: the last commands may still be on their way to a slow reader (the
+        # recorder); going first would lose them
+        if self.mode == 'lockstep' and self.pub_st.get_subscription_count() and \
+                not self.pub_st.wait_for_all_acked(Duration(seconds=10.0)):
+            self.get_logger().error('the last commands were not acknowledged by every '
+                                    'reader within 10 s')
+        super().destroy_node()
 
     @property
     def exit_code(self) -> int:

@@ -12,14 +12,18 @@ Choices
     Reliable, keep last 10, volatile. Commands are small and rare enough to retransmit, and
     a lost command must not silently leave the actuator at an old value.
 ``LOCKSTEP_QOS`` (every data topic in ``lockstep`` mode)
-    Reliable, keep last 1000, volatile. In lock-step the simulator advances one step only
+    Reliable, keep all, volatile. In lock-step the simulator advances one step only
     when the command answering measurement k arrives; a measurement lost by a best-effort
     transport would stall the loop (the controller never answers k), so measurements must
-    be reliable too. The loop waits for the controller only: another subscriber (the
-    recorder at niceness 10, a Python monitor) may fall behind, and a reliable keep-last
-    writer drops the oldest sample a reader has not yet acknowledged once it is ``depth``
-    samples behind. The depth covers 1 s of lock-step at 1 kHz (a Python subscriber on a
-    loaded host falls a hundred samples behind).
+    be reliable too. A lock-step run has no deadline and must deliver every sample to
+    every reader, also one that falls behind (the recorder at niceness 10 on a loaded
+    host): a reliable keep-last writer drops the oldest sample a reader has not yet
+    acknowledged once it is ``depth`` samples behind, a keep-all writer never does. It
+    refuses a publish instead while its history is full (a reader that far behind):
+    :func:`publish_waiting` retries it, so the loop paces itself on its slowest reliable
+    reader. A keep-all reader (:func:`adapt_request_to_offers` asks for one from reliable
+    writers) does not acknowledge what its full history cannot hold, so the writer keeps
+    it and resends it: nothing is lost between the two either.
     Note: a reliable subscriber does NOT match a best-effort publisher (the reverse works),
     so both sides of a topic must use the profile of the same mode.
 ``CLOCK_QOS``
@@ -31,14 +35,16 @@ Choices
 
 from __future__ import annotations
 
-from typing import Iterable
+import time
+from typing import Callable, Iterable, Optional
 
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 
 from . import topics as _topics
 
 __all__ = ['SENSOR_QOS', 'COMMAND_QOS', 'LOCKSTEP_QOS', 'CLOCK_QOS', 'DIAGNOSTICS_QOS',
-           'CLOCK_MODES', 'qos_for', 'adapt_request_to_offers']
+           'CLOCK_MODES', 'qos_for', 'adapt_request_to_offers', 'publish_waiting']
 
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
                         reliability=ReliabilityPolicy.BEST_EFFORT,
@@ -46,7 +52,7 @@ SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-LOCKSTEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+LOCKSTEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
@@ -102,8 +108,12 @@ def adapt_request_to_offers(offered: Iterable[QoSProfile], depth: int = 1000) ->
     """Subscription QoS that matches every offered publisher QoS, as rosbag2 does.
 
     Reliable only if every publisher is reliable, transient-local only if every publisher
-    is; keep last ``depth`` (large: a recorder must not lose samples from its own reader
-    history while it writes). With no publisher known: reliable, volatile.
+    is. Reliable: keep all (a reader that falls behind then holds back its
+    acknowledgements instead of dropping what it has not taken, and the writer keeps and
+    resends those samples: a keep-all writer, :data:`LOCKSTEP_QOS`, loses none; the
+    history kind of a writer is not in the discovery data, so it cannot be matched).
+    Best effort: keep last ``depth`` (large: a recorder must not lose samples from its own
+    reader history while it writes). With no publisher known: reliable, volatile.
 
     Parameters
     ----------
@@ -119,7 +129,34 @@ def adapt_request_to_offers(offered: Iterable[QoSProfile], depth: int = 1000) ->
     transient = bool(offered) and all(
         p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST, depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=(DurabilityPolicy.TRANSIENT_LOCAL if transient
                     else DurabilityPolicy.VOLATILE))
+
+
+def publish_waiting(publisher, msg, on_refused: Optional[Callable[[int], None]] = None,
+                    pause_s: float = 0.001) -> int:
+    """Publish ``msg``; while a keep-all reliable writer refuses it (its history is full:
+    a matched reliable reader is that far behind and has not acknowledged), publish it
+    again until it is taken. Returns how many times it was refused.
+
+    A refused publish has already waited the writer's blocking time for room (Fast DDS:
+    ``max_blocking_time``, 100 ms by default); ``pause_s`` more pass between attempts, and
+    ``on_refused(n)`` is called after the n-th refusal (to log the wait). Any other writer,
+    or one without a matched subscriber, raises the error as ``publish`` does: only a
+    keep-all writer with a reader to wait for is waited on.
+    """
+    refused = 0
+    while True:
+        try:
+            publisher.publish(msg)
+            return refused
+        except _rclpy.RCLError:
+            if publisher.qos_profile.history != HistoryPolicy.KEEP_ALL or \
+                    publisher.get_subscription_count() == 0:
+                raise
+        refused += 1
+        if on_refused is not None:
+            on_refused(refused)
+        time.sleep(pause_s)

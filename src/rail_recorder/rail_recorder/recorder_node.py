@@ -18,7 +18,8 @@ reason)
     ``flush_period_s`` (0.5)        chunk close + write period; bounds what a SIGKILL loses
     ``chunk_size`` (1048576)        bytes
     ``compression`` ('zstd')        'zstd', 'lz4' or 'none'
-    ``queue_depth`` (1000)          subscription history depth
+    ``queue_depth`` (1000)          history depth of a best-effort subscription (a reliable
+                                    one keeps all: see below)
     ``take_period_s`` (0.01)        how often the recorder takes what has arrived (see
                                     below); ``queue_depth`` must hold that long's messages
     ``discovery_period_s`` (0.2)    graph poll period while topics wait for a publisher
@@ -49,9 +50,12 @@ A message taken so costs the recorder process less CPU than a callback per messa
 messages per sample, on the cores the loop runs on. Messages received after a take began
 wait for the next one, so the file stays in time order.
 
-Losses are counted, not silent: a subscription's queue holds ``queue_depth`` messages, and
-when the recorder falls that far behind (a starved process, a take period too long for
-the rate) DDS drops the oldest. Every message carries its publisher's sequence number, so
+Losses are counted, not silent. A subscription to reliable publishers keeps all: when the
+recorder falls behind (a starved process), its full queue holds back the
+acknowledgements and the publishers keep and resend what it has not taken (a lock-step
+publisher, which keeps all too, loses nothing; a keep-last one drops its oldest). A
+best-effort subscription holds ``queue_depth`` messages, and when the recorder falls that
+far behind DDS drops the oldest. Every message carries its publisher's sequence number, so
 a gap between two taken messages of a topic is that many lost (:meth:`RecorderNode.lost`;
 WARN when it happens, the totals printed at the end and written into the bag as the
 Metadata record :data:`~rail_recorder.mcap_bag.LOST_METADATA`, which ``rail bag info``
@@ -263,7 +267,9 @@ class RecorderNode(RailNode):
         self._recording_subs[topic] = _detach(self, self.create_subscription(
             _import_message(msg_type), topic, on_message, qos, raw=True))
         self.get_logger().info(f'{topic} [{msg_type}] subscribed '
-                               f'({qos.reliability.name.lower()}, {len(infos)} publisher(s))')
+                               f'({qos.reliability.name.lower()}, '
+                               f'{qos.history.name.lower().replace("_", " ")}, '
+                               f'{len(infos)} publisher(s))')
 
     # ------------------------------------------------------------------ taking
     def take(self, final: bool = False) -> int:
@@ -300,8 +306,9 @@ class RecorderNode(RailNode):
             self.get_logger().warning(
                 f'{lost_now} message(s) lost before they were taken (so far: '
                 + ', '.join(f'{t}: {n}' for t, n in self._lost.items() if n)
-                + f'): the queues of queue_depth={self._queue_depth} overflowed; '
-                'raise queue_depth or lower take_period_s', throttle_duration_sec=1.0)
+                + f'): a publisher dropped them, or a best-effort queue of queue_depth='
+                f'{self._queue_depth} overflowed (raise queue_depth or lower take_period_s)',
+                throttle_duration_sec=1.0)
         return self._write_batch(batch, None if final else cutoff)
 
     def lost(self) -> Dict[str, Optional[int]]:

@@ -43,7 +43,9 @@ from typing import List, Optional
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
+from rclpy.qos import ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
@@ -54,7 +56,7 @@ from rail_msgs_py.convert import (JointStateParser, JointStateWriter, MessageErr
                                   clock_serialized, stamped_to_forces)
 from rail_msgs_py.executor import run_loop_node
 from rail_msgs_py.node import RailNode
-from rail_msgs_py.qos import qos_for
+from rail_msgs_py.qos import publish_waiting, qos_for
 
 from . import params as P
 
@@ -62,6 +64,9 @@ __all__ = ['SimNode', 'main', 'diagnostic_status']
 
 _RING = 8192
 _DUE_TOLERANCE = 0.02      # of a period: a sample due this much later counts as due now
+#: at the end of a run, the longest wait for the readers to acknowledge the last samples
+#: (a reliable reader that has gone without unmatching holds it that long)
+ACK_TIMEOUT_S = 10.0
 
 
 def diagnostic_status(name: str, level: int, message: str, values: dict,
@@ -121,7 +126,7 @@ class SimNode(RailNode):
         self.counts = {'steps': 0, 'passive_steps': 0, 'invalid_commands': 0,
                        'late_commands': 0, 'stale_events': 0, 'resends': 0,
                        'lockstep_timeouts': 0, 'late_steps': 0, 'overruns': 0,
-                       'answered_in_time': 0, 'answered_late': 0}
+                       'answered_in_time': 0, 'answered_late': 0, 'publish_waits': 0}
         self.last_invalid_reason = ''
         self._pub_time = np.full(_RING, np.nan)
         self._pub_log: List[tuple] = []          # (k, monotonic time) of each sample
@@ -178,18 +183,32 @@ class SimNode(RailNode):
         if self.pub_clock.get_subscription_count():
             self.pub_clock.publish(clock_serialized(stamp_ns))
         if self.pub_f.get_subscription_count():
-            self.pub_f.publish(self.w_f.fill_serialized(self.plant.applied_forces, stamp_ns))
+            self._send(self.pub_f, self.w_f.fill_serialized(self.plant.applied_forces,
+                                                            stamp_ns))
         if self._comfort_ok and self.p['publish_comfort'] and \
                 self.pub_cf.get_subscription_count():
-            self.pub_cf.publish(self.w_cf.fill_serialized(extra, stamp_ns))
+            self._send(self.pub_cf, self.w_cf.fill_serialized(extra, stamp_ns))
         if self.p['publish_preview'] and self.pub_pv.get_subscription_count():
-            self.pub_pv.publish(self.w_pv.fill_serialized(self.feed.preview(k), stamp_ns))
+            self._send(self.pub_pv, self.w_pv.fill_serialized(self.feed.preview(k), stamp_ns))
         if not y_first:
             self._publish_measurements(k, y, stamp_ns)
         self._published_k = k
 
+    def _send(self, pub, data: bytes) -> None:
+        """Publish a data sample; in lock-step wait while a reader is too far behind to
+        take it (:func:`~rail_msgs_py.qos.publish_waiting`: the loop paces itself on its
+        slowest reliable reader, every sample reaches every reader)."""
+        if self.mode != 'lockstep':
+            pub.publish(data)
+            return
+        refused = publish_waiting(pub, data, on_refused=lambda n: self.get_logger().warning(
+            f'{pub.topic_name}: a reader is a full writer history behind: waiting for it '
+            f'({n} refused)', throttle_duration_sec=1.0))
+        if refused:
+            self.counts['publish_waits'] += 1
+
     def _publish_measurements(self, k: int, y: np.ndarray, stamp_ns: int) -> None:
-        self.pub_y.publish(self.w_y.fill_serialized(y, stamp_ns))
+        self._send(self.pub_y, self.w_y.fill_serialized(y, stamp_ns))
         self._pub_time[k % _RING] = self._last_send = t = time.monotonic()
         if self._timing:
             self._pub_log.append((k, t))
@@ -370,7 +389,7 @@ class SimNode(RailNode):
             self.timer.reset()
         elif now - self._last_send > self.p['resend_period_s']:
             self.counts['resends'] += 1
-            self.pub_y.publish(self.w_y.last_serialized)      # the same sample again
+            self._send(self.pub_y, self.w_y.last_serialized)      # the same sample again
             self._last_send = now
 
     # ------------------------------------------------------------------ diagnostics
@@ -405,6 +424,30 @@ class SimNode(RailNode):
         arr.status = [diagnostic_status(f'{self.get_name()}: plant', level, msg, values,
                                         self.get_name())]
         self.pub_diag.publish(arr)
+
+    def wait_for_readers(self, timeout_s: float = ACK_TIMEOUT_S) -> List[str]:
+        """Wait until every matched reliable reader has acknowledged every sample
+        published (the end of a run: samples still on their way to a slow reader, the
+        recorder, are lost when the node goes first); returns the topics not acknowledged
+        within ``timeout_s`` overall (each logged)."""
+        t_end = time.monotonic() + timeout_s
+        late = []
+        for pub in (self.pub_y, self.pub_cf, self.pub_f, self.pub_pv, self.pub_diag):
+            if pub.qos_profile.reliability != ReliabilityPolicy.RELIABLE or \
+                    not pub.get_subscription_count():
+                continue
+            left = max(t_end - time.monotonic(), 0.0)
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                late.append(pub.topic_name)
+        if late:
+            self.get_logger().error(f'{", ".join(late)}: not acknowledged by every reader '
+                                    f'within {timeout_s:g} s: a reader may lack the last '
+                                    'samples')
+        return late
+
+    def destroy_node(self) -> None:
+        self.wait_for_readers()
+        super().destroy_node()
 
     def write_timing_log(self) -> None:
         if self._timing:
