@@ -628,3 +628,114 @@ def test_channel_defined_in_a_chunk_without_its_messages(tmp_path):
                 np.full(8, float(k)), names, k * 1000)), T0_LOG + 1 + k)
     series, _ = read_topics(path, [topics.MEASUREMENTS])
     assert series[topics.MEASUREMENTS].fields['position'].shape == (30, 8)
+
+
+# ----------------------------------------------------------------------------- completeness
+def write_lockstep_run(path, seconds=4.0, fs=FS, drop=None, bad_stamp=None, seed=3):
+    """A lock-step run (measurements offered with the lock-step profile) of measurements,
+    stamped commands, comfort accelerations and plant forces; ``drop[topic]``: the sample
+    indices left out of that topic, ``bad_stamp``: ``(topic, k, stamp_ns)`` written for
+    sample k instead of its own."""
+    t, y, u, cmf = signals(seconds, fs, seed)
+    drop = {k: set(v) for k, v in (drop or {}).items()}
+    with Ros2McapWriter(path, chunk_size=16384) as w:
+        w.add_topic(topics.MEASUREMENTS, topics.JOINT_STATE, [qos.LOCKSTEP_QOS])
+        for topic in (topics.ACTUATOR_FORCES_STAMPED, topics.COMFORT_ACCELERATIONS,
+                      topics.PLANT_FORCES):
+            w.add_topic(topic, topics.JOINT_STATE, [qos.LOCKSTEP_QOS])
+        for k in range(t.size):
+            st = int(round(k * 1e9 / fs))
+            msgs = {topics.MEASUREMENTS: lambda s: convert.joint_state(
+                        y[k], channels.MEASUREMENT_CHANNELS, s),
+                    topics.ACTUATOR_FORCES_STAMPED: lambda s: convert.forces_to_stamped(u[k], s),
+                    topics.COMFORT_ACCELERATIONS: lambda s: convert.joint_state(
+                        cmf[k], channels.COMFORT_CHANNELS, s),
+                    topics.PLANT_FORCES: lambda s: convert.forces_to_stamped(u[k], s)}
+            for j, (topic, make) in enumerate(msgs.items()):
+                if k in drop.get(topic, ()):
+                    continue
+                s = bad_stamp[2] if bad_stamp and bad_stamp[:2] == (topic, k) else st
+                w.write(topic, serialize_message(make(s)), T0_LOG + st + 1000 * j)
+    return t.size
+
+
+def _samples(info, topic):
+    return next(e for e in info['topics'] if e['topic'] == topic)['samples']
+
+
+def test_complete_lockstep_bag_says_so_with_duration_and_rate_from_the_stamps(
+        tmp_path, capsys):
+    p = tmp_path / 'whole.mcap'
+    n = write_lockstep_run(p)
+    info, err = rail_json(capsys, 'bag', 'info', p, '--json')
+    assert info['complete'] is True and info['mode'] == 'lockstep' and not err
+    assert info['duration_s'] == pytest.approx((n - 1) / FS) and info['rate_hz'] == FS
+    assert _samples(info, topics.PLANT_FORCES)['missing'] == 0
+    res, _ = rail_json(capsys, 'bag', 'analyze', p, '--json')
+    assert res['run']['complete'] is True
+
+
+@pytest.mark.parametrize('case', ['gap', 'end', 'start'])
+def test_lockstep_bag_lacking_samples_is_incomplete_naming_topic_and_count(
+        tmp_path, capsys, case):
+    p = tmp_path / f'{case}.mcap'
+    n = int(4.0 * FS)
+    lacks = {'gap': range(300, 318), 'end': range(n - 42, n), 'start': range(0, 7)}[case]
+    write_lockstep_run(p, drop={topics.COMFORT_ACCELERATIONS: lacks})
+    info, err = rail_json(capsys, 'bag', 'info', p, '--json')
+    assert info['complete'] is False
+    e = _samples(info, topics.COMFORT_ACCELERATIONS)
+    assert e['expected'] == n and e['missing'] == len(lacks)
+    assert (e['gaps'], e['missing_end'], e['missing_start']) == {
+        'gap': (1, 0, 0), 'end': (0, 42, 0), 'start': (0, 0, 7)}[case]
+    line = f'{topics.COMFORT_ACCELERATIONS}: {len(lacks)} of {n} samples missing'
+    assert line in err and _samples(info, topics.MEASUREMENTS)['missing'] == 0
+    res, err = rail_json(capsys, 'bag', 'analyze', p, '--json')
+    assert res['run']['complete'] is False and line in err
+    assert any(line in w for w in res['run']['warnings'])
+    capsys.readouterr()
+    assert rail_main(['bag', 'info', str(p)]) == 0
+    assert 'INCOMPLETE' in capsys.readouterr().out
+
+
+def test_one_bad_stamp_is_dropped_and_reported_not_interpolated(tmp_path, capsys):
+    p = tmp_path / 'bad.mcap'
+    n = write_lockstep_run(p, bad_stamp=(topics.MEASUREMENTS, 500, 93 * 10 ** 9))
+    info, err = rail_json(capsys, 'bag', 'info', p, '--json')
+    assert info['complete'] is False
+    e = _samples(info, topics.MEASUREMENTS)
+    assert e['bad_stamps'] == 1 and e['missing'] == 1 and e['expected'] == n
+    assert info['duration_s'] == pytest.approx((n - 1) / FS)      # not 93 s
+    assert f'{topics.MEASUREMENTS}: 1 sample(s) with a stamp out of sequence' in err
+    res, err = rail_json(capsys, 'bag', 'analyze', p, '--json')
+    assert res['run']['complete'] is False
+    assert res['run']['duration_s'] == pytest.approx((n - 1) / FS)
+    assert res['run']['samples'] == n
+    assert f'{topics.MEASUREMENTS}: 1 sample(s) with a bad stamp dropped' in err
+
+
+def test_compare_with_half_the_commands_missing_fails(tmp_path, capsys):
+    full, half, odd = (tmp_path / f'{n}.mcap' for n in ('full', 'half', 'odd'))
+    n = write_lockstep_run(full)
+    write_lockstep_run(half, drop={topics.ACTUATOR_FORCES_STAMPED: range(n // 2, n)})
+    write_lockstep_run(odd, drop={topics.ACTUATOR_FORCES_STAMPED: range(1, n, 2)})
+    for other in (half, odd):
+        capsys.readouterr()
+        assert rail_main(['bag', 'compare', str(full), str(other), '--tol', '1']) == 1
+        err = capsys.readouterr().err
+        assert 'the comparison is incomplete' in err
+        assert rail_main(['bag', 'compare', str(other), str(full)]) == 1
+    res = bag_analysis.compare_commands(full, half)
+    assert res['complete'] is False and res['only_in_run'] == n - n // 2
+    assert bag_analysis.compare_commands(full, full)['complete'] is True
+
+
+def test_baseline_of_another_length_is_refused(tmp_path, capsys):
+    long_, short = tmp_path / 'long.mcap', tmp_path / 'short.mcap'
+    write_lockstep_run(long_, seconds=4.0)
+    write_lockstep_run(short, seconds=2.0)
+    capsys.readouterr()
+    assert rail_main(['bag', 'analyze', str(long_), '--baseline', str(short)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('rail: error: baseline') and \
+        'the quotients need runs of the same length' in err[0], err

@@ -23,11 +23,18 @@ Signals and where they come from
   differentiated deflection (``numpy.gradient``) -- the result says which;
 - loop health: ``/diagnostics`` (see :func:`loop_health`).
 
-Time base: the header stamps (simulation time).  Samples are sorted by stamp and exact
-duplicates dropped; if stamps have gaps (> 1.5 median periods) the signals are linearly
+Time base: the header stamps (simulation time).  Stamps out of sequence or off the
+run's grid are dropped (counted in a warning, :func:`rail_core.bag.info.sample_completeness`);
+samples are sorted by stamp and exact duplicates dropped; if stamps have gaps (> 1.5 median periods) the signals are linearly
 interpolated onto a uniform grid and a warning says so (the comfort filters assume
 uniform sampling).  A uniformly sampled record is used as is, so Wz equals
 :func:`rail_core.comfort.ride_index_wz` of the recorded samples exactly.
+
+Completeness: a lock-step bag lacking any sample of a stamped topic (a gap, a missing
+start or end) or holding a bad stamp is ``complete: false``, with a warning naming the
+topic and how much; a realtime bag's missing samples are warned about only. A baseline
+of another rate or length (more than :data:`LENGTH_TOLERANCE` apart) is refused: its
+quotients would compare different stretches of track.
 """
 from __future__ import annotations
 
@@ -40,6 +47,7 @@ import numpy as np
 from scipy.signal import welch
 
 from rail_core import comfort
+from rail_core.bag.info import completeness_warnings, is_lockstep, sample_completeness
 from rail_core.bag.reader import BagError, TopicSeries, read_topics
 from rail_core.plotting import FREQUENCY_LABEL, Curve, Hist, Panel, figure
 from rail_core.report import format_table, print_json
@@ -60,6 +68,8 @@ EXPECTED_TYPES = {MEASUREMENTS: JOINT_STATE, ACTUATOR_FORCES: FLOAT64_MULTI_ARRA
                   ACTUATOR_FORCES_STAMPED: JOINT_STATE, COMFORT_ACCELERATIONS: JOINT_STATE,
                   PLANT_FORCES: JOINT_STATE, DIAGNOSTICS: DIAGNOSTIC_ARRAY}
 _NS = 1e9
+#: relative difference of duration allowed between a run and its baseline
+LENGTH_TOLERANCE = 0.01
 
 
 # ====================================================================== loading
@@ -170,6 +180,29 @@ def _force_series(series: Dict[str, TopicSeries], meas: TopicSeries, t0_ns: int,
     run.force_source = src.topic
 
 
+def _check_samples(series: Dict[str, TopicSeries], lockstep: bool, run: RunData
+                   ) -> Dict[str, TopicSeries]:
+    """The series without their bad stamps; the run made incomplete (lock-step) and
+    warned about when a stamped topic lacks samples or had bad stamps."""
+    stamped = {t: s for t, s in series.items() if s.n and s.msg_type == JOINT_STATE}
+    grid, per, bad = sample_completeness({t: s.stamp_ns for t, s in stamped.items()})
+    warnings = completeness_warnings(per, grid)
+    if lockstep:
+        run.complete = run.complete and not warnings
+        run.warnings.extend(warnings)
+    else:
+        run.warnings.extend(f'(realtime) {w}' for w in warnings)
+    out = dict(series)
+    for t, s in stamped.items():
+        if bad[t].any():
+            keep = ~bad[t]
+            out[t] = TopicSeries(s.topic, s.msg_type, s.names, s.stamp_ns[keep],
+                                 s.log_time_ns[keep], {f: v[keep] for f, v in s.fields.items()},
+                                 s.messages, s.stamped)
+            run.warnings.append(f'{t}: {int(bad[t].sum())} sample(s) with a bad stamp dropped')
+    return out
+
+
 def load_run(path, topic_map: Optional[Mapping[str, str]] = None) -> RunData:
     """Read and prepare one run (BagError naming what is missing or wrong)."""
     topics = list(EXPECTED_TYPES)
@@ -182,6 +215,8 @@ def load_run(path, topic_map: Optional[Mapping[str, str]] = None) -> RunData:
     meas = series[MEASUREMENTS]
     if meas.n == 0:
         raise BagError(f'{path}: {MEASUREMENTS} has no messages')
+    series = _check_samples(series, is_lockstep(reader.channels.values()), run)
+    meas = series[MEASUREMENTS]
     if meas.names is None or 'position' not in meas.fields:
         raise BagError(f'{path}: {MEASUREMENTS} carries no named position[] values')
     names = meas.names
@@ -429,6 +464,20 @@ def analyze_run(run: RunData) -> dict:
             'loop_health': loop_health(run.diagnostics) if run.diagnostics else None}
 
 
+def _check_same_length(run: RunData, base: RunData) -> None:
+    """BagError unless the baseline has the run's rate and (within
+    :data:`LENGTH_TOLERANCE`) its duration."""
+    if not math.isclose(run.fs_hz, base.fs_hz, rel_tol=1e-6):
+        raise BagError(f'baseline {base.path}: {base.fs_hz:.6g} Hz, the run {run.path} '
+                       f'{run.fs_hz:.6g} Hz: the quotients need runs at the same rate')
+    d_run = run.t_s.size / run.fs_hz
+    d_base = base.t_s.size / base.fs_hz
+    if abs(d_run - d_base) > LENGTH_TOLERANCE * max(d_run, d_base):
+        raise BagError(f'baseline {base.path}: {d_base:.6g} s, the run {run.path} '
+                       f'{d_run:.6g} s: the quotients need runs of the same length '
+                       f'(within {LENGTH_TOLERANCE:.0%})')
+
+
 def analyze(path, baseline=None, topic_map: Optional[Mapping[str, str]] = None
             ) -> Tuple[dict, RunData, Optional[RunData]]:
     """Analyse a run (and a baseline): ``(result, run, baseline run)``.
@@ -442,6 +491,7 @@ def analyze(path, baseline=None, topic_map: Optional[Mapping[str, str]] = None
     base = None
     if baseline is not None:
         base = load_run(baseline, topic_map)
+        _check_same_length(run, base)
         result['baseline'] = analyze_run(base)
         result['ratios'] = ratio_table(result['run'], result['baseline'])
     return result, run, base
@@ -459,13 +509,17 @@ def compare_commands(path, other, topic_map: Optional[Mapping[str, str]] = None,
     Returns
     -------
     dict
-        ``topic, aligned_by, matched, only_in_run, only_in_other``, per actuator
+        ``topic, aligned_by, complete, matched, only_in_run, only_in_other``
+        (``complete``: within the stretch both bags cover every command of either has
+        its counterpart, and no lock-step bag's command record lacks a sample of its
+        grid; commands outside that stretch are only counted), per actuator
         ``max_abs_diff_n, rms_diff_n, rms_other_n, rel_rms_diff``, and the overall
         ``max_abs_diff_n``, ``rms_diff_n``.
     """
     cand = [topic] if topic else [ACTUATOR_FORCES_STAMPED, ACTUATOR_FORCES]
-    sa, ra = read_topics(path, cand, EXPECTED_TYPES, topic_map=topic_map)
-    sb, rb = read_topics(other, cand, EXPECTED_TYPES, topic_map=topic_map)
+    wanted = list(dict.fromkeys(cand + [MEASUREMENTS]))    # the measurements: the grid
+    sa, ra = read_topics(path, wanted, EXPECTED_TYPES, topic_map=topic_map)
+    sb, rb = read_topics(other, wanted, EXPECTED_TYPES, topic_map=topic_map)
     use = next((t for t in cand if t in sa and t in sb and sa[t].n and sb[t].n), None)
     if use is None:
         raise BagError(f'no command topic ({", ".join(cand)}) with messages in both '
@@ -482,7 +536,8 @@ def compare_commands(path, other, topic_map: Optional[Mapping[str, str]] = None,
         kb = np.round(b.stamp_ns / 1e3).astype(np.int64)
         common, ia, ib = np.intersect1d(ka, kb, return_indices=True)
         how = 'stamp'
-        only_a, only_b = int(ka.size - common.size), int(kb.size - common.size)
+        only_a = int(np.unique(ka).size - common.size)
+        only_b = int(np.unique(kb).size - common.size)
     else:
         m = min(va.shape[0], vb.shape[0])
         ia = ib = np.arange(m)
@@ -498,11 +553,31 @@ def compare_commands(path, other, topic_map: Optional[Mapping[str, str]] = None,
         per.append({'channel': n, 'max_abs_diff_n': float(np.max(np.abs(d[:, j]))),
                     'rms_diff_n': rms_d, 'rms_other_n': rms_o,
                     'rel_rms_diff': rms_d / rms_o if rms_o > 0 else None})
+    problems = []
+    if a.stamped:
+        # inside the stretch both bags cover, every stamp of either must be in both (a
+        # replay may start later or end earlier: what lies outside is only counted)
+        lo, hi = max(ka.min(), kb.min()), min(ka.max(), kb.max())
+        inside_a = np.unique(ka[(ka >= lo) & (ka <= hi)]).size - common.size
+        inside_b = np.unique(kb[(kb >= lo) & (kb <= hi)]).size - common.size
+        if inside_a or inside_b:
+            problems.append(f'{use}: within the stretch both bags cover, {inside_a} '
+                            f'sample(s) only in {path} and {inside_b} only in {other}: '
+                            'not every command was compared')
+    if a.stamped:
+        for bag, ser, rd in ((path, sa, ra), (other, sb, rb)):
+            if not is_lockstep(rd.channels.values()):
+                continue
+            grid, entries, _ = sample_completeness(   # on the grid of its measurements
+                {t: ser[t].stamp_ns for t in (use, MEASUREMENTS) if t in ser and ser[t].n})
+            problems += [f'{bag}: {w}' for w in completeness_warnings(
+                {use: entries[use]} if use in entries else {}, grid)]
     return {'run': str(path), 'other': str(other), 'topic': use, 'aligned_by': how,
+            'complete': not problems,
             'matched': int(ia.size), 'only_in_run': only_a, 'only_in_other': only_b,
             'actuators': per, 'max_abs_diff_n': float(np.max(np.abs(d))),
             'rms_diff_n': float(np.sqrt(np.mean(d ** 2))),
-            'warnings': ra.warnings + rb.warnings}
+            'warnings': ra.warnings + rb.warnings + problems}
 
 
 # ====================================================================== report

@@ -5,11 +5,18 @@
   EN 12299 N_MV, ISO 2631 a_w, max deflection, force and power, loop health, and with a
   baseline the active/passive quotients in the thesis Table 9.2 layout; ``--report``
   writes report.md, report.html, PNG figures and analysis.json.
-- ``rail bag info RUN.mcap [--json]``: topics, types, counts, duration, rate, gaps.
+- ``rail bag info RUN.mcap [--json]``: topics, types, counts, duration, rate, gaps, and
+  whether every sample is there (``complete``; a lock-step bag's duration and rate from
+  its stamps).
 - ``rail bag play RUN.mcap [--rate R] [--topics T ...] [--loop]``: republish the recorded
   messages (serialized, as recorded) with their original timing (log times) using rclpy.
 - ``rail bag compare RUN.mcap OTHER.mcap [--tol N]``: commands of a replayed controller
-  against the recorded ones (max / r.m.s. difference, aligned by stamp).
+  against the recorded ones (max / r.m.s. difference, aligned by stamp); exit 1 when,
+  within the stretch both bags cover, a command of either has no counterpart, or a
+  lock-step bag lacks commands.
+
+A baseline of another rate or length is refused (exit 2); a bag lacking samples is
+reported ``complete: false`` with a warning per topic.
 
 ``--topic-map old=new`` renames the bag's topic ``old`` to the rail topic ``new`` (as
 ``ros2 bag play --remap old:=new``), for bags recorded under other names.
@@ -105,7 +112,8 @@ def _cmd_analyze(args) -> int:
         return 0
     r = result['run']
     print(f"{r['path']}: {r['duration_s']:.3f} s, {r['samples']} samples at "
-          f"{r['fs_hz']:.6g} Hz" + ('' if r['complete'] else ' (truncated)'))
+          f"{r['fs_hz']:.6g} Hz" + ('' if r['complete'] else
+                                    ' (INCOMPLETE: see the warnings)'))
     for n in r['notes']:
         print(f'note: {n}')
     for title, headers, rows in bag_analysis.report_tables(result):
@@ -128,13 +136,18 @@ def _cmd_info(args) -> int:
         print_json(info)
         return 0
     rows = [[t['topic'], t['type'], t['count'], t['duration_s'], t['rate_hz'],
-             t['gaps']['count'], t['gaps']['longest_s'],
-             '-' if t['lost'] is None else t['lost']] for t in info['topics']]
-    state = 'complete' if info['complete'] else 'TRUNCATED'
-    print(format_table(['topic', 'type', 'count', 'duration s', 'rate Hz', 'gaps',
-                        'longest gap s', 'lost'], rows,
-                       title=f"{info['path']}: {state}, {info['message_count']} messages, "
-                             f"{info['duration_s']:.3f} s"))
+             '-' if t['samples'] is None else t['samples']['missing'],
+             '-' if t['samples'] is None else t['samples']['bad_stamps'],
+             t['gaps']['count'], '-' if t['lost'] is None else t['lost']]
+            for t in info['topics']]
+    state = ('TRUNCATED' if info['truncated'] else 'INCOMPLETE') if not info['complete'] \
+        else 'complete'
+    clock = 'stamps' if info['mode'] == 'lockstep' else 'log times'
+    print(format_table(['topic', 'type', 'count', 'duration s', 'rate Hz', 'missing',
+                        'bad stamps', 'log-time gaps', 'lost'], rows,
+                       title=f"{info['path']}: {info['mode']}, {state}, "
+                             f"{info['message_count']} messages, {info['duration_s']:.3f} s "
+                             f"(from the {clock})"))
     return 0
 
 
@@ -145,8 +158,11 @@ def _cmd_compare(args) -> int:
                                             parse_topic_map(args.topic_map), args.topic)
     except BAG_ERRORS as exc:
         raise CliError(str(exc)) from None
+    for w in res['warnings']:
+        print(f'rail: warning: {w}', file=sys.stderr)
     res['tol_n'] = args.tol
-    res['within_tol'] = None if args.tol is None else bool(res['max_abs_diff_n'] <= args.tol)
+    res['within_tol'] = None if args.tol is None else bool(
+        res['complete'] and res['max_abs_diff_n'] <= args.tol)
     if args.json:
         print_json(res)
     else:
@@ -160,6 +176,10 @@ def _cmd_compare(args) -> int:
         if args.tol is not None:
             print(f"max |diff| {res['max_abs_diff_n']:.6g} N "
                   f"{'<=' if res['within_tol'] else '>'} tol {args.tol:g} N")
+    if not res['complete']:
+        print('rail: the comparison is incomplete (commands missing, see the warnings): '
+              'fails', file=sys.stderr)
+        return 1
     return 0 if res['within_tol'] in (None, True) else 1
 
 
