@@ -618,11 +618,22 @@ def test_recorder_declares_exactly_its_schema(tmp_path, ros_node):
 
 # ----------------------------------------------------------------------------- lock-step
 def _busy_loops(n: int, seconds: float) -> list:
-    """``n`` processes spinning a core each, ended by ``timeout`` after ``seconds`` at the
-    latest (the caller also kills them)."""
+    """``n`` processes spinning a core each, each in its own process group, ended by
+    ``timeout`` after ``seconds`` at the latest (:func:`_end_busy_loops` ends them)."""
     import subprocess
-    return [subprocess.Popen(['timeout', str(int(seconds)), 'sh', '-c', 'while :; do :; done'])
-            for _ in range(n)]
+    return [subprocess.Popen(['timeout', str(int(seconds)), 'sh', '-c', 'while :; do :; done'],
+                             start_new_session=True) for _ in range(n)]
+
+
+def _end_busy_loops(procs: list) -> None:
+    """Kill each busy loop's process group (``timeout`` and the shell it runs)."""
+    import os
+    for p in procs:
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        p.wait()
 
 
 @pytest.mark.ros
@@ -670,9 +681,7 @@ def test_lockstep_run_under_load_with_a_stalled_recorder_records_every_sample(
                 os.kill(recorder_pid, signal.SIGCONT)
             except ProcessLookupError:
                 pass
-        for p in busy:
-            p.kill()
-            p.wait()
+        _end_busy_loops(busy)
         log.close()
     stamps = {}
     with open(bag, 'rb') as f:
