@@ -48,7 +48,7 @@ SCHEMA = Schema(
     Param('plausible_defl_m', 0.0, '|deflection| above which a measurement in m is '
           'implausible and rejected; 0 = twice the vertical stroke of the secondary '
           'suspension (secondary.vertical_stroke of the vehicle parameter file '
-          'rail_core/data/vehicle_default.toml: 2 x 0.10 m = 0.2 m)', range=(0.0, 1e9)),
+          'rail_core/data/vehicle_default.toml)', range=(0.0, 1e9)),
     Param('implausible_fault_samples', 20, 'implausible measurements in a row that are a '
           'fault: forces ramp to zero (ERROR) until a plausible one comes',
           range=(1, 1000000)),
