@@ -139,9 +139,19 @@ def test_a_forged_stamp_far_ahead_and_an_implausible_sample_cannot_take_the_stre
         t_forged = time.monotonic()
         send(last + 100 * 10 ** 9, GOOD)
         if not defences:
+            # Locked out: the real stream's samples, older than the forged one, are refused,
+            # the watchdog trips and ramps the forces to zero, and they stay zero. Judged by
+            # the order of the commands (when the trip comes depends on the host's load):
+            # from the first zero command after the forgery on, nothing but zeros.
+            n0 = len(run.commands)
+            zero = lambda: next((i for i in range(n0, len(run.commands))  # noqa: E731
+                                 if np.all(run.commands[i][1] == 0)), None)
+            assert run.side.spin_until(lambda: zero() is not None, 10), \
+                'the forces never went to zero'
+            i0 = zero()
             ros_node.spin_until(lambda: False, 1.0)
-            after = [u for _, u, t in run.commands if t > t_forged + 0.2]
-            assert all(np.all(u == 0) for u in after), 'the stream was not locked out'
+            assert all(np.all(u == 0) for _, u, _ in run.commands[i0:]), \
+                'the stream was not locked out'
             return
         assert run.active_after(t_forged, 500), run.ctl.output()[-2000:]
         last = run.commands[-1][0]

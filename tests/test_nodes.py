@@ -11,6 +11,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import pytest
@@ -560,11 +561,11 @@ def _args(**params):
 class Proc:
     """A node subprocess that is always stopped (by its pid) at the end."""
 
-    def __init__(self, cmd, tmp: Path, name: str):
+    def __init__(self, cmd, tmp: Path, name: str, env: Optional[dict] = None):
         self.name = name
         self.log = open(tmp / f'{name}.log', 'w+')
-        self.p = subprocess.Popen(cmd, env=ENV, stdout=self.log, stderr=subprocess.STDOUT,
-                                  start_new_session=True)
+        self.p = subprocess.Popen(cmd, env=ENV if env is None else env, stdout=self.log,
+                                  stderr=subprocess.STDOUT, start_new_session=True)
 
     def stop(self, sig=signal.SIGINT, timeout=5.0) -> int:
         for s in (sig, signal.SIGKILL):
@@ -1075,15 +1076,18 @@ def test_a_stop_during_start_up_is_a_clean_stop(ros_ctx, tmp_path, who, sig):
     prog, cmd = {'sim': ('sim_node', SIM + _args(mode='lockstep')),
                  'controller': ('controller_node', CTL + _args(controller_file=ctl_file))}[who]
     # The node is in the graph before its start-up ends, and the signal is sent as soon as
-    # it is seen there; on a host that is quick (or a discovery that is slow) the start-up
-    # can still have ended first. Such an attempt says nothing about a stop during start-up
-    # (the node logged its start-up's last line, then stopped normally): it is repeated.
-    # A traceback or another exit code fails at once.
+    # it is seen there. With numba's on-disk cache warm, a quick host's start-up (about a
+    # second) can end before the test's discovery sees the node; each attempt therefore
+    # starts with an empty cache of its own, so that the node compiles its kernels (seconds
+    # on any host). An attempt whose start-up still ended first says nothing about a stop
+    # during start-up (the node logged its start-up's last line, then stopped normally):
+    # it is repeated. A traceback or another exit code fails at once.
     started = {'sim': 'plant: ', 'controller': f'controller {ctl_file}: '}[who]
     for attempt in range(4):
         # a name of its own: the graph still lists the nodes of earlier tests for a while
         name = f'start_up_{who}_{os.getpid()}_{int(sig)}_{attempt}'
-        p = Proc(cmd + ['-r', f'__node:={name}'], tmp_path, f'{who}{attempt}')
+        env = dict(ENV, NUMBA_CACHE_DIR=str(tmp_path / f'numba{attempt}'))
+        p = Proc(cmd + ['-r', f'__node:={name}'], tmp_path, f'{who}{attempt}', env=env)
         try:
             assert spin_until(lambda: name in node.get_node_names(), 60), p.output()
             p.p.send_signal(sig)
