@@ -47,15 +47,18 @@ def _mcap(path: Path, encoding: str, schema: tuple | None, n: int = 3) -> None:
         w.finish()
 
 
-def _ros_mcap(path: Path, n: int = 3, step_ns: int = 10 ** 9) -> None:
+def _ros_mcap(path: Path, n: int = 3, step_ns: int = 10 ** 9, values: int = 8) -> None:
+    """Measurements as the simulator publishes them; ``values`` < 8 keeps the eight names
+    but cuts the position array (a malformed JointState)."""
     from rclpy.serialization import serialize_message
     from rail_msgs_py import convert, topics
     from rail_recorder.mcap_bag import Ros2McapWriter
     with Ros2McapWriter(path) as w:
         w.add_topic(topics.MEASUREMENTS, topics.JOINT_STATE)
         for k in range(n):
-            w.write(topics.MEASUREMENTS, serialize_message(convert.measurements_to_msg(
-                np.full(8, float(k)), k * step_ns)), 10 ** 9 + k * step_ns)
+            m = convert.measurements_to_msg(np.full(8, float(k)), k * step_ns)
+            m.position = m.position[:values]
+            w.write(topics.MEASUREMENTS, serialize_message(m), 10 ** 9 + k * step_ns)
 
 
 @pytest.fixture(scope='module')
@@ -91,6 +94,7 @@ def files(tmp_path_factory) -> Path:
     _mcap(d / 'noschema.mcap', 'cdr', None)
     _ros_mcap(d / 'ros.mcap')
     _ros_mcap(d / 'run.mcap', 2000, 1_000_000)
+    _ros_mcap(d / 'names8_values7.mcap', 2000, 1_000_000, values=7)
     (d / 'params_bad.toml').write_text('this is = not [ toml')
     return d
 
@@ -360,7 +364,11 @@ ROWS = [
     ('bag-analyze-missing', ['bag', 'analyze', '{d}/nope.mcap'], r'nope.mcap'),
     ('bag-analyze-garbage', ['bag', 'analyze', '{d}/garbage.mcap'], r'garbage.mcap'),
     ('bag-analyze-report-under-file', ['bag', 'analyze', '{d}/run.mcap', '--report',
-                                       '{d}/file.txt/report'], r'file.txt.*: Not a directory'),
+                                       '{d}/file.txt/report'], r'file.txt.*[Nn]ot a directory'),
+    ('bag-analyze-report-nowrite', ['bag', 'analyze', '{d}/run.mcap', '--report',
+                                    '{nw}/report'], r'--report .*cannot write in'),
+    ('bag-analyze-names-values', ['bag', 'analyze', '{d}/names8_values7.mcap'],
+     r'malformed sensor_msgs/msg/JointState: 8 names but 7 position values'),
     ('bag-compare-missing', ['bag', 'compare', '{d}/nope.mcap', '{d}/ros.mcap'],
      r'nope.mcap'),
     ('bag-compare-one', ['bag', 'compare', '{d}/ros.mcap'], r'required: OTHER.mcap'),

@@ -739,3 +739,40 @@ def test_baseline_of_another_length_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith('rail: error: baseline') and \
         'the quotients need runs of the same length' in err[0], err
+
+
+def _joint_state_bag(path, names, n_values, n=2000, bad_at=None):
+    """Measurements at 1 kHz with ``names`` and ``n_values`` position values (message
+    ``bad_at`` only, when given; the others carry all eight)."""
+    from sensor_msgs.msg import JointState
+    with Ros2McapWriter(path) as w:
+        w.add_topic(topics.MEASUREMENTS, topics.JOINT_STATE)
+        for k in range(n):
+            odd = bad_at is None or k == bad_at
+            m = JointState()
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(k * 1_000_000, 10 ** 9)
+            m.name = list(names if odd else channels.MEASUREMENT_CHANNELS)
+            m.position = [0.01 * np.sin(0.1 * k)] * (n_values if odd else 8)
+            w.write(topics.MEASUREMENTS, serialize_message(m), 10 ** 9 + k * 1_000_000)
+    return path
+
+
+def test_a_joint_state_whose_names_and_values_differ_is_refused(tmp_path):
+    """Eight names over seven values (throughout, or in one message between good ones):
+    which value is which channel is unknown, so the reader refuses the topic with the
+    counts instead of reading columns under wrong names (it raised IndexError)."""
+    for where, bad_at in (('all', None), ('one', 1000)):
+        bag = _joint_state_bag(tmp_path / f'{where}.mcap', channels.MEASUREMENT_CHANNELS, 7,
+                               bad_at=bad_at)
+        with pytest.raises(BagError, match='8 names but 7 position values'):
+            bag_analysis.load_run(bag)
+
+
+def test_a_measured_channel_missing_from_the_bag_is_named(tmp_path):
+    """Seven named channels of seven values (defl_rear_left not recorded): the run is
+    analysed with what is there and the warning names the channel that is not."""
+    bag = _joint_state_bag(tmp_path / 'seven.mcap', channels.MEASUREMENT_CHANNELS[:7], 7)
+    run = bag_analysis.load_run(bag)
+    assert 'defl_rear_left' not in run.defl and len(run.acc) == 4
+    assert any('7 of the 8 measured channels' in w and 'defl_rear_left missing' in w
+               for w in run.warnings), run.warnings

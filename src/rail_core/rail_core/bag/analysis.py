@@ -53,7 +53,8 @@ from rail_core.plotting import FREQUENCY_LABEL, Curve, Hist, Panel, figure
 from rail_core.report import format_table, print_json
 from rail_core.signals import (ACTUATOR_CHANNELS, ACTUATOR_FORCES, ACTUATOR_FORCES_STAMPED,
                                COMFORT_ACCELERATIONS, DIAGNOSTIC_ARRAY, DIAGNOSTICS,
-                               FLOAT64_MULTI_ARRAY, JOINT_STATE, MEASUREMENTS, PLANT_FORCES,
+                               FLOAT64_MULTI_ARRAY, JOINT_STATE, MEASUREMENT_CHANNELS,
+                               MEASUREMENTS, PLANT_FORCES,
                                POINT_LABELS, POSITIONS)
 
 __all__ = [
@@ -220,6 +221,11 @@ def load_run(path, topic_map: Optional[Mapping[str, str]] = None) -> RunData:
     if meas.names is None or 'position' not in meas.fields:
         raise BagError(f'{path}: {MEASUREMENTS} carries no named position[] values')
     names = meas.names
+    missing = [c for c in MEASUREMENT_CHANNELS if c not in names]
+    if missing:
+        run.warnings.append(f'{MEASUREMENTS}: {len(MEASUREMENT_CHANNELS) - len(missing)} of '
+                            f'the {len(MEASUREMENT_CHANNELS)} measured channels recorded; '
+                            f'{", ".join(missing)} missing (not analysed)')
     t, y, fs, w = uniform_grid(meas.stamp_ns, meas.fields['position'], MEASUREMENTS)
     run.warnings.extend(w)
     run.t_s, run.fs_hz = t, fs

@@ -353,9 +353,24 @@ class BagReader:
                            'chunk records (corrupt file)')
         plen = heads.length - (MSG_HEAD - 9)
         seg = self._bulk(ch, buf, off, plen, heads.log_time)
-        if seg is not None:
-            return [seg]
-        return self._generic(ch, buf, off, plen, heads.log_time)
+        segs = [seg] if seg is not None else self._generic(ch, buf, off, plen, heads.log_time)
+        for s in segs:
+            self._check_widths(ch, s)
+        return segs
+
+    def _check_widths(self, ch: ChannelInfo, seg: Segment) -> None:
+        """A JointState whose names and value arrays differ in length is malformed (which
+        value belongs to which channel is unknown): BagError naming the topic, the counts
+        and the first such message's log time, instead of columns read under wrong names."""
+        if not seg.names:
+            return
+        for fld, v in seg.fields.items():
+            if v.shape[1] != len(seg.names):
+                raise BagError(
+                    f'{self.path}: {ch.topic}: malformed {ch.msg_type}: {len(seg.names)} '
+                    f'names but {v.shape[1]} {fld} values (from log time '
+                    f'{int(seg.log_time_ns[0]) / 1e9:.6f} s); which value is which channel '
+                    'is unknown')
 
     def _layout(self, ch: ChannelInfo, payload: bytes) -> Optional[FixedLayout]:
         """The channel's fixed layout for payloads like ``payload`` (None: it has none)."""

@@ -36,7 +36,7 @@ from rail_core.bag import playback
 from rail_core.bag import reader as bag_reader
 from rail_core.bag.errors import BagError
 from rail_core.bag.info import bag_info
-from rail_core.cli import CliError
+from rail_core.cli import CliError, checks
 from rail_core.report import format_table, print_json
 
 #: The module that plays a bag (ROS side); run as ``python -m``.
@@ -96,6 +96,8 @@ def parse_topic_map(text: str) -> dict:
 # ---------------------------------------------------------------------------- analyze
 def _cmd_analyze(args) -> int:
     tmap = parse_topic_map(args.topic_map)
+    if args.report:                      # before the analysis, not after it
+        checks.output_dir(args.report, '--report')
     try:
         result, run, base = bag_analysis.analyze(args.bag, args.baseline, tmap)
     except BAG_ERRORS as exc:
