@@ -245,3 +245,41 @@ def test_the_verdict_of_a_run_from_the_controllers_summary():
     assert code == 3 and 'no update in the whole run (no measurement taken: none' in text
     assert verdict(1, ok) == (1, 'FAILED (see above)')
     assert verdict(0, None)[0] == 1 and verdict(130, ok) == (130, 'INTERRUPTED')
+
+
+def test_the_simulator_names_a_second_source_of_commands(ros_env, ros_node, tmp_path):
+    """A second node publishing on the command topic (the ROS graph shows it; no message
+    needed) is a WARN on the simulator's /diagnostics naming both publishers; when it
+    leaves, the simulator reports a single source again."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from rail_msgs_py.qos import qos_for
+    plant = []
+
+    def on_diag(m):
+        plant.extend((st.level[0] if isinstance(st.level, bytes) else int(st.level),
+                      st.message, {kv.key: kv.value for kv in st.values})
+                     for st in m.status if st.name.endswith(': plant'))
+    sub = ros_node.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, on_diag, 50)
+    run = Run(ros_node, ros_env, tmp_path)
+    me = ros_node.node.get_fully_qualified_name()
+    pub = None
+    try:
+        pub = ros_node.node.create_publisher(JointState, tp.ACTUATOR_FORCES_STAMPED,
+                                             qos_for(tp.ACTUATOR_FORCES_STAMPED, 'realtime'))
+        assert ros_node.spin_until(lambda: any(
+            lv == 1 and 'second command source' in msg and me in msg and
+            '/rail_controller' in v.get('command_publishers', '') for lv, msg, v in plant),
+            20), plant[-1:]
+        ros_node.node.destroy_publisher(pub)
+        pub = None
+        n = len(plant)
+        assert ros_node.spin_until(lambda: any(
+            lv == 0 and v.get('command_publishers') == '/rail_controller'
+            for lv, msg, v in plant[n:]), 20), plant[-1:]
+    finally:
+        if pub is not None:
+            ros_node.node.destroy_publisher(pub)
+        ros_node.node.destroy_subscription(sub)
+        run.close()
+    assert 'second command source' in run.sim.output()

@@ -80,6 +80,15 @@ class RailNode(Node):
         self._schema: Optional[Schema] = None
         self._on_change: Optional[Callable[[Dict[str, Any]], None]] = None
 
+    def publishers_of(self, topic: str, others_only: bool = False) -> List[str]:
+        """The fully qualified names of the nodes publishing on ``topic`` in the ROS graph
+        (sorted; a node with two publishers is named twice), without this node's own
+        with ``others_only``."""
+        me = self.get_fully_qualified_name()
+        names = sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                       for i in self.get_publishers_info_by_topic(topic))
+        return [n for n in names if not (others_only and n == me)]
+
     def declare_parameter(self, name: str, value: Any = None,
                           descriptor: Optional[ParameterDescriptor] = None,
                           ignore_override: bool = False) -> Parameter:

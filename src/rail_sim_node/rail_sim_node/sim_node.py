@@ -11,6 +11,8 @@ Publishes (stamp = the sample's simulation time ``t_k = k dt``)
     node): a publish nobody hears still costs a sizeable part of the 1 ms step.
 Subscribes
     ``/rail/actuator_forces_stamped`` (JointState, stamp = the measurement answered).
+    More than one node publishing there is a WARN on ``/diagnostics`` naming them
+    (``command_publishers``).
 
 Modes
     ``realtime``: a wall timer at ``rate_hz``; each tick first steps ``k-1 -> k`` with
@@ -86,6 +88,7 @@ class SimNode(RailNode):
     def __init__(self, node_name: str = 'rail_sim', **kwargs):
         super().__init__(node_name, **kwargs)
         self.p = self.declare_schema(P.SCHEMA, on_change=self._apply_parameters)
+        self._command_reason = ''
         t0 = time.monotonic()
         self.plant, self.feed, info = P.build_plant(self.p)
         self.get_logger().info(
@@ -393,8 +396,25 @@ class SimNode(RailNode):
             self._last_send = now
 
     # ------------------------------------------------------------------ diagnostics
+    def _command_sources(self) -> tuple:
+        """The nodes publishing on the command topic and, when there is more than one, the
+        reason to report (a second source of forces, e.g. a forgotten test publisher or a
+        second controller, would have its commands applied between the real ones); logged
+        once per change."""
+        pubs = self.publishers_of(tp.ACTUATOR_FORCES_STAMPED)
+        reason = (f"{len(pubs)} publishers on {tp.ACTUATOR_FORCES_STAMPED} "
+                  f"({', '.join(pubs)})" if len(pubs) > 1 else '')
+        if reason != self._command_reason:
+            if reason:
+                self.get_logger().warning(f'second command source: {reason}')
+            elif self._command_reason:
+                self.get_logger().info('a single command source again')
+            self._command_reason = reason
+        return pubs, reason
+
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
+        command_publishers, second_source = self._command_sources()
         lat = np.asarray(self._latency_win)
         self._latency_win = []
         wall = now - self.t_start_wall
@@ -406,6 +426,8 @@ class SimNode(RailNode):
             level, msg = 1, f'actuators passive: {self.passive_reason}'
         elif self.counts['invalid_commands'] and self.last_invalid_reason:
             level, msg = 1, f'invalid commands rejected: {self.last_invalid_reason}'
+        elif second_source:
+            level, msg = 1, f'second command source: {second_source}'
         else:
             level, msg = 0, 'done' if self.done else ('running' if self.started else
                                                       'waiting for subscribers')
@@ -418,7 +440,8 @@ class SimNode(RailNode):
                       latency_p50_us=float(np.percentile(lat, 50)) * 1e6 if lat.size else None,
                       latency_p99_us=float(np.percentile(lat, 99)) * 1e6 if lat.size else None,
                       last_invalid_reason=self.last_invalid_reason,
-                      passive_reason=self.passive_reason)
+                      passive_reason=self.passive_reason,
+                      command_publishers=', '.join(command_publishers))
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [diagnostic_status(f'{self.get_name()}: plant', level, msg, values,
