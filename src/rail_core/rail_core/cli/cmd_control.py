@@ -67,6 +67,7 @@ def register(sub) -> None:
                    help="'parallel' (passive elements kept) or '1' (anti-roll bars and "
                         "vertical dampers removed); default: what the controller was made for")
     e.add_argument('--no-noise', action='store_true', help='switch sensor noise off')
+    _add_cache_flag(e)
     e.add_argument('--json', action='store_true')
     e.set_defaults(func=_evaluate)
 
@@ -79,8 +80,16 @@ def register(sub) -> None:
     t.add_argument('--speeds', default='200', help='speeds in km/h evaluated together')
     t.add_argument('--rate', type=float, default=1000.0)
     t.add_argument('--out', required=True, metavar='FILE.json')
+    _add_cache_flag(t)
     t.add_argument('--json', action='store_true')
     t.set_defaults(func=_tune)
+
+
+def _add_cache_flag(p) -> None:
+    p.add_argument('--no-cache', action='store_true',
+                   help='neither read nor write the cache of passive references, track '
+                        'inputs and discretised plants (default: use it, in $RAIL_CACHE_DIR '
+                        'or $XDG_CACHE_HOME/rail or ~/.cache/rail)')
 
 
 def _read_weights(path) -> dict:
@@ -249,7 +258,7 @@ def _evaluate(args) -> int:
             print(f'[rail evaluate] {Path(path).name}: {spec.speed_kmh:g} km/h, {spec.spectrum}, '
                   f'scenario {spec.scenario} ...', file=sys.stderr)
             try:
-                r = evaluate(ctrl, spec)
+                r = evaluate(ctrl, spec, cache=not args.no_cache)
             except (ValueError, TrackFileError) as exc:
                 raise CliError(str(exc))
             r['controller_file'] = path
@@ -296,7 +305,8 @@ def _tune(args) -> int:
     param = skyhook_parameterisation(start, rate_hz=args.rate, scenario=args.scenario)
     try:
         res = tune(param, specs, args.evaluations,
-                   progress=lambda m: print(f'[rail tune] {m}', file=sys.stderr))
+                   progress=lambda m: print(f'[rail tune] {m}', file=sys.stderr),
+                   cache=not args.no_cache)
     except ValueError as exc:
         raise CliError(f'tune: {exc}') from None
     res.controller.provenance.update(tuned=dict(evaluations=res.evaluations,

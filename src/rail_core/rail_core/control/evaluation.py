@@ -26,14 +26,16 @@ from rail_core.model.actuator import (ActuatorModel, SensorNoise, with_actuator_
 from rail_core.model.vehicle import build_vehicle_model
 from rail_core.signals import COMFORT_POINT_LABELS as COMFORT_POINTS
 from rail_core.signals import POSITIONS
+from rail_core.sim.cache import (cached_discretize, cached_run_inputs, content_key, file_digest,
+                                 resolve_cache)
 from rail_core.sim.limited import simulate_limited
-from rail_core.sim.simulation import closed_loop, discretize, simulate
+from rail_core.sim.simulation import closed_loop, simulate
 from rail_core.statespace import NamedStateSpace
-from rail_core.track.inputs import run_inputs
+from rail_core.track.inputs import run_inputs  # noqa: F401  (the uncached inputs, for callers)
 from rail_core.track.layout import thesis_case
 
 __all__ = ['EvalSpec', 'evaluate', 'POSITIONS', 'COMFORT_POINTS', 'TARGETS',
-           'passive_run', 'criteria_margin']
+           'passive_run', 'passive_reference', 'reference_statistics', 'criteria_margin']
 
 # where the deflection of a comfort point is read
 _CP_DEFL = {'B1_C': ('defl_b1_centre',), 'C_C': ('defl_b1_centre', 'defl_b2_centre'),
@@ -95,20 +97,69 @@ def _outputs_of_interest(model) -> list[str]:
     return [n for n in names if n in model.output_names]
 
 
+def _track_args(spec: EvalSpec, axle_x, fs_hz: float) -> tuple:
+    return (spec.spectrum, spec.seed, spec.length_m, spec.irregularity_factor, spec.track_file,
+            spec.speed_kmh, spec.radius_m, spec.cant_m, tuple(axle_x), fs_hz)
+
+
 @functools.lru_cache(maxsize=8)
 def _passive_cached(spec: EvalSpec, fs_hz: float):
+    return _passive_signals(spec, fs_hz, None)
+
+
+def _passive_signals(spec: EvalSpec, fs_hz: float, cache) -> dict[str, np.ndarray]:
     model = _vehicle(spec.fidelity, 'passive', spec.payload, spec.speed_kmh)
-    t, W, names = run_inputs(spec.spectrum, spec.seed, spec.length_m,
-                             spec.irregularity_factor, spec.track_file, spec.speed_kmh,
-                             spec.radius_m, spec.cant_m, tuple(model.meta['axle_x_m']), fs_hz)
+    t, W, names = cached_run_inputs(cache, *_track_args(spec, model.meta['axle_x_m'], fs_hz))
     outs = _outputs_of_interest(model)
-    res = simulate(discretize(model, 1.0 / fs_hz), w=W, outputs=outs)
+    res = simulate(cached_discretize(cache, model, 1.0 / fs_hz), w=W, outputs=outs)
     return {n: res.y[:, i] for i, n in enumerate(res.output_names)}
 
 
 def passive_run(spec: EvalSpec, fs_hz: float = 1000.0) -> dict[str, np.ndarray]:
-    """Signals of the passive reference vehicle on ``spec``'s track (cached)."""
+    """Signals of the passive reference vehicle on ``spec``'s track (cached in memory)."""
     return _passive_cached(spec, float(fs_hz))
+
+
+@functools.lru_cache(maxsize=16)
+def _passive_statistics(spec: EvalSpec, fs_hz: float) -> tuple:
+    return tuple(reference_statistics(passive_run(spec, fs_hz), fs_hz).items())
+
+
+def passive_reference(spec: EvalSpec, fs_hz: float = 1000.0, cache=None) -> dict[str, float]:
+    """What the table needs of the passive vehicle on ``spec``'s track at ``fs_hz``
+    (:func:`reference_statistics` of :func:`passive_run`), through the on-disk ``cache``
+    (:func:`rail_core.sim.cache.resolve_cache`) when one is given."""
+    store = resolve_cache(cache)
+    if store is None:
+        return dict(_passive_statistics(spec, float(fs_hz)))
+    model = _vehicle(spec.fidelity, 'passive', spec.payload, spec.speed_kmh)
+    args = _track_args(spec, model.meta['axle_x_m'], float(fs_hz))
+    source = file_digest(spec.track_file) if spec.track_file else None
+    key = content_key('passive_reference', model, args[:4], source, args[5:],
+                      _outputs_of_interest(model))
+
+    def compute():
+        stats = reference_statistics(_passive_signals(spec, float(fs_hz), store), fs_hz)
+        return dict(values=np.array(list(stats.values()))), dict(names=list(stats))
+
+    info, arr = store.get_or_compute('passive_reference', key, compute)
+    return dict(zip(info['names'], (float(v) for v in arr['values'])))
+
+
+def reference_statistics(signals: dict[str, np.ndarray], fs: float) -> dict[str, float]:
+    """The figures of a run the table compares: ride index Wz (``'wz:<signal>'``, lateral
+    ``'wzy:<signal>'``) of the accelerations and the largest |deflection| (``'max:<signal>'``)
+    at the actuator positions and comfort points."""
+    stats = {}
+    for p in POSITIONS:
+        stats[f'wz:acc_{p}'] = ride_index_wz(signals[f'acc_{p}'], fs, 'z')
+        stats[f'max:defl_{p}'] = float(np.abs(signals[f'defl_{p}']).max())
+    for c in COMFORT_POINTS:
+        stats[f'wz:acc_z_{c}'] = ride_index_wz(signals[f'acc_z_{c}'], fs, 'z')
+        stats[f'wzy:acc_y_{c}'] = ride_index_wz(signals[f'acc_y_{c}'], fs, 'y')
+        for d in _CP_DEFL[c]:
+            stats[f'max:{d}'] = float(np.abs(signals[d]).max())
+    return {k: float(v) for k, v in stats.items()}
 
 
 def active_plant(spec: EvalSpec, controller: Controller) -> NamedStateSpace:
@@ -128,7 +179,7 @@ def _noise(spec: EvalSpec, names, n_samples) -> np.ndarray:
 
 
 def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
-             progress=None, keep_signals: bool = False) -> dict:
+             progress=None, keep_signals: bool = False, cache=None) -> dict:
     """Active run of ``controller`` on the full model against the passive reference.
 
     The truth plant (:func:`active_plant`: full vehicle, actuator model, sensor noise) in
@@ -149,6 +200,10 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
     keep_signals : bool
         Add ``signals = {'active': {...}, 'passive': {...}, 'forces': U, 'fs_hz': fs}``
         (arrays, not JSON-able) for plots and diagnosis.
+    cache : bool, path or DiskCache, optional
+        On-disk cache of the passive reference, the track inputs and the discretised
+        plant (:mod:`rail_core.sim.cache`; ``True``: the default directory).  The numbers
+        are the same with and without it.
 
     Returns
     -------
@@ -182,16 +237,14 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
     fs = controller.rate_hz
     say = progress or (lambda msg: None)
     say('passive reference')
-    ref = passive_run(spec, fs)
+    ref = passive_reference(spec, fs, cache)
     plant = active_plant(spec, controller)
     measured, preview = _controller_channels(controller, plant)
-    t, W, names = run_inputs(spec.spectrum, spec.seed, spec.length_m,
-                             spec.irregularity_factor, spec.track_file, spec.speed_kmh,
-                             spec.radius_m, spec.cant_m, tuple(plant.meta['axle_x_m']), fs)
+    t, W, names = cached_run_inputs(cache, *_track_args(spec, plant.meta['axle_x_m'], fs))
     if spec.noise is not None:
         W = np.hstack([W, _noise(spec, measured, W.shape[0])])
     say('discretising the truth plant')
-    dplant = discretize(plant, 1.0 / fs)
+    dplant = cached_discretize(cache, plant, 1.0 / fs)
     dctrl = _controller_statespace(controller, measured, preview)
     outs = _outputs_of_interest(plant)
     say('closed loop')
@@ -201,7 +254,7 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
     Y, U, limited, n_sat = _closed_loop_run(dplant, dctrl, seen, W, outs, fs, lim, rlim,
                                             bool(preview), say)
     act = {n: Y[:, i] for i, n in enumerate(outs)}
-    positions = _positions_table(act, ref, fs)
+    positions = _positions_table(reference_statistics(act, fs), ref)
     P = U * np.column_stack([act[f'vel_act_{p}'] for p in POSITIONS])
     result = dict(
         controller=dict(method=controller.provenance.get('method'),
@@ -216,7 +269,7 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
         duration_s=float(t[-1] - t[0] + 1 / fs))
     result['criteria'] = criteria_margin(result)
     if keep_signals:
-        result['signals'] = dict(active=act, passive=ref, forces=U, fs_hz=fs)
+        result['signals'] = dict(active=act, passive=passive_run(spec, fs), forces=U, fs_hz=fs)
     result['notes'] = [
         "Truth plant: our full vehicle model (MBV1 extended), not the thesis's coach.",
         f"Track: generated {spec.spectrum} (seed {spec.seed}) unless a file was given.",
@@ -271,24 +324,21 @@ def _controller_statespace(controller: Controller, measured, preview) -> NamedSt
                                  output_names=controller.output_names, dt=controller.dt)
 
 
-def _positions_table(act: dict, ref: dict, fs: float) -> dict:
-    """Wz and max deflection, active against passive, per actuator position and comfort
-    point (Table 9.2 layout)."""
-    def wz(sig, direction='z'):
-        return ride_index_wz(sig, fs, direction)
-
+def _positions_table(act: dict, ref: dict) -> dict:
+    """Wz and max deflection, active against passive (:func:`reference_statistics` of
+    each), per actuator position and comfort point (Table 9.2 layout)."""
     positions = {}
     for p in POSITIONS:
-        wa, wp = wz(act[f'acc_{p}']), wz(ref[f'acc_{p}'])
-        da, dp = np.abs(act[f'defl_{p}']).max(), np.abs(ref[f'defl_{p}']).max()
+        wa, wp = act[f'wz:acc_{p}'], ref[f'wz:acc_{p}']
+        da, dp = act[f'max:defl_{p}'], ref[f'max:defl_{p}']
         positions[p] = dict(wz_active=wa, wz_passive=wp, wz_ratio=wa / wp,
                             defl_max_active_m=da, defl_max_passive_m=dp,
                             deflection_ratio=da / dp, kind='actuator position')
     for c in COMFORT_POINTS:
-        wa, wp = wz(act[f'acc_z_{c}']), wz(ref[f'acc_z_{c}'])
-        ya, yp = wz(act[f'acc_y_{c}'], 'y'), wz(ref[f'acc_y_{c}'], 'y')
-        da = max(np.abs(act[d]).max() for d in _CP_DEFL[c])
-        dp = max(np.abs(ref[d]).max() for d in _CP_DEFL[c])
+        wa, wp = act[f'wz:acc_z_{c}'], ref[f'wz:acc_z_{c}']
+        ya, yp = act[f'wzy:acc_y_{c}'], ref[f'wzy:acc_y_{c}']
+        da = max(act[f'max:{d}'] for d in _CP_DEFL[c])
+        dp = max(ref[f'max:{d}'] for d in _CP_DEFL[c])
         positions[c] = dict(wz_active=wa, wz_passive=wp, wz_ratio=wa / wp,
                             wz_y_ratio=ya / yp, defl_max_active_m=da, defl_max_passive_m=dp,
                             deflection_ratio=da / dp, kind='comfort point')

@@ -68,7 +68,7 @@ def objective_from_results(results: Sequence[dict]) -> float:
 
 
 def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: int = 300,
-         progress: Callable[[str], None] | None = None) -> TuneResult:
+         progress: Callable[[str], None] | None = None, cache=None) -> TuneResult:
     """Search a parameterised design for the best :func:`objective_from_results`.
 
     Nelder-Mead (adaptive) from ``param.x0`` with an initial simplex of one step
@@ -87,6 +87,8 @@ def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: in
         Budget of objective evaluations (Nelder-Mead ``maxfev``).
     progress : callable, optional
         Called with a line of text at every improvement.
+    cache : bool, path or DiskCache, optional
+        On-disk cache of the work shared by every point (:func:`evaluate`'s ``cache``).
 
     Returns
     -------
@@ -119,7 +121,7 @@ def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: in
     def J(x):
         try:
             ctrl = param.build(x)
-            res = [evaluate(ctrl, s) for s in specs]
+            res = [evaluate(ctrl, s, cache=cache) for s in specs]
         except (ValueError, np.linalg.LinAlgError):
             return 10.0
         if any(not np.isfinite(r['max_force_n']) for r in res):
