@@ -776,3 +776,35 @@ def test_a_measured_channel_missing_from_the_bag_is_named(tmp_path):
     assert 'defl_rear_left' not in run.defl and len(run.acc) == 4
     assert any('7 of the 8 measured channels' in w and 'defl_rear_left missing' in w
                for w in run.warnings), run.warnings
+
+
+def _cut_run_bag(path, n, planned, last_message):
+    """A lock-step bag of ``n`` measurement samples with the simulator's reports every
+    500 samples (``planned_samples`` = ``planned``), the last one saying
+    ``last_message``."""
+    with Ros2McapWriter(path) as w:
+        w.add_topic(topics.MEASUREMENTS, topics.JOINT_STATE, [qos.LOCKSTEP_QOS])
+        w.add_topic(topics.DIAGNOSTICS, topics.DIAGNOSTIC_ARRAY)
+        for k in range(n):
+            t = k * 1_000_000
+            w.write(topics.MEASUREMENTS, serialize_message(convert.measurements_to_msg(
+                np.full(8, 1e-3 * np.sin(0.01 * k)), t)), 10 ** 9 + t)
+            if k % 500 == 499 or k == n - 1:
+                w.write(topics.DIAGNOSTICS, diag_cdr(
+                    t, {'sample': k, 'planned_samples': planned}, name='rail_sim: plant',
+                    message=last_message if k == n - 1 else 'running'), 10 ** 9 + t)
+    return path
+
+
+def test_a_bag_that_lost_the_runs_end_on_every_topic_is_incomplete(tmp_path):
+    """Every topic stops at the same sample (the recording ended before the run): the
+    stamps alone look complete; the simulator's planned_samples and the missing
+    end-of-run report make the run incomplete, with the counts. A run that ended (its
+    'done' report in the bag) or holds every planned sample is complete."""
+    cut = bag_analysis.load_run(_cut_run_bag(tmp_path / 'cut.mcap', 2000, 3000, 'running'))
+    assert not cut.complete
+    assert any('2000 of the 3000 samples the simulator planned' in w for w in cut.warnings), \
+        cut.warnings
+    for name, n, planned, last in (('done', 2000, 3000, 'done'), ('all', 2000, 2000, 'running')):
+        run = bag_analysis.load_run(_cut_run_bag(tmp_path / f'{name}.mcap', n, planned, last))
+        assert run.complete and not any('planned' in w for w in run.warnings), run.warnings

@@ -441,7 +441,8 @@ class SimNode(RailNode):
                       latency_p99_us=float(np.percentile(lat, 99)) * 1e6 if lat.size else None,
                       last_invalid_reason=self.last_invalid_reason,
                       passive_reason=self.passive_reason,
-                      command_publishers=', '.join(command_publishers))
+                      command_publishers=', '.join(command_publishers),
+                      planned_samples=self.n_steps)
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [diagnostic_status(f'{self.get_name()}: plant', level, msg, values,

@@ -261,7 +261,31 @@ def load_run(path, topic_map: Optional[Mapping[str, str]] = None) -> RunData:
     _force_series(series, meas, t0_ns, t, run)
     if DIAGNOSTICS in series and series[DIAGNOSTICS].messages:
         run.diagnostics = series[DIAGNOSTICS].messages
+    _check_run_end(run, meas.n, is_lockstep(reader.channels.values()))
     return run
+
+
+def _check_run_end(run: RunData, n_recorded: int, lockstep: bool) -> None:
+    """A bag whose every topic lost the same end (the recorder stopped before the run
+    did) looks complete against its own stamps; the simulator's reports on /diagnostics
+    say how many samples the run was to have (``planned_samples``) and when it is over
+    (``done``). Fewer measurements than planned and no end-of-run report in the bag: the
+    end is missing (incomplete in lock-step, warned about in realtime)."""
+    plant = [st for m in run.diagnostics for st in m.get('status', [])
+             if st['name'].endswith(': plant')]
+    planned = [_number(st['values'].get('planned_samples')) for st in plant]
+    planned = [int(p) for p in planned if p]
+    if not planned or n_recorded >= planned[-1] or any(st['message'] == 'done'
+                                                       for st in plant):
+        return
+    text = (f'{MEASUREMENTS}: {n_recorded} of the {planned[-1]} samples the simulator '
+            'planned, and no end-of-run report in the bag: the end of the run is missing '
+            '(the recording stopped before the run)')
+    if lockstep:
+        run.complete = False
+        run.warnings.append(text)
+    else:
+        run.warnings.append(f'(realtime) {text}')
 
 
 # ====================================================================== indices
