@@ -808,3 +808,30 @@ def test_a_bag_that_lost_the_runs_end_on_every_topic_is_incomplete(tmp_path):
     for name, n, planned, last in (('done', 2000, 3000, 'done'), ('all', 2000, 2000, 'running')):
         run = bag_analysis.load_run(_cut_run_bag(tmp_path / f'{name}.mcap', n, planned, last))
         assert run.complete and not any('planned' in w for w in run.warnings), run.warnings
+
+
+def test_answer_timing_at_the_recorder_from_receive_times(tmp_path):
+    """Commands logged 200 us after their sample, k = 1 mod 10 late (1100 us) and the next
+    one 300 us after its sample (still after the late one, as a controller answering in
+    order gives), samples k = 3 mod 10 never answered: 90 % answered, 80 % within one
+    period (1 ms), p50 200 us, max 1100 us."""
+    path = tmp_path / 'timing.mcap'
+    n, T = 1000, 1_000_000
+    with Ros2McapWriter(path) as w:
+        w.add_topic(topics.MEASUREMENTS, topics.JOINT_STATE)
+        w.add_topic(topics.ACTUATOR_FORCES_STAMPED, topics.JOINT_STATE)
+        rows = []
+        for k in range(n):
+            rows.append((10 ** 9 + k * T, topics.MEASUREMENTS, convert.measurements_to_msg(
+                np.full(8, 1e-3), k * T)))
+            if k % 10 == 3:
+                continue
+            lat = {1: 1_100_000, 2: 300_000}.get(k % 10, 200_000)
+            cmd = convert.forces_to_stamped(np.full(4, 10.0), k * T)
+            rows.append((10 ** 9 + k * T + lat, topics.ACTUATOR_FORCES_STAMPED, cmd))
+        for t, topic, m in sorted(rows, key=lambda r: r[0]):
+            w.write(topic, serialize_message(m), t)
+    at = bag_analysis.load_run(path).answer_timing
+    assert at['samples'] == n and at['answered'] == 900
+    assert at['answered_share'] == 0.9 and at['within_period_share'] == 0.8
+    assert at['p50_us'] == 200.0 and at['max_us'] == 1100.0 and at['period_us'] == 1000.0

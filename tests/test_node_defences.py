@@ -271,6 +271,10 @@ def test_the_simulator_names_a_second_source_of_commands(ros_env, ros_node, tmp_
             lv == 1 and 'second command source' in msg and me in msg and
             '/rail_controller' in v.get('command_publishers', '') for lv, msg, v in plant),
             20), plant[-1:]
+        # the share of plant steps that applied the answer to the sample just before them
+        shares = [float(v['fresh_answer_share']) for _, _, v in plant
+                  if v.get('fresh_answer_share') not in (None, '', 'None')]
+        assert shares and all(0.0 <= x <= 1.0 for x in shares) and shares[-1] > 0, plant[-1:]
         ros_node.node.destroy_publisher(pub)
         pub = None
         n = len(plant)

@@ -5,6 +5,8 @@ Publishes (stamp = the sample's simulation time ``t_k = k dt``)
     ``/rail/plant_forces`` (forces the actuator model applies, ``F_k``), ``/clock``,
     ``/rail/track_preview`` (leading wheelset's track input, if ``publish_preview``),
     ``/diagnostics`` (~2 Hz: steps, passive steps and why, invalid/late commands,
+    ``fresh_answer_share`` (realtime: the share of steps that applied the answer to the
+    sample just before them), ``planned_samples``,
     actuator limit counts, measurement-to-command latency, real-time factor).
     Measurements always; the comfort accelerations, plant forces, ``/clock`` and preview
     only while something subscribes to them (a recorder, a plot, a ``use_sim_time``
@@ -442,7 +444,10 @@ class SimNode(RailNode):
                       last_invalid_reason=self.last_invalid_reason,
                       passive_reason=self.passive_reason,
                       command_publishers=', '.join(command_publishers),
-                      planned_samples=self.n_steps)
+                      planned_samples=self.n_steps,
+                      fresh_answer_share=(self.counts['answered_in_time'] /
+                                          self.counts['steps'] if self.counts['steps']
+                                          else None))
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [diagnostic_status(f'{self.get_name()}: plant', level, msg, values,

@@ -150,6 +150,7 @@ class RunData:
         self.notes: List[str] = []
         self.complete = True
         self.topics: Dict[str, str] = {}
+        self.answer_timing: Optional[dict] = None
 
 
 def _force_series(series: Dict[str, TopicSeries], meas: TopicSeries, t0_ns: int,
@@ -262,7 +263,37 @@ def load_run(path, topic_map: Optional[Mapping[str, str]] = None) -> RunData:
     if DIAGNOSTICS in series and series[DIAGNOSTICS].messages:
         run.diagnostics = series[DIAGNOSTICS].messages
     _check_run_end(run, meas.n, is_lockstep(reader.channels.values()))
+    if ACTUATOR_FORCES_STAMPED in series:
+        run.answer_timing = answer_timing(meas, series[ACTUATOR_FORCES_STAMPED],
+                                          int(round(_NS / fs)))
     return run
+
+
+def answer_timing(meas: TopicSeries, cmd: TopicSeries, period_ns: int) -> Optional[dict]:
+    """The loop's timing as the recorder saw it: for each measurement sample, the log time
+    (the recorder's DDS receive time) of the first command stamped with its stamp minus
+    the sample's own log time. Both are taken by the same process on the same clock, so
+    this is the latency measurement -> command as it reaches a third party (the plant's
+    side of a HIL bench), independent of the simulator's own figures.
+
+    ``within_period_share``: the share of all samples answered within one period (an
+    unanswered sample counts as late); ``answered_share``: the share answered at all.
+    None when no command carries a stamp."""
+    if cmd.n == 0 or meas.n == 0:
+        return None
+    cs, first = np.unique(cmd.stamp_ns, return_index=True)
+    ms, mfirst = np.unique(meas.stamp_ns, return_index=True)
+    at = np.minimum(np.searchsorted(ms, cs), ms.size - 1)
+    hit = ms[at] == cs
+    if not hit.any():
+        return None
+    lat = (cmd.log_time_ns[first][hit] - meas.log_time_ns[mfirst][at[hit]]).astype(float)
+    return {'samples': int(ms.size), 'answered': int(hit.sum()),
+            'answered_share': float(hit.sum() / ms.size),
+            'within_period_share': float((lat <= period_ns).sum() / ms.size),
+            'period_us': period_ns / 1e3,
+            'p50_us': float(np.percentile(lat, 50)) / 1e3,
+            'p99_us': float(np.percentile(lat, 99)) / 1e3, 'max_us': float(lat.max()) / 1e3}
 
 
 def _check_run_end(run: RunData, n_recorded: int, lockstep: bool) -> None:
@@ -491,7 +522,8 @@ def analyze_run(run: RunData) -> dict:
             'samples': int(run.t_s.size), 'topics': run.topics,
             'comfort': comfort_table(run), 'n_mv': n_mv_table(run),
             'deflection': deflection_table(run), 'force_power': force_power_table(run),
-            'loop_health': loop_health(run.diagnostics) if run.diagnostics else None}
+            'loop_health': loop_health(run.diagnostics) if run.diagnostics else None,
+            'answer_timing': run.answer_timing}
 
 
 def _check_same_length(run: RunData, base: RunData) -> None:
@@ -715,6 +747,14 @@ def report_tables(result: dict) -> List[Tuple[str, List[str], List[list]]]:
                        st['summary']['watchdog_events']] for st in lh['statuses']]
                      + [['all', s['reports'], s['non_ok_reports'], s['deadline_misses'],
                          s['rejects'], s['watchdog_events']]]))
+    at = run.get('answer_timing')
+    if at:
+        tabs.append(('Measurement -> command at the recorder (receive times)',
+                     ['samples', 'answered', 'within one period', 'p50 us', 'p99 us',
+                      'max us'],
+                     [[at['samples'], f"{at['answered_share']:.2%}",
+                       f"{at['within_period_share']:.2%}", at['p50_us'], at['p99_us'],
+                       at['max_us']]]))
     return tabs
 
 
