@@ -46,6 +46,11 @@ if [ ! -x "$venv/bin/python" ]; then
     fi
     log "created $venv"
 fi
+if ! "$venv/bin/python" -m pip --version >/dev/null 2>&1; then
+    # a venv whose creation was cut short (Ctrl-C, a full disk) has python but no pip
+    log "$venv has no pip (an interrupted set-up?): creating it anew"
+    "$python" -m venv --clear "$venv"
+fi
 
 pip=("$venv/bin/python" -m pip --disable-pip-version-check -q)
 log "installing pinned dependencies from ros2_ws/requirements.txt"
