@@ -9,11 +9,15 @@ enough that the limits act. Timed in the same process, alternated, best of ``--r
   baseline);
 - compiled dense: the compiled ``limited_loop`` kernel on the dense plant;
 - compiled modal: the same on the plant in real modal form (O(n) per sample), what
-  ``rail evaluate`` runs when the form is well conditioned.
+  ``rail evaluate`` runs when the form is well conditioned, with its set-up (the modal
+  form computed afresh: the cache of forms emptied before each run);
+- compiled modal, form cached: the same run again on the same plant, the form taken from
+  the cache (what a tuning run or a sweep over seeds or controllers repeats).
 
-Each includes its set-up (modal form, chunked products). Prints the real-time factor of
-each (simulated seconds per wall second) and the ratios to the baseline; checks that all
-give the same forces. No timing assertions.
+Each includes the check of the modal path against the dense one and the chunked products
+(disturbance share, outputs). Prints the real-time factor of each (simulated seconds per
+wall second) and the ratios to the baseline; checks that all give the same forces. No
+timing assertions.
 
 Run:  .venv/bin/python benchmarks/bench_closed_loop.py [--seconds 20] [--rounds 3]
 """
@@ -31,8 +35,10 @@ import numpy as np
 from rail_core import compiled
 from rail_core.control import evaluation as ev
 from rail_core.control.controller_file import load_controller
+from rail_core.sim import limited
 from rail_core.sim.limited import simulate_limited
 from rail_core.sim.simulation import discretize
+from rail_core.track.inputs import run_inputs
 
 CONTROLLER = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'controllers' / 'best-parallel.json'
 
@@ -40,16 +46,16 @@ CONTROLLER = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'controllers' / '
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--seconds', type=float, default=20.0, help='simulated seconds per run')
-    ap.add_argument('--rounds', type=int, default=3, help='alternated rounds (best taken)')
+    ap.add_argument('--rounds', type=int, default=5, help='alternated rounds (best taken)')
     ap.add_argument('--force-limit', type=float, default=3000.0,
                     help='force limit (N): low, so that the limits act')
     args = ap.parse_args(argv)
     ctrl = load_controller(CONTROLLER)
     spec = ev.EvalSpec(length_m=args.seconds * 200.0 / 3.6 + 1.0, noise=None)
     plant = discretize(ev.active_plant(spec, ctrl), ctrl.dt)
-    _, W, names = ev.run_inputs(spec.spectrum, spec.seed, spec.length_m, 1.0, None,
-                                spec.speed_kmh, None, 0.0, tuple(plant.meta['axle_x_m']),
-                                ctrl.rate_hz)
+    _, W, names = run_inputs(spec.spectrum, spec.seed, spec.length_m, 1.0, None,
+                             spec.speed_kmh, None, 0.0, tuple(plant.meta['axle_x_m']),
+                             ctrl.rate_hz)
     W = np.ascontiguousarray(W[:, [list(names).index(n) for n in plant.disturbance_names]])
     W = W[:int(args.seconds * ctrl.rate_hz)]
     dctrl = ctrl.as_statespace()
@@ -58,13 +64,16 @@ def main(argv=None) -> int:
           f'{len(W)} samples ({len(W) / ctrl.rate_hz:g} s), force limit {args.force_limit:g} N, '
           f'kernels {compiled.status()}')
     variants = {'numpy': dict(use_compiled=False, modal=False),
-                'compiled dense': dict(modal=False), 'compiled modal': dict(modal=True)}
+                'compiled dense': dict(modal=False), 'compiled modal': dict(modal=True),
+                'modal, cached': dict(modal=True)}
     for kw in variants.values():                                   # compile once
         simulate_limited(plant, dctrl, measured, W[:10], args.force_limit, 2e6, outs, **kw)
     best = {name: np.inf for name in variants}
     results = {}
     for _ in range(max(args.rounds, 1)):
         for name, kw in variants.items():
+            if name != 'modal, cached':
+                limited._MODAL_CACHE.clear()
             t0 = time.perf_counter()
             _, U, n_sat = simulate_limited(plant, dctrl, measured, W, args.force_limit, 2e6,
                                            outs, **kw)
@@ -78,7 +87,8 @@ def main(argv=None) -> int:
               f'   numpy / this {best["numpy"] / best[name]:6.2f}x   max |dU| {dU:.2g} N')
     print(f'saturated samples {results["numpy"][1]} of {len(W)}')
     print(f'RATIO numpy / compiled modal: {best["numpy"] / best["compiled modal"]:.2f}x; '
-          f'real-time factor {sim_s / best["compiled modal"]:.1f}x')
+          f'real-time factor {sim_s / best["compiled modal"]:.1f}x; form cached '
+          f'{sim_s / best["modal, cached"]:.1f}x')
     return 0
 
 

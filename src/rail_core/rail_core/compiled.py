@@ -292,61 +292,121 @@ def _nb_matvec2(A, x, B, w, out):
         out[r] = s
 
 
-def _nb_mv(A, v, out):
-    for r in range(A.shape[0]):
+def _nb_ym(Cm, xp, MmW, k, ym):
+    # ym = Cm x + MmW[k], four outputs at a time, each summed in two interleaved halves
+    # (even and odd states): eight independent chains of additions instead of one
+    nm, nx = Cm.shape
+    i = 0
+    while i + 4 <= nm:
+        a0 = 0.0; a1 = 0.0; a2 = 0.0; a3 = 0.0
+        b0 = 0.0; b1 = 0.0; b2 = 0.0; b3 = 0.0
+        r = 0
+        while r + 2 <= nx:
+            x0 = xp[r + 1]
+            x1 = xp[r + 2]
+            a0 += Cm[i, r] * x0
+            a1 += Cm[i + 1, r] * x0
+            a2 += Cm[i + 2, r] * x0
+            a3 += Cm[i + 3, r] * x0
+            b0 += Cm[i, r + 1] * x1
+            b1 += Cm[i + 1, r + 1] * x1
+            b2 += Cm[i + 2, r + 1] * x1
+            b3 += Cm[i + 3, r + 1] * x1
+            r += 2
+        if r < nx:
+            x0 = xp[r + 1]
+            a0 += Cm[i, r] * x0
+            a1 += Cm[i + 1, r] * x0
+            a2 += Cm[i + 2, r] * x0
+            a3 += Cm[i + 3, r] * x0
+        ym[i] = (a0 + b0) + MmW[k, i]
+        ym[i + 1] = (a1 + b1) + MmW[k, i + 1]
+        ym[i + 2] = (a2 + b2) + MmW[k, i + 2]
+        ym[i + 3] = (a3 + b3) + MmW[k, i + 3]
+        i += 4
+    while i < nm:
         s = 0.0
-        for c in range(A.shape[1]):
-            s += A[r, c] * v[c]
-        out[r] = s
+        for r in range(nx):
+            s += Cm[i, r] * xp[r + 1]
+        ym[i] = s + MmW[k, i]
+        i += 1
 
 
 def _nb_limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev, flim, du,
-                 X, U):
+                     X, U):
+    # The products that update a vector are taken column by column on transposed copies:
+    # each inner loop updates the whole vector elementwise, which the compiler vectorises
+    # without reordering any sum (a row-by-row dot product is one chain of dependent
+    # additions, which it may not reorder: fastmath is off). The plant's state is held
+    # padded by a zero at each end, so the banded product has no branches.
     nx, nc, nu, nm = Bd.shape[0], Ac.shape[0], Bd.shape[1], Cm.shape[0]
     dense = Ad.shape[0] > 0
-    ym, u, tu = np.empty(nm), np.empty(nu), np.empty(nu)
-    t1, t2 = np.empty(nx), np.empty(nc)
+    AdT, BdT = np.ascontiguousarray(Ad.T), np.ascontiguousarray(Bd.T)
+    # the controller as one matrix: [u_raw; xc+] = K [xc; ym], K = [[Cc, Dc], [Ac, Bc]]
+    KT = np.empty((nc + nm, nu + nc))
+    for r in range(nu):
+        for c in range(nc):
+            KT[c, r] = Cc[r, c]
+        for c in range(nm):
+            KT[nc + c, r] = Dc[r, c]
+    for r in range(nc):
+        for c in range(nc):
+            KT[c, nu + r] = Ac[r, c]
+        for c in range(nm):
+            KT[nc + c, nu + r] = Bc[r, c]
+    xp = np.zeros(nx + 2)
+    for r in range(nx):
+        xp[r + 1] = x[r]
+    zc = np.empty(nc + nm)
+    for r in range(nc):
+        zc[r] = xc[r]
+    ym = np.empty(nm)
+    out = np.empty(nu + nc)
+    xn = np.empty(nx)
     n_sat = 0
     for k in range(NW.shape[0]):
-        _nb_mv(Cm, x, ym)
+        for r in range(nx):
+            X[k, r] = xp[r + 1]
+        _nb_ym(Cm, xp, MmW, k, ym)
         for i in range(nm):
-            ym[i] += MmW[k, i]
-        _nb_mv(Cc, xc, u)
-        _nb_mv(Dc, ym, tu)
+            zc[nc + i] = ym[i]
+        for r in range(nu + nc):
+            out[r] = 0.0
+        for c in range(nc + nm):
+            zv = zc[c]
+            for r in range(nu + nc):
+                out[r] += KT[c, r] * zv
         sat = False
         for i in range(nu):
-            raw = u[i] + tu[i]
+            raw = out[i]
             v = min(max(min(max(raw, u_prev[i] - du), u_prev[i] + du), -flim), flim)
             if v != raw:
                 sat = True
-            u[i] = v
             U[k, i] = v
+            u_prev[i] = v
         n_sat += 1 if sat else 0
-        for r in range(nx):
-            X[k, r] = x[r]
-        _nb_mv(Ac, xc, t2)
         for r in range(nc):
-            s = t2[r]
-            for c in range(nm):
-                s += Bc[r, c] * ym[c]
-            xc[r] = s
+            zc[r] = out[nu + r]
         if dense:
-            _nb_mv(Ad, x, t1)
+            for r in range(nx):
+                xn[r] = NW[k, r]
+            for c in range(nx):
+                xv = xp[c + 1]
+                for r in range(nx):
+                    xn[r] += AdT[c, r] * xv
         else:
             for r in range(nx):
-                s = d[r] * x[r]
-                if r + 1 < nx:
-                    s += e[r] * x[r + 1]
-                if r > 0:
-                    s += f[r] * x[r - 1]
-                t1[r] = s
+                xn[r] = d[r] * xp[r + 1] + e[r] * xp[r + 2] + f[r] * xp[r] + NW[k, r]
+        for c in range(nu):
+            uc = u_prev[c]
+            for r in range(nx):
+                xn[r] += BdT[c, r] * uc
         for r in range(nx):
-            s = t1[r] + NW[k, r]
-            for c in range(nu):
-                s += Bd[r, c] * u[c]
-            x[r] = s
-        for i in range(nu):
-            u_prev[i] = u[i]
+            xp[r + 1] = xn[r]
+    for r in range(nx):
+        x[r] = xp[r + 1]
+    for r in range(nc):
+        xc[r] = zc[r]
     return n_sat
 
 
@@ -354,7 +414,8 @@ def _nb_limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev
 _NUMBA_SOURCES = {'lti_limits': _nb_lti_limits, 'all_finite': _nb_all_finite,
                   'checked_lti_limits': _nb_checked_lti_limits,
                   'frame_lti_limits': _nb_frame_lti_limits, 'plant_step': _nb_plant_step,
-                  'matvec2': _nb_matvec2, 'mv': _nb_mv, 'limited_loop': _nb_limited_loop}
+                  'matvec2': _nb_matvec2, 'ym': _nb_ym,
+                  'limited_loop': _nb_limited_loop}
 
 
 def _compile() -> dict:

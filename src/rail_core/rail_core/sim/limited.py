@@ -33,7 +33,7 @@ __all__ = ['simulate_limited', 'real_modal_form', 'CHUNK', 'COND_LIMIT', 'CHECK_
 
 #: Samples per chunk: the disturbance's share and the state trajectory of a chunk are held
 #: at a time (a few MB for the vehicle model), so a long run never holds them whole.
-CHUNK = 8192
+CHUNK = 1024
 #: Largest condition number of the modal transform accepted (it bounds the rounding the
 #: transform adds, relative to the state's size: COND_LIMIT * eps).
 COND_LIMIT = 1e6
@@ -82,12 +82,6 @@ def real_modal_form(A: np.ndarray):
     return T, d, e, f
 
 
-def _run(kernel, A, bands, Bd, Cm, ctrl, NW, MmW, state, flim, du, X, U) -> int:
-    d, e, f = bands
-    x, xc, u_prev = state
-    return int(kernel(A, d, e, f, Bd, Cm, *ctrl, NW, MmW, x, xc, u_prev, flim, du, X, U))
-
-
 def simulate_limited(dplant: NamedStateSpace, dcontroller: NamedStateSpace, measured,
                      W: np.ndarray, limit: float, rate_limit: float, outputs, *,
                      use_compiled: bool = True, modal: bool | None = None):
@@ -120,35 +114,30 @@ def simulate_limited(dplant: NamedStateSpace, dcontroller: NamedStateSpace, meas
     im, io = dplant.output_index(measured), dplant.output_index(outputs)
     kernel = compiled.get('limited_loop', compiled=use_compiled)
     ctrl = [_own(a) for a in (dcontroller.A, dcontroller.B, dcontroller.C, dcontroller.D)]
-    Mm, Co, Mo = dplant.M[im], dplant.C[io], dplant.M[io]
-    dense = _Plant(dplant.A, None, dplant.B, dplant.C[im], dplant.N, Co)
+    W = np.ascontiguousarray(W, dtype=float)
+    dense = _Plant(dplant.A, None, dplant.B, dplant.C[im], dplant.N, dplant.M[im],
+                   dplant.C[io], dplant.M[io])
     plant = dense
     if modal is not False:
-        form = real_modal_form(dplant.A)
-        if form is None and modal:
+        cand = _modal_plant(dplant, tuple(im), tuple(io))
+        if cand is None and modal:
             raise ValueError('the plant has no well-conditioned real modal form')
-        if form is not None:
-            T, d, e, f = form
-            Tinv = np.linalg.inv(T)
-            cand = _Plant(np.zeros((0, 0)), (d, e, f), Tinv @ dplant.B, dplant.C[im] @ T,
-                          Tinv @ dplant.N, Co @ T)
-            if modal or _agrees(kernel, cand, dense, ctrl, W[:CHECK_SAMPLES], Mm, limit,
-                                rate_limit * dplant.dt):
-                plant = cand
+        if cand is not None and (modal or _agrees(kernel, cand, dense, ctrl,
+                                                  W[:CHECK_SAMPLES], limit,
+                                                  rate_limit * dplant.dt)):
+            plant = cand
     T_ = W.shape[0]
     nx, nu = dplant.n_states, dplant.n_inputs
     Y = np.empty((T_, len(io)))
     U = np.empty((T_, nu))
-    X = np.empty((min(CHUNK, T_), nx))
+    work = _Work(min(CHUNK, T_), plant)
     state = (np.zeros(nx), np.zeros(dcontroller.n_states), np.zeros(nu))
     n_sat = 0
     for k0 in range(0, T_, CHUNK):
         Wk = W[k0:k0 + CHUNK]
-        n = len(Wk)
-        n_sat += plant.run(kernel, ctrl, Wk, Mm, state, float(limit),
-                           float(rate_limit * dplant.dt), X[:n], U[k0:k0 + n])
-        np.matmul(X[:n], plant.Co.T, out=Y[k0:k0 + n])
-        Y[k0:k0 + n] += Wk @ Mo.T
+        n_sat += plant.run(kernel, ctrl, Wk, state, float(limit),
+                           float(rate_limit * dplant.dt), work, U[k0:k0 + len(Wk)])
+        plant.outputs(Wk, work, Y[k0:k0 + len(Wk)])
     return Y, U, n_sat
 
 
@@ -158,30 +147,116 @@ def _own(a) -> np.ndarray:
     return np.array(a, dtype=float, order='C', copy=True)
 
 
-class _Plant:
-    """The plant's matrices in one coordinate system, for the kernel."""
+#: The real modal form of a plant, by the plant and its measured and returned outputs:
+#: evaluations and tuning runs repeat the same truth plant with other controllers.
+_MODAL_CACHE: dict = {}
+_MODAL_CACHE_SIZE = 8
 
-    def __init__(self, A, bands, Bd, Cm, N, Co):
+
+def _modal_plant(dplant: NamedStateSpace, im: tuple, io: tuple):
+    """The plant in real modal form (a :class:`_Plant`), or None (cached)."""
+    key = (dplant.hash(), im, io)
+    if key not in _MODAL_CACHE:
+        form = real_modal_form(dplant.A)
+        cand = None
+        if form is not None:
+            im, io = list(im), list(io)
+            T, d, e, f = form
+            Tinv = np.linalg.inv(T)
+            cand = _Plant(np.zeros((0, 0)), (d, e, f), Tinv @ dplant.B, dplant.C[im] @ T,
+                          Tinv @ dplant.N, dplant.M[im], dplant.C[io] @ T, dplant.M[io],
+                          low_rank=True)
+        if len(_MODAL_CACHE) >= _MODAL_CACHE_SIZE:
+            _MODAL_CACHE.pop(next(iter(_MODAL_CACHE)))
+        _MODAL_CACHE[key] = cand
+    return _MODAL_CACHE[key]
+
+
+#: Singular values of the (column-scaled) disturbance matrix below this, relative to the
+#: largest, are dropped from its factorisation: rounding-level terms only.
+RANK_TOL = 1e-13
+
+
+def _nonzero_columns(*mats) -> np.ndarray:
+    """Indices of the columns that are not zero in every matrix: the others add exact 0."""
+    return np.flatnonzero(np.any(np.vstack([m != 0 for m in mats]), axis=0))
+
+
+def _factor(N: np.ndarray):
+    """``(P, Q)`` with ``N.T = P @ Q`` up to rounding, ``Q`` of the numerical rank of ``N``
+    (column-scaled SVD): ``W @ N.T`` as two thin products."""
+    c = np.linalg.norm(N, axis=0)
+    c[c == 0] = 1.0
+    U_, s, Vt = np.linalg.svd(N / c, full_matrices=False)
+    r = int(np.sum(s > RANK_TOL * s[0])) if s.size and s[0] > 0 else 0
+    return _own(Vt[:r].T * c[:, None]), _own((U_[:, :r] * s[:r]).T)
+
+
+class _Plant:
+    """The plant's matrices in one coordinate system, for the kernel.
+
+    The disturbance enters as ``W N'`` (its share of the state) and ``W M_m'`` (of the
+    measured outputs), products over a chunk taken outside the recursion; columns of
+    ``W`` that no matrix uses are dropped, and with ``low_rank`` ``N'`` is factored to its
+    numerical rank (the vehicle's 37 track inputs span 13 directions of its state)."""
+
+    def __init__(self, A, bands, Bd, Cm, N, Mm, Co, Mo, low_rank=False):
         self.A = _own(A)
         n = Bd.shape[0]
         bands = bands if bands is not None else (np.zeros(n), np.zeros(n), np.zeros(n))
         self.bands = tuple(_own(b) for b in bands)
-        self.Bd, self.Cm, self.N, self.Co = _own(Bd), _own(Cm), _own(N), _own(Co)
+        self.Bd, self.Cm, self.CoT = _own(Bd), _own(Cm), _own(np.transpose(Co))
+        self.jn = _nonzero_columns(N)
+        self.jm, self.jo = _nonzero_columns(Mm), _nonzero_columns(Mo)
+        Nn = N[:, self.jn]
+        if low_rank and Nn.size:
+            self.P, self.Q = _factor(Nn)
+        else:
+            self.P, self.Q = _own(Nn.T), None
+        self.MmT, self.MoT = _own(Mm[:, self.jm].T), _own(Mo[:, self.jo].T)
 
-    def run(self, kernel, ctrl, W, Mm, state, flim, du, X, U) -> int:
-        return _run(kernel, self.A, self.bands, self.Bd, self.Cm, ctrl, _own(W @ self.N.T),
-                    _own(W @ Mm.T), state, flim, du, X, U)
+    def run(self, kernel, ctrl, W, state, flim, du, work, U) -> int:
+        """The recursion over the chunk ``W`` (its states into ``work.X``)."""
+        n = len(W)
+        NW, MmW = work.NW[:n], work.MmW[:n]
+        if self.Q is None:
+            np.matmul(W[:, self.jn], self.P, out=NW)
+        else:
+            np.matmul(np.matmul(W[:, self.jn], self.P, out=work.WP[:n]), self.Q, out=NW)
+        np.matmul(W[:, self.jm], self.MmT, out=MmW)
+        d, e, f = self.bands
+        x, xc, u_prev = state
+        return int(kernel(self.A, d, e, f, self.Bd, self.Cm, *ctrl, NW, MmW, x, xc, u_prev,
+                          flim, du, work.X[:n], U))
+
+    def outputs(self, W, work, Y) -> None:
+        """``Y = X C_o' + W M_o'`` of the chunk just run."""
+        np.matmul(work.X[:len(W)], self.CoT, out=Y)
+        if self.jo.size:
+            Y += W[:, self.jo] @ self.MoT
 
 
-def _agrees(kernel, cand: _Plant, dense: _Plant, ctrl, W, Mm, flim, du) -> bool:
+class _Work:
+    """Buffers of one chunk, kept across chunks (fresh pages cost more than the products)."""
+
+    def __init__(self, rows: int, plant: _Plant):
+        nx = plant.Bd.shape[0]
+        self.X, self.NW = np.empty((rows, nx)), np.empty((rows, nx))
+        self.MmW = np.empty((rows, plant.MmT.shape[1]))
+        self.WP = np.empty((rows, plant.P.shape[1]))
+
+
+def _agrees(kernel, cand: _Plant, dense: _Plant, ctrl, W, flim, du) -> bool:
     """The modal and the dense path give the same outputs and commands on ``W``."""
     out = []
     for p in (cand, dense):
         n, nx, nu = len(W), p.Bd.shape[0], p.Bd.shape[1]
-        X, U = np.empty((n, nx)), np.empty((n, nu))
+        U, Y = np.empty((n, nu)), np.empty((n, p.CoT.shape[1]))
         state = (np.zeros(nx), np.zeros(ctrl[0].shape[0]), np.zeros(nu))
-        p.run(kernel, ctrl, W, Mm, state, flim, du, X, U)
-        out.append((X @ p.Co.T, U))
+        work = _Work(n, p)
+        p.run(kernel, ctrl, W, state, flim, du, work, U)
+        p.outputs(W, work, Y)
+        out.append((Y, U))
     (Yc, Uc), (Yd, Ud) = out
     scale_y, scale_u = max(np.abs(Yd).max(), 1e-300), max(np.abs(Ud).max(), 1e-300)
     return bool(np.abs(Yc - Yd).max() <= CHECK_TOL * scale_y
