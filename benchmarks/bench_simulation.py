@@ -7,6 +7,8 @@ with the bare loop ``x = Ad x + Bd u + Nd w; y = C x + D u + M w`` run in the sa
 (a shorter stretch, scaled). If ``rail_core.model.vehicle.build_vehicle_model()`` exists, its
 default model is benchmarked too. Prints figures only; no timing assertions.
 
+The compiled modal scan is loaded before the runs (its one-time cost printed apart).
+
 Run:  .venv/bin/python benchmarks/bench_simulation.py [--seconds 60] [--states 300]
 """
 from __future__ import annotations
@@ -21,6 +23,7 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 import numpy as np
 
+from rail_core import compiled
 from rail_core.sim.simulation import discretize, simulate, step_loop_reference
 from rail_core.statespace import NamedStateSpace
 
@@ -126,6 +129,14 @@ def main() -> None:
     args = ap.parse_args()
     rng = np.random.default_rng(1)
     print(f'OPENBLAS_NUM_THREADS={os.environ.get("OPENBLAS_NUM_THREADS")}')
+    # simulate uses the compiled modal scan once numba is loaded (a long run loads it):
+    # load it here, once, and say what that costs
+    t0 = time.perf_counter()
+    if compiled.numba_enabled():
+        compiled.get('modal_scan')(np.ones(1, complex), np.ones((2, 1), complex),
+                                   np.zeros(1, complex))
+    print(f'kernels {compiled.status()}: loaded in {time.perf_counter() - t0:.2f} s '
+          f'(once per process, not in the figures below)')
     results = [bench('random vehicle-like', random_vehicle_like(args.states),
                      args.seconds, args.loop_seconds, rng)]
     if results[0]['t_sim'] < 2.0:

@@ -59,6 +59,11 @@ Kernels
     ``xc`` and ``u_prev`` carry the state in and out (a long run goes chunk by chunk);
     returns the number of samples at which a limit was active. Not part of
     :func:`warm_up`: no node calls it.
+``modal_scan(lam, G, z) -> None``
+    The decoupled first-order recursions of a modal simulation over a chunk, in place:
+    ``z <- lam * z + G[t]; G[t] = z`` for ``t = 0 .. len(G) - 1`` (complex ``lam`` and
+    ``z`` of the modes, ``G`` (T, modes) complex: the projected inputs in, the states
+    ``z_1 .. z_T`` out). Offline, like ``limited_loop``.
 """
 from __future__ import annotations
 
@@ -147,15 +152,21 @@ def _limited_loop_np(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev
     return n_sat
 
 
+def _modal_scan_np(lam, G, z):
+    for t in range(G.shape[0]):
+        z[:] = lam * z + G[t]
+        G[t] = z
+
+
 #: kernels no node runs: not compiled by :func:`warm_up`
-OFFLINE = ('limited_loop',)
+OFFLINE = ('limited_loop', 'modal_scan')
 
 #: the numpy reference of every kernel, by name
 REFERENCE = {'lti_limits': _lti_limits_np, 'all_finite': _all_finite_np,
              'checked_lti_limits': _checked_lti_limits_np,
              'frame_lti_limits': _frame_lti_limits_np,
              'plant_step': _plant_step_np, 'matvec2': _matvec2_np,
-             'limited_loop': _limited_loop_np}
+             'limited_loop': _limited_loop_np, 'modal_scan': _modal_scan_np}
 
 
 # ---------------------------------------------------------------------------- compiled
@@ -410,12 +421,23 @@ def _nb_limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev
     return n_sat
 
 
+def _nb_modal_scan(lam, G, z):
+    # one pass over the chunk: every mode's recursion advanced a sample at a time, the
+    # modes elementwise (independent: vectorised), in place
+    k = z.shape[0]
+    for t in range(G.shape[0]):
+        for i in range(k):
+            v = lam[i] * z[i] + G[t, i]
+            z[i] = v
+            G[t, i] = v
+
+
 #: Kernel name -> its numba-dialect function; helpers the kernels call are compiled too.
 _NUMBA_SOURCES = {'lti_limits': _nb_lti_limits, 'all_finite': _nb_all_finite,
                   'checked_lti_limits': _nb_checked_lti_limits,
                   'frame_lti_limits': _nb_frame_lti_limits, 'plant_step': _nb_plant_step,
                   'matvec2': _nb_matvec2, 'ym': _nb_ym,
-                  'limited_loop': _nb_limited_loop}
+                  'limited_loop': _nb_limited_loop, 'modal_scan': _nb_modal_scan}
 
 
 def _compile() -> dict:

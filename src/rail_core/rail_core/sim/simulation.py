@@ -44,11 +44,13 @@ runs.
 from __future__ import annotations
 
 import dataclasses
+import sys
 from typing import Iterator, Sequence
 
 import numpy as np
 import scipy.linalg as sla
 
+from rail_core import compiled
 from rail_core.statespace import NamedStateSpace
 
 __all__ = ['discretize', 'simulate', 'simulate_iter', 'step_loop_reference',
@@ -60,6 +62,10 @@ _COND_LIMIT = 1e5        # eigenvector condition (after balancing) accepted for 
 _KAPPA_LIMIT = 1e4       # eigenvalue condition number above which 'hybrid' splits it off
 _CHECK_TOL = 1e-10       # self-check tolerance (relative to the reference peak)
 _CHECK_SAMPLES = 300
+#: Run size (samples x states) from which the compiled modal scan is used even when numba
+#: is not loaded yet: loading it costs about as much as the numpy block scan spends over
+#: 300 s of a 100-state model at 1 kHz.
+_SCAN_MIN_WORK = 30_000_000
 
 
 # ====================================================================== discretisation
@@ -218,6 +224,7 @@ class _ModalPart:
     def __init__(self, lam, Gin_u, Gin_w, Cout, Xout, Win):
         self.lam = lam                  # (k,) complex: real modes and Im > 0 of each pair
         self.Gin_u, self.Gin_w = Gin_u, Gin_w   # (n_u, 2k), (n_w, 2k) real
+        self.inputs = _InputMap(Gin_u, Gin_w)
         self.Cout = Cout                # (2k, p) real
         self.Xout = Xout                # (2k, n) real: x = zf @ Xout
         self.Win = Win                  # (k, n) complex: z0 = Win @ x0
@@ -228,27 +235,33 @@ class _ModalPart:
     def x_of(self, z):
         return z.view(float) @ self.Xout if z.size else np.zeros(self.Xout.shape[1])
 
-    def run(self, z, gu, gw, T, L, Y, work):
-        """Advance ``T`` samples from ``z``; add outputs into ``Y`` (T, p); return z_T."""
+    def run(self, z, gu, gw, T, L, Y, work, first=False):
+        """Advance ``T`` samples from ``z``; outputs into ``Y`` (T, p), added unless
+        ``first``; return z_T."""
         k = self.lam.size
         zstart = z
-        nb = -(-T // L)
-        Tp = nb * L
-        buf = _work_buffer(work, id(self), Tp, 2 * k)
-        _project(buf, T, gu, self.Gin_u, gw, self.Gin_w)
-        X = buf.view(complex).reshape(nb, L, k)
-        lam = self.lam
-        for i in range(1, L):                   # local scans, all blocks at once
-            X[:, i] += lam * X[:, i - 1]
-        pw = self._powers(L)
-        for b in range(nb):                     # carry the block start states
-            X[b] += pw * z
-            z = X[b, L - 1].copy()
-        Zf = buf.reshape(Tp, 2 * k)             # row j = state at time j+1
-        zT = Zf[T - 1].view(complex).copy()
-        Y[0] += self._z_float(zstart) @ self.Cout
-        if T > 1:
-            _addmul(Y[1:], Zf[:T - 1], self.Cout, work)
+        scan = work.get('scan')
+        if scan is not None:                    # compiled: one pass, no padding
+            buf = _work_buffer(work, id(self), T, 2 * k)
+            self.inputs.project(buf, T, gu, gw, work)
+            z = np.array(z, dtype=complex)
+            scan(self.lam, buf.view(complex), z)
+            zT = z
+        else:                                   # numpy: the block-parallel scan
+            nb = -(-T // L)
+            Tp = nb * L
+            buf = _work_buffer(work, id(self), Tp, 2 * k)
+            self.inputs.project(buf, T, gu, gw, work)
+            X = buf.view(complex).reshape(nb, L, k)
+            lam = self.lam
+            for i in range(1, L):                   # local scans, all blocks at once
+                X[:, i] += lam * X[:, i - 1]
+            pw = self._powers(L)
+            for b in range(nb):                     # carry the block start states
+                X[b] += pw * z
+                z = X[b, L - 1].copy()
+            zT = buf[T - 1].view(complex).copy()
+        _outputs(Y, self._z_float(zstart), buf, self.Cout, T, work, first)
         return zT
 
     def _powers(self, L):
@@ -273,6 +286,7 @@ class _BlockPart:
     def __init__(self, Ab, Gin_u, Gin_w, Cout, Xout, Win):
         self.Ab, self.AbT = Ab, np.ascontiguousarray(Ab.T)
         self.Gin_u, self.Gin_w = Gin_u, Gin_w   # (n_u, r), (n_w, r)
+        self.inputs = _InputMap(Gin_u, Gin_w)
         self.Cout = Cout                # (r, p)
         self.Xout = Xout                # (r, n)
         self.Win = Win                  # (r, n)
@@ -283,14 +297,14 @@ class _BlockPart:
     def x_of(self, z):
         return z @ self.Xout
 
-    def run(self, z, gu, gw, T, L, Y, work):
+    def run(self, z, gu, gw, T, L, Y, work, first=False):
         r = self.Ab.shape[0]
         zstart = z
         L = min(L, 32)                          # PW is r x L r: bound its size
         nb = -(-T // L)
         Tp = nb * L
         buf = _work_buffer(work, id(self), Tp, r)
-        _project(buf, T, gu, self.Gin_u, gw, self.Gin_w)
+        self.inputs.project(buf, T, gu, gw, work)
         X = buf.reshape(nb, L, r)
         for i in range(1, L):
             X[:, i] += X[:, i - 1] @ self.AbT
@@ -299,9 +313,7 @@ class _BlockPart:
             X[b] += (z @ PW).reshape(L, r)
             z = X[b, L - 1].copy()
         zT = buf[T - 1].copy()
-        Y[0] += zstart @ self.Cout
-        if T > 1:
-            _addmul(Y[1:], buf[:T - 1], self.Cout, work)
+        _outputs(Y, zstart, buf, self.Cout, T, work, first)
         return zT
 
     def _powers(self, L):
@@ -326,8 +338,11 @@ class _Plan:
         self.C = dmodel.C[out_idx]
         self.D = dmodel.D[out_idx]
         self.M = dmodel.M[out_idx]
-        self.DT = np.ascontiguousarray(self.D.T)
-        self.MT = np.ascontiguousarray(self.M.T)
+        # feed-through of the input columns that reach a selected output (the others add 0)
+        self.jD = np.flatnonzero(np.any(self.D != 0, axis=0))
+        self.jM = np.flatnonzero(np.any(self.M != 0, axis=0))
+        self.DT = np.ascontiguousarray(self.D[:, self.jD].T)
+        self.MT = np.ascontiguousarray(self.M[:, self.jM].T)
         self.method = method
         self.info: dict = {'n_states': self.n}
         self.parts: list = []
@@ -453,12 +468,9 @@ class _Plan:
         work = {} if work is None else work
         if Y is None:
             Y = np.empty((T, p))
-        Y[...] = 0.0
-        if w is not None and self.M.size:
-            _addmul(Y, w, self.MT, work)
-        if u is not None and self.D.size:
-            _addmul(Y, u, self.DT, work)
         if self.method in ('loop', 'static'):
+            Y[...] = 0.0
+            self._feedthrough(Y, u, w, work)
             x = zs[0]
             if self.n:
                 G = np.zeros((T, self.n))
@@ -475,10 +487,18 @@ class _Plan:
             return Y, [x]
         L = _block_length(T)
         new = []
-        for part, z in zip(self.parts, zs):
+        for i, (part, z) in enumerate(zip(self.parts, zs)):
             new.append(part.run(z, u if part.Gin_u.size else None,
-                                w if part.Gin_w.size else None, T, L, Y, work))
+                                w if part.Gin_w.size else None, T, L, Y, work, i == 0))
+        self._feedthrough(Y, u, w, work)
         return Y, new
+
+    def _feedthrough(self, Y, u, w, work):
+        """``Y += w M' + u D'`` over the input columns that reach an output."""
+        if w is not None and self.jM.size:
+            _addmul(Y, w[:, self.jM], self.MT, work)
+        if u is not None and self.jD.size:
+            _addmul(Y, u[:, self.jD], self.DT, work)
 
 
 def _work_buffer(work: dict, key, rows: int, cols: int) -> np.ndarray:
@@ -490,17 +510,79 @@ def _work_buffer(work: dict, key, rows: int, cols: int) -> np.ndarray:
     return buf[:rows * cols].reshape(rows, cols)
 
 
-def _project(buf, T, gu, Gu, gw, Gw):
-    """buf[:T] = gu @ Gu + gw @ Gw; zero padding rows."""
-    if gw is not None:
-        np.matmul(gw, Gw, out=buf[:T])
-        if gu is not None:
-            buf[:T] += gu @ Gu
-    elif gu is not None:
-        np.matmul(gu, Gu, out=buf[:T])
-    else:
-        buf[:T] = 0.0
-    buf[T:] = 0.0
+#: Singular values of the column-scaled input matrix below this, relative to the largest,
+#: are dropped from its factorisation (rounding-level terms; the plan's self-check
+#: compares the result with the plain loop).
+_RANK_TOL = 1e-13
+
+
+class _InputMap:
+    """``g = u Gu + w Gw`` of a chunk as one product ``[u, w] [Gu; Gw]``: the columns of
+    ``w`` that reach no state dropped, and ``Gw`` factored to its numerical rank when that
+    saves a fifth of the work (the vehicle's 37 track inputs span 13 directions of its
+    state: ``[u, w P] [Gu; Q]``)."""
+
+    def __init__(self, Gu, Gw):
+        self.jw = np.flatnonzero(np.any(Gw != 0, axis=1))
+        G = Gw[self.jw]
+        self.P, Q = None, G
+        m, c = G.shape
+        if m and c:
+            scale = np.linalg.norm(G, axis=1)
+            U, s, Vt = np.linalg.svd(G / scale[:, None], full_matrices=False)
+            r = int(np.sum(s > _RANK_TOL * s[0]))
+            if r * (m + c) < 0.8 * m * c:
+                self.P = np.ascontiguousarray(U[:, :r] * s[:r] * scale[:, None])
+                Q = Vt[:r]
+        self.nu = Gu.shape[0]
+        self.Gu = Gu
+        self.Q = np.ascontiguousarray(Q)
+        self.G = np.ascontiguousarray(np.vstack([Gu, Q]))       # rows: u, then w (or w P)
+
+    def project(self, buf, T, gu, gw, work):
+        """buf[:T] = gu Gu + gw Gw; padding rows zero."""
+        out = buf[:T]
+        use_w = gw is not None and self.jw.size
+        if use_w and gu is not None:
+            v = _work_buffer(work, ('v', id(self)), T, self.G.shape[0])
+            v[:, :self.nu] = gu
+            if self.P is None:
+                v[:, self.nu:] = gw[:, self.jw]
+            else:
+                np.matmul(gw[:, self.jw], self.P, out=v[:, self.nu:])
+            np.matmul(v, self.G, out=out)
+        elif use_w:
+            wj = gw[:, self.jw]
+            np.matmul(wj if self.P is None else wj @ self.P, self.Q, out=out)
+        elif gu is not None:
+            np.matmul(gu, self.Gu, out=out)
+        else:
+            out[...] = 0.0
+        buf[T:] = 0.0
+
+
+def _outputs(Y, z0, buf, Cout, T, work, first):
+    """Outputs of a part: row 0 from the start state ``z0``, row j from ``buf[j - 1]``
+    (the state at j); written into ``Y`` when ``first``, else added."""
+    if first:
+        np.matmul(z0, Cout, out=Y[0])
+        if T > 1:
+            np.matmul(buf[:T - 1], Cout, out=Y[1:])
+        return
+    Y[0] += z0 @ Cout
+    if T > 1:
+        _addmul(Y[1:], buf[:T - 1], Cout, work)
+
+
+def _scan_kernel(T: int, n: int):
+    """The compiled modal scan for a run of ``T`` samples of ``n`` states, or None (the
+    numpy block scan): compiled when numba is enabled and either already loaded by this
+    process or the run long enough to repay loading it (about half a second)."""
+    if 'numba' not in sys.modules and T * n < _SCAN_MIN_WORK:
+        return None
+    if not compiled.numba_enabled():
+        return None
+    return compiled.get('modal_scan')
 
 
 def _addmul(Y, a, b, work):
@@ -624,17 +706,25 @@ def _check_case(dmodel, out_idx):
 
 
 def _check_error(plan, ref):
+    """Largest deviation of the plan from the reference run, over each scan a run may use
+    (the numpy block scan, and the compiled scan when numba is loaded)."""
+    scans = [None]
+    if 'numba' in sys.modules and compiled.numba_enabled():
+        scans.append(compiled.get('modal_scan'))
+    return max(_check_error_with(plan, ref, {'scan': scan}) for scan in scans)
+
+
+def _check_error_with(plan, ref, work):
     x0, u, w, Yref, xref, y_scale, x_scale = ref
     Y1, z1 = plan.run_chunk(plan.start(x0), u if u is None else u[:137],
-                            w if w is None else w[:137])
-    Y2, z2 = plan.run_chunk(z1, u if u is None else u[137:], w if w is None else w[137:])
+                            w if w is None else w[:137], work=dict(work))
+    Y2, z2 = plan.run_chunk(z1, u if u is None else u[137:], w if w is None else w[137:],
+                            work=dict(work))
     Y = np.vstack([Y1, Y2])
     x = plan.state(z2)
     ey = float(np.max(np.abs(Y - Yref) / y_scale)) if Y.size else 0.0
     ex = float(np.max(np.abs(x - xref)) / x_scale) if xref.size else 0.0
     return max(ey, ex)
-
-
 
 
 # ====================================================================== public runners
@@ -752,7 +842,7 @@ def simulate_iter(dmodel: NamedStateSpace, w=None, u=None, x0=None, outputs=None
 
 def _iterate(dmodel, w, u, x0, out_idx, T, chunk, method, out=None):
     plan = _get_plan(dmodel, out_idx, method)
-    work: dict = {}
+    work: dict = {'scan': _scan_kernel(T, dmodel.n_states)}
     names = tuple(dmodel.output_names[i] for i in out_idx)
     units = tuple(dmodel.output_units[i] for i in out_idx)
     zs = plan.start(x0)
