@@ -218,3 +218,190 @@ def test_dds_crosses_the_veth_and_an_outage_cuts_only_the_link(link, tmp_path):
     assert max(local_gaps) <= 10, 'the plant side lost its own traffic during the outage'
     print(f'outage: cross stream lost {max(gaps) - 1} samples; the plant side received '
           f'{len(local.values)} in all, largest gap {max(local_gaps) - 1}')
+
+
+# ============================================================== the launcher's --netns
+def _launcher(*args, env=None, **kw):
+    return subprocess.Popen([sys.executable, '-m', 'rail_bringup.launcher', *args],
+                            env=env or _env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _our_namespaces(pid: int) -> list[str]:
+    return [ns for ns in netns.namespaces() if ns.startswith(f'rail-{pid}-')]
+
+
+def test_launcher_without_ip_says_so_in_one_line_and_exits_2(tmp_path):
+    """No ``ip`` on PATH (the launcher itself runs by its absolute path): exit 2 and one
+    line on stderr, before any node starts."""
+    env = dict(_env(), PATH=str(tmp_path))
+    p = _launcher('--netns', '--duration', '1', '--no-record', env=env)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 2, out + err
+    assert err.strip().count('\n') == 0 and 'error:' in err and 'iproute2' in err, err
+    assert 'started' not in out
+
+
+def test_launcher_without_root_says_so_in_one_line_and_exits_2():
+    """Run as an unprivileged user (setpriv to nobody): exit 2, one line naming root."""
+    setpriv = shutil.which('setpriv')
+    if os.geteuid() != 0 or setpriv is None:
+        pytest.skip('needs root and setpriv to run the launcher as another user')
+    probe = subprocess.run([setpriv, '--reuid=65534', '--regid=65534', '--clear-groups',
+                            sys.executable, '-c', 'import rail_bringup.launcher'],
+                           capture_output=True, text=True, env=_env())
+    if probe.returncode:
+        pytest.skip(f'user nobody cannot import the launcher here: {probe.stderr[-200:]}')
+    p = subprocess.run([setpriv, '--reuid=65534', '--regid=65534', '--clear-groups',
+                        sys.executable, '-m', 'rail_bringup.launcher', '--netns',
+                        '--duration', '1', '--no-record'], capture_output=True, text=True,
+                       env=dict(_env(), HOME='/tmp'), timeout=120)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert p.stderr.strip().count('\n') == 0 and 'needs root' in p.stderr, p.stderr
+    assert 'started' not in p.stdout
+
+
+def test_link_down_needs_netns_and_a_valid_outage():
+    for args, needle in ((['--link-down', '1:1'], 'needs --netns'),
+                         (['--netns', '--link-down', '1'], 'AT:SECONDS'),
+                         (['--netns', '--duration', '2', '--link-down', '3:1'], 'after the end'),
+                         (['--netns', '--link-down', '1:2', '--link-down', '2:1'], 'overlap')):
+        p = _launcher(*args, '--no-record')
+        out, err = p.communicate(timeout=60)
+        assert p.returncode == 2 and needle in err and 'Traceback' not in err, (args, err)
+
+
+def _read_bag(path: Path):
+    """(measurement-like topics {topic: [(log_ns, stamp_ns, values)]}, diagnostics
+    [(log_ns, stamp_ns, name, level, message, values)]), read with rosbags' AnyReader."""
+    import numpy as np
+    from rosbags.highlevel import AnyReader
+    rows, diags = {}, []
+    with AnyReader([path]) as reader:
+        for conn, log_ns, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec \
+                if hasattr(msg, 'header') else None
+            if conn.topic == '/diagnostics':
+                diags += [(log_ns, stamp, s.name, int(s.level), s.message,
+                           {kv.key: kv.value for kv in s.values}) for s in msg.status]
+            elif conn.msgtype == 'sensor_msgs/msg/JointState':
+                vals = msg.effort if len(msg.effort) else msg.position
+                rows.setdefault(conn.topic, []).append((log_ns, stamp, np.array(vals)))
+    return rows, diags
+
+
+def _start_killed_run(tmp_path) -> tuple[int, list[int]]:
+    """A --netns run whose launcher is SIGKILLed once its nodes started: its pid and its
+    nodes' (left running in its namespaces)."""
+    import re
+    p = _launcher('--netns', '--duration', '60', '--passive', '--no-record')
+    pids, lines = [], []
+    t_end = time.monotonic() + 120
+    while len(pids) < 2 and time.monotonic() < t_end:
+        line = p.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        m = re.search(r'started (?:sim|controller) \(pid (\d+)\)', line)
+        if m:
+            pids.append(int(m.group(1)))
+    assert len(pids) == 2, ''.join(lines)
+    p.kill()
+    p.wait()
+    p.stdout.close()
+    p.stderr.close()
+    assert _our_namespaces(p.pid)                       # left behind
+    return p.pid, pids
+
+
+@needs_netns
+def test_launcher_netns_run_with_a_link_outage(tmp_path):
+    """A realtime --netns run of 8 s with the link down at 4 s for 1 s, started after a
+    killed --netns run: the killed run's namespaces and nodes are removed at the start; the
+    bag (rosbags) holds every measurement and plant force of the run; no command arrived
+    while the link was down, those stamped in the outage answer what crossed before the
+    cut (stale), commands resume after it; the plant forces are zero in the outage's
+    second half and the simulator reports its actuators passive (stale commands); the
+    controller's diagnostics name the stale measurement stream; all namespaces and veth
+    ends are gone at the end."""
+    import numpy as np
+
+    from rail_bringup.launcher import EXIT_DEGRADED
+    from rail_core.control.controller_file import save_controller, static_gain_controller
+    killed, killed_nodes = _start_killed_run(tmp_path)
+    Dc = np.zeros((4, 8))
+    for j, i in enumerate((0, 1, 4, 5)):
+        Dc[j, i] = -1500.0
+    ctl = save_controller(static_gain_controller(Dc), tmp_path / 'gain.json')
+    bag = tmp_path / 'run.mcap'
+    p = _launcher('--netns', '--mode', 'realtime', '--duration', '8', '--controller', str(ctl),
+                  '--bag', str(bag), '--link-down', '4:1')
+    out, err = p.communicate(timeout=600)
+    log = out + err
+    # the killed run's leftovers went first; this run's are gone too
+    assert f'removed rail-{killed}-plant' in out and f'removed rail-{killed}-controller' in out
+    assert not _our_namespaces(killed) and not _our_namespaces(p.pid), netns.namespaces()
+    assert all(wait_for(lambda q=q: not netns._alive(q), 10) for q in killed_nodes)
+    assert 'netns: namespaces and veth removed' in out
+    host = _host_links()
+    assert f'rl{p.pid}p' not in host and f'rl{killed}p' not in host
+    assert '[link] link down (--link-down 4:1)' in out and '[link] link up' in out, log[-3000:]
+    assert p.returncode == EXIT_DEGRADED, log[-3000:]       # the stream was interrupted
+    assert 'Traceback' not in log, log[-3000:]
+
+    rows, diags = _read_bag(bag)
+    link = [d for d in diags if d[2] == netns.LINK_STATUS_NAME]
+    downs = [d for d in link if d[5]['state'] == 'down']
+    assert len(downs) == 1, link
+    t_down, s_down = downs[0][0], downs[0][1]
+    t_up, s_up = next((d[0], d[1]) for d in link if d[5]['state'] == 'up' and d[0] > t_down)
+    assert 4e9 <= s_down < s_up and s_up >= s_down + 1e9
+
+    # measurements and plant forces: every sample from the first recorded to the last
+    dt_ns = 10**6
+    for topic in ('/rail/measurements', '/rail/plant_forces'):
+        k = np.array([r[1] for r in rows[topic]]) // dt_ns
+        assert k[0] < s_down // dt_ns and k[-1] == 8000 - 1, (topic, k[0], k[-1])
+        assert np.array_equal(np.unique(k), np.arange(k[0], k[-1] + 1)), \
+            f'{topic}: {k[-1] - k[0] + 1 - np.unique(k).size} samples missing'
+
+    # commands: before, none while down, stale ones only for the outage, resumed after
+    cmd = rows['/rail/actuator_forces_stamped']
+    assert sum(1 for c in cmd if c[1] < s_down) > 100
+    assert [c[1] for c in cmd if t_down < c[0] < t_up] == [], 'a command crossed the cut link'
+    y = rows['/rail/measurements']
+    crossed = next(r[1] for r in y if r[0] > t_down)      # the newest one that could cross
+    in_outage = [c for c in cmd if s_down <= c[1] < s_up]
+    assert all(c[1] <= crossed for c in in_outage), (crossed, [c[1] for c in in_outage][-5:])
+    resumed = [c for c in cmd if c[1] >= s_up]
+    assert len(resumed) > 100 and all(c[0] > t_up for c in resumed)
+    assert max(np.max(np.abs(c[2])) for c in resumed) > 0         # active again
+
+    # the actuators passive: zero force in the outage's second half, the simulator's word
+    f = rows['/rail/plant_forces']
+    peak = max(np.max(np.abs(r[2])) for r in f if r[1] < s_down)
+    late = [np.max(np.abs(r[2])) for r in f if (s_down + s_up) // 2 <= r[1] < s_up]
+    assert peak > 100 and late and max(late) <= 1e-9 * peak, (peak, max(late))
+    assert any(d[2].startswith('rail_sim') and 'passive' in d[4] and 'stale' in d[4]
+               for d in diags), [d[2:5] for d in diags if d[2].startswith('rail_sim')]
+    # the controller named the stale measurement stream (sent while the link was down,
+    # delivered after it returned: its diagnostics are reliable)
+    stale = [d for d in diags if d[2].startswith('rail_controller') and d[3] == 2
+             and 'stale' in d[4] and d[0] > t_down]
+    assert stale, [d[2:5] for d in diags if d[2].startswith('rail_controller')][-8:]
+    _report_outage(f, cmd, t_down, s_down, s_up)
+
+
+def _report_outage(f, cmd, t_down, s_down, s_up) -> None:
+    """Print the measured figures (not asserted: they depend on the host's load)."""
+    import numpy as np
+    last_cmd = max((c for c in cmd if c[0] < t_down), key=lambda c: c[0])
+    fk = [r for r in f if last_cmd[1] <= r[1] < s_up]
+    zero_at = next((r for r in fk if np.max(np.abs(r[2])) < 0.01 * np.max(np.abs(fk[0][2]))),
+                   None)
+    first_after = min(c[1] for c in cmd if c[1] >= s_up)
+    print(f'outage {s_down * 1e-9:.3f}-{s_up * 1e-9:.3f} s: plant forces below 1 % '
+          f'{(zero_at[1] - last_cmd[1]) * 1e-6:.0f} ms of simulation time after the last '
+          f'command\'s stamp; first command after the link returned stamped '
+          f'{(first_after - s_up) * 1e-6:.0f} ms after it')

@@ -4,6 +4,7 @@ Usage (``ros2_ws/launch.sh`` calls this)::
 
     python -m rail_bringup.launcher [--mode realtime|lockstep] [--duration S]
         [--params FILE] [--controller FILE] [--passive] [--bag PATH] [--no-record]
+        [--netns [--link-down AT:SECONDS ...]]
 
 Each node runs as ``<venv python> -m <module> --ros-args --params-file ... -p ...``; the
 params files are ROS 2 YAML with one section per node (``rail_sim``, ``rail_controller``,
@@ -20,6 +21,11 @@ the first fault): valid YAML, node sections ``rail_sim``, ``rail_controller``,
 controller is told the simulator's ``rate_hz`` (a controller file made for another rate
 is refused) and writes a summary of its run, from which the last line says whether the
 run was degraded.
+
+``--netns`` runs the simulator and the recorder in one network namespace and the
+controller in another, joined by a veth pair (the two computers of a HIL bench; DDS over
+UDP between them): :mod:`rail_bringup.netns`. It needs root and iproute2's ``ip``.
+``--link-down AT:SECONDS`` takes that link down at simulation time AT for SECONDS.
 """
 from __future__ import annotations
 
@@ -39,6 +45,7 @@ from ament_index_python.packages import get_package_share_directory
 from rail_controller_node.controller_node import EXIT_DEGRADED
 from rail_controller_node.params import SCHEMA as CONTROLLER_SCHEMA
 from rail_core.control.controller_file import save_controller, zero_controller
+from rail_bringup import netns
 from rail_msgs_py.params import ParamsFileError, check_params_files
 from rail_recorder.recorder_node import SCHEMA as RECORDER_SCHEMA
 from rail_sim_node.params import SCHEMA as SIM_SCHEMA
@@ -190,7 +197,20 @@ def _parse_args(argv):
                     help='run the zero-force (passive) controller')
     ap.add_argument('--bag', help='bag file to write (default bags/run_<mode>_<time>.mcap)')
     ap.add_argument('--no-record', action='store_true', help='do not start the recorder')
+    ap.add_argument('--netns', action='store_true', help='two hosts on one machine: the '
+                    'simulator and the recorder in one network namespace, the controller in '
+                    'another, joined by a veth pair (needs root and ip)')
+    ap.add_argument('--link-down', action='append', default=[], metavar='AT:SECONDS',
+                    help='with --netns: the link down at simulation time AT for SECONDS '
+                    '(repeatable)')
     args = ap.parse_args(argv)
+    if args.link_down and not args.netns:
+        ap.error('--link-down needs --netns')
+    try:
+        args.outages = netns.check_outages([netns.parse_outage(t) for t in args.link_down],
+                                           args.duration)
+    except ValueError as exc:
+        ap.error(str(exc))
     if args.duration <= 0:
         ap.error('--duration must be positive')
     if args.params and not Path(args.params).is_file():
@@ -284,6 +304,10 @@ def main(argv=None) -> int:
         print(f'launch.sh: error: {exc}', file=sys.stderr)
         _log(f'result: BAD INPUT (exit code {EXIT_BAD_INPUT})')
         return EXIT_BAD_INPUT
+    why = netns.unavailable_reason() if args.netns else None
+    if why:
+        print(f'launch.sh: error: {why}', file=sys.stderr)
+        return EXIT_BAD_INPUT
     tmp = tempfile.TemporaryDirectory(prefix='rail_launch_')
     try:
         code, text = _run(args, sections, Path(tmp.name))
@@ -304,6 +328,7 @@ def _run(args, sections: dict, tmp: Path) -> tuple[int, str]:
     env['PYTHONUNBUFFERED'] = '1'
     cmds = build_commands(args, controller_file, bag, str(summary_file), sections)
     procs: dict[str, subprocess.Popen] = {}
+    hosts = netns.Hosts(args.netns, args.outages, tmp, _log)
     interrupted = False
 
     def on_signal(signum, frame):
@@ -313,10 +338,13 @@ def _run(args, sections: dict, tmp: Path) -> tuple[int, str]:
     signal.signal(signal.SIGTERM, on_signal)
     code = 0
     try:
+        hosts.open()
+        hosts.start_faults(env)
         # recorder and controller first, so the simulator finds its subscribers
         for name in ('recorder', 'controller', 'sim'):
             if name in cmds:
-                procs[name] = subprocess.Popen(cmds[name], env=env, start_new_session=True)
+                cmd, penv = hosts.wrap(name, cmds[name], env)
+                procs[name] = subprocess.Popen(cmd, env=penv, start_new_session=True)
                 _log(f'started {name} (pid {procs[name].pid})')
         code = _wait_for_run(procs, args, lambda: interrupted)
         if interrupted:
@@ -328,10 +356,14 @@ def _run(args, sections: dict, tmp: Path) -> tuple[int, str]:
         _log('exit codes: ' + ', '.join(f'{n} {c}' for n, c in results.items()))
         if results.get('sim', 0) not in (0, -signal.SIGINT):
             code = code or 1
+    except netns.NetnsError as exc:
+        _log(f'--netns: {exc}')
+        code = 1
     finally:
         for name, p in procs.items():
             if p.poll() is None:
                 stop_process(p, name, 2.0, 2.0)
+        hosts.close()
         signal.signal(signal.SIGINT, old)
     if bag:
         if Path(bag).is_file():

@@ -6,7 +6,10 @@ namespaces, ``rail-<tag>-plant`` and ``rail-<tag>-controller`` (``tag`` = the la
 pid), joined by a veth pair ``rl<tag>p`` / ``rl<tag>c`` with the link-local addresses
 ``169.254.N.1`` (plant) and ``169.254.N.2`` (controller) on a /30. Both ends are created
 inside their namespaces (nothing of it is ever in the host's), loopback in each is up,
-IPv6 address generation is off on the veth ends, so nothing but what DDS sends crosses it.
+IPv6 address generation is off on the veth ends and each knows the other's hardware
+address (a permanent neighbour entry: no ARP), so nothing but what DDS sends crosses it,
+and a datagram sent while the link is down is dropped at once (an unresolved neighbour
+would queue the last hundred and deliver them, stale, when the link returns).
 A process enters its side with ``ip netns exec NS ...`` (:meth:`Link.command`; ``ip``
 execs the command, so the pid is the node's own).
 
@@ -47,15 +50,23 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
-__all__ = ['Link', 'Outage', 'NetnsError', 'unavailable_reason', 'profile_xml',
-           'remove_stale', 'parse_outage', 'check_outages', 'SIDES', 'NODE_SIDE']
+__all__ = ['Link', 'Hosts', 'Outage', 'NetnsError', 'unavailable_reason', 'profile_xml',
+           'remove_stale', 'parse_outage', 'check_outages', 'SIDES', 'NODE_SIDE',
+           'LINK_STATUS_NAME']
 
 SIDES = ('plant', 'controller')
-#: Which host each launcher process runs on.
-NODE_SIDE = {'sim': 'plant', 'recorder': 'plant', 'controller': 'controller'}
+#: Which host each launcher process runs on (the lifecycle client drives the controller
+#: from its own host; the live view watches the plant's topics).
+NODE_SIDE = {'sim': 'plant', 'recorder': 'plant', 'live': 'plant', 'controller': 'controller',
+             'lifecycle': 'controller'}
 _NS_RE = re.compile(r'^rail-(\d+)(?:x\d+)?-(plant|controller)$')
 #: Participants per side the discovery announcements reach (Fast DDS's port range).
 MAX_PARTICIPANTS_PER_SIDE = 8
+#: UDP socket buffers asked for (the kernel caps them at net.core.rmem_max/wmem_max): with
+#: shared memory gone, a reader's socket buffer is all that holds the 1 kHz streams while
+#: it is descheduled; the default (~208 KiB, a fifth of a second of the recorder's four
+#: streams) lost samples at the recorder on a loaded host.
+SOCKET_BUFFER_BYTES = 4 * 1024 * 1024
 #: Environment that would change the DDS set-up of the profile (removed for the nodes).
 _DDS_ENV_OVERRIDES = ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS', 'FASTDDS_BUILTIN_TRANSPORTS',
                       'RMW_FASTRTPS_USE_QOS_FROM_XML', 'ROS_DISCOVERY_SERVER',
@@ -136,6 +147,10 @@ class Link:
                 _ip('-n', ns, 'link', 'set', 'dev', dev, 'addrgenmode', 'none')
                 _ip('-n', ns, 'addr', 'add', f'{self.address(side)}/30', 'dev', dev)
                 _ip('-n', ns, 'link', 'set', 'dev', dev, 'up')
+            for side in SIDES:
+                other = self.other(side)
+                _ip('-n', self.ns(side), 'neigh', 'replace', self.address(other), 'lladdr',
+                    self.mac(other), 'dev', self.veth(side), 'nud', 'permanent')
             self.wait_until_up()
         except BaseException:
             self.remove()
@@ -154,6 +169,14 @@ class Link:
                 raise NetnsError(f'the veth pair did not come up within {timeout_s:g} s '
                                  f'(operational state {states})')
             time.sleep(0.02)
+
+    def mac(self, side: str) -> str:
+        """The hardware address of ``side``'s veth end."""
+        r = _ip('-n', self.ns(side), '-o', 'link', 'show', 'dev', self.veth(side))
+        m = re.search(r'link/ether (\S+)', r.stdout)
+        if not m:
+            raise NetnsError(f'{self.veth(side)}: no hardware address in {r.stdout.strip()!r}')
+        return m.group(1)
 
     def operstate(self, side: str) -> str:
         """The kernel's operational state of ``side``'s veth end (UP, DOWN, ...)."""
@@ -263,7 +286,8 @@ def remove_stale() -> List[str]:
 def profile_xml(own: str, peers: Sequence[str]) -> str:
     """A Fast DDS profile for a participant with address ``own``: UDPv4 only on that
     interface, unicast discovery to ``peers`` (ports of the first
-    :data:`MAX_PARTICIPANTS_PER_SIDE` participants at each), no multicast."""
+    :data:`MAX_PARTICIPANTS_PER_SIDE` participants at each), no multicast, socket buffers of
+    :data:`SOCKET_BUFFER_BYTES`."""
     def locator(address):
         return f'<locator><udpv4><address>{address}</address></udpv4></locator>'
     peer_list = ''.join(locator(p) for p in peers)
@@ -275,6 +299,8 @@ def profile_xml(own: str, peers: Sequence[str]) -> str:
       <type>UDPv4</type>
       <interfaceWhiteList><address>{own}</address></interfaceWhiteList>
       <maxInitialPeersRange>{MAX_PARTICIPANTS_PER_SIDE}</maxInitialPeersRange>
+      <sendBufferSize>{SOCKET_BUFFER_BYTES}</sendBufferSize>
+      <receiveBufferSize>{SOCKET_BUFFER_BYTES}</receiveBufferSize>
     </transport_descriptor>
   </transport_descriptors>
   <participant profile_name="rail_veth" is_default_profile="true">
@@ -346,14 +372,18 @@ def stamp_ns_of(data: bytes) -> int:
 
 def run_faults(link: Link, outages: Sequence[Outage], log=print) -> int:
     """Follow the simulator's measurement stamps and apply ``outages`` to ``link`` (the
-    process runs on the plant side); returns when the last outage has ended or on
-    SIGINT/SIGTERM, with the link up. Exit code 0, 1 if a step of ``ip`` failed."""
+    process runs on the plant side, so its view of the stamps survives the outage); each
+    change is logged and reported on ``/diagnostics`` (status ``rail_link: veth``, ERROR
+    while down, header stamp = the simulation time it acted at), which the recorder beside
+    it records. Runs until SIGINT/SIGTERM and leaves the link up. Exit code 0, 1 if a step
+    of ``ip`` failed. rclpy is imported here: the launcher imports this module without it."""
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
     from rail_msgs_py import topics as tp
-    from rail_msgs_py.qos import SENSOR_QOS
+    from rail_msgs_py.qos import DIAGNOSTICS_QOS, SENSOR_QOS
 
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -364,30 +394,34 @@ def run_faults(link: Link, outages: Sequence[Outage], log=print) -> int:
     node.create_subscription(JointState, tp.MEASUREMENTS,
                              lambda d: state.__setitem__('t_ns', stamp_ns_of(d)),
                              SENSOR_QOS, raw=True)
+    diag = node.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, DIAGNOSTICS_QOS)
     ex = SingleThreadedExecutor()
     ex.add_node(node)
-    pending = [(o.at_s, False, o) for o in outages] + [(o.end_s, True, o) for o in outages]
-    pending.sort(key=lambda p: (p[0], p[1]))
-    down = False
-    code = 0
+    pending = sorted([(o.at_s, False, o) for o in outages] + [(o.end_s, True, o) for o in outages],
+                     key=lambda p: (p[0], p[1]))
+    down, code = False, 0
+
+    def change(up: bool, o: Optional[Outage], t_ns: int) -> None:
+        nonlocal down
+        link.set_up(up)
+        down = not up
+        what = f'link {"up" if up else "down"}' + (f' (--link-down {o})' if o else '')
+        log(f'[link] {what} at simulation time {t_ns * 1e-9:.3f} s', flush=True)
+        diag.publish(link_status(link, up, what, max(t_ns, 0)))
     try:
-        while pending and not stop:
+        while not stop:
             ex.spin_once(timeout_sec=0.005)
-            t_s = state['t_ns'] * 1e-9
-            while pending and t_s >= pending[0][0]:
+            t_ns = state['t_ns']
+            while pending and t_ns * 1e-9 >= pending[0][0]:
                 _, up, o = pending.pop(0)
-                link.set_up(up)
-                down = not up
-                log(f'[link] {"up" if up else "down"} at simulation time {t_s:.3f} s '
-                    f'(--link-down {o})', flush=True)
+                change(up, o, t_ns)
     except NetnsError as exc:
         log(f'[link] error: {exc}', flush=True)
         code = 1
     finally:
         if down:
             try:
-                link.set_up(True)
-                log('[link] up (stopping)', flush=True)
+                change(True, None, state['t_ns'])
             except NetnsError as exc:
                 log(f'[link] error: {exc}', flush=True)
         ex.shutdown(timeout_sec=1.0)
@@ -396,10 +430,90 @@ def run_faults(link: Link, outages: Sequence[Outage], log=print) -> int:
     return code
 
 
+#: The name of the link's status on ``/diagnostics``.
+LINK_STATUS_NAME = 'rail_link: veth'
+
+
+def link_status(link: Link, up: bool, message: str, stamp_ns: int):
+    """A DiagnosticArray with the link's state: ERROR while down, OK when up."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    msg = DiagnosticArray()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    st = DiagnosticStatus(level=DiagnosticStatus.OK if up else DiagnosticStatus.ERROR,
+                          name=LINK_STATUS_NAME, message=message,
+                          hardware_id=f'{link.veth("plant")}/{link.veth("controller")}')
+    st.values = [KeyValue(key='state', value='up' if up else 'down'),
+                 KeyValue(key='simulation_time_s', value=f'{stamp_ns * 1e-9:.6f}')]
+    msg.status = [st]
+    return msg
+
+
 def faults_command(link: Link, outages: Sequence[Outage]) -> List[str]:
     """The command of the link-fault process (run it with :meth:`Link.command`)."""
     return [sys.executable, '-m', 'rail_bringup.netns', 'faults', '--tag', link.tag,
             *[a for o in outages for a in ('--link-down', str(o))]]
+
+
+class Hosts:
+    """The launcher's two hosts: :meth:`open` makes the link (stale ones of killed runs
+    removed first), :meth:`wrap` puts a node's command and environment on its side
+    (:data:`NODE_SIDE`), :meth:`start_faults` starts the link-fault process, :meth:`close`
+    ends it and removes the link (idempotent; every way out of the launcher calls it).
+    With ``enabled`` false each is a no-op and :meth:`wrap` returns its input."""
+
+    def __init__(self, enabled: bool, outages: Sequence[Outage], directory: Path, log):
+        self.enabled, self.outages = enabled, list(outages)
+        self.directory, self.log = Path(directory), log
+        self.link = Link.for_this_process() if enabled else None
+        self.faults: Optional[subprocess.Popen] = None
+        self._open = False
+
+    def open(self) -> None:
+        if not self.enabled:
+            return
+        for ns in remove_stale():
+            self.log(f'removed {ns}, left by a run that was killed')
+        self._open = True
+        self.link.create()
+        lk = self.link
+        self.log(f'netns: {lk.ns("plant")} ({lk.address("plant")}, simulator and recorder) '
+                 f'<-> {lk.ns("controller")} ({lk.address("controller")}, controller): veth '
+                 f'{lk.veth("plant")}/{lk.veth("controller")}, DDS over UDPv4 with static peers')
+
+    def wrap(self, name: str, cmd: List[str], env: Dict[str, str]):
+        if not self.enabled:
+            return cmd, env
+        side = NODE_SIDE[name]
+        return self.link.command(side, cmd), self.link.env(side, env, self.directory)
+
+    def start_faults(self, env: Dict[str, str]) -> None:
+        if not (self.enabled and self.outages):
+            return
+        cmd, penv = self.link.command('plant', faults_command(self.link, self.outages)), \
+            self.link.env('plant', env, self.directory)
+        self.faults = subprocess.Popen(cmd, env=penv, start_new_session=True)
+        self.log(f'started link faults (pid {self.faults.pid}): down '
+                 + ', '.join(f'at {o.at_s:g} s for {o.seconds:g} s' for o in self.outages))
+
+    def close(self) -> None:
+        if self.faults is not None and self.faults.poll() is None:
+            self.faults.send_signal(signal.SIGINT)
+            try:
+                self.faults.wait(10)
+            except subprocess.TimeoutExpired:
+                self.faults.kill()
+                self.faults.wait()
+        self.faults = None
+        if not self._open:
+            return
+        self._open = False
+        problems = self.link.remove()
+        left = [ns for ns, there in self.link.exists().items() if there]
+        for p in problems:
+            self.log(f'netns: {p}')
+        self.log('netns: namespaces and veth removed' if not left else
+                 f'netns: could not remove {left}')
 
 
 def main(argv=None) -> int:
