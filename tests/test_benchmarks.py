@@ -37,6 +37,8 @@ CASES = [
      rf'take / callback per round: {_NUMBER}', True),
     ('bench_executor.py', ['--seconds', '0.5', '--round-trips', '50'],
      rf'ping-pong round trips / s\s+{_NUMBER}\s+{_NUMBER}', True),
+    ('bench_netns.py', ['--seconds', '0.5', '--rounds', '1'],
+     rf'RATIO veth / loopback: (?:p50 {_NUMBER}x|n/a)', True),
     ('bench_realtime.py', ['--duration', '2', '--lockstep-duration', '0.5', '--triggers',
                            'measurement'],
      rf'lock-step \(with recorder\): 500 steps in {_NUMBER} s = {_NUMBER} steps/s', True),
