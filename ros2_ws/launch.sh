@@ -3,8 +3,11 @@
 #
 #   ros2_ws/launch.sh [--mode realtime|lockstep] [--duration S] [--params FILE]
 #                     [--controller FILE] [--passive] [--bag PATH] [--no-record]
+#                     [--netns [--link-down AT:SECONDS ...]]
 #
 # Stops after --duration simulated seconds (default 10) and prints the bag path.
+# --netns (root and iproute2's ip): simulator and recorder in one network namespace, the
+# controller in another, joined by a veth pair (a HIL bench's two computers).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 # shellcheck source=/dev/null
