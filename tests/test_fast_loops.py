@@ -137,3 +137,51 @@ def test_limited_loop_reuses_the_modal_form_and_is_the_textbook_loop(monkeypatch
         assert 0 < n_sat < len(W)
         np.testing.assert_allclose(U, Ur, rtol=0, atol=1e-9 * np.abs(Ur).max())
         np.testing.assert_allclose(Y, Yr, rtol=0, atol=1e-9 * np.abs(Yr).max())
+
+
+@pytest.mark.parametrize('kernel', ['compiled', 'numpy'])
+def test_comfort_filter_of_many_channels_is_one_call_per_channel(monkeypatch, kernel):
+    from rail_core import comfort
+    if kernel == 'numpy':
+        monkeypatch.setenv('RAIL_NUMBA', '0')
+    elif not compiled.numba_enabled():
+        pytest.skip('numba not in use')
+    rng = np.random.default_rng(4)
+    fs, n = 1000.0, 20000
+    X = np.cumsum(rng.standard_normal((n, 5)), axis=0) * 1e-3        # low-frequency rich
+    X -= X.mean(axis=0)
+    filt = comfort.get_filter('thesis-z')
+    Y = filt.apply(X, fs)
+    wz = comfort.ride_indices_wz(X, fs, 'z')
+    for c in range(X.shape[1]):
+        y = filt.apply(X[:, c], fs)
+        np.testing.assert_allclose(Y[:, c], y, rtol=0, atol=1e-12 * np.abs(y).max())
+        assert wz[c] == pytest.approx(comfort.ride_index_wz(X[:, c], fs, 'z'), rel=1e-12)
+
+
+@pytest.mark.parametrize('n, pad, reflect', [(3000, 400, True), (3000, 1, False),
+                                            (50, 130, True)])   # pad > n: reflected again
+def test_comfort_filter_is_the_textbook_recursion_of_its_modes(n, pad, reflect):
+    """The kernel (and its twin) against padding, pre-emphasis and the modes' recursion
+    written out sample by sample."""
+    from rail_core import comfort
+    filt = comfort.get_filter('thesis-xy')
+    ex, b0, b1, wt, d = comfort._modal_coefficients(filt, 1e-3)
+    rng = np.random.default_rng(5)
+    x = rng.standard_normal((n, 2))
+    p = np.pad(x, ((pad, pad), (0, 0)), mode='reflect' if reflect else 'edge')
+    v = p.copy()
+    v[1:-1] = (7.0 * p[1:-1] - 0.5 * (p[:-2] + p[2:])) / 6.0
+    ref = np.empty_like(v)
+    for c in range(2):
+        xi = np.zeros(ex.size, complex)
+        prev = 0.0
+        for t in range(len(v)):
+            xi = ex * xi + b0 * v[t, c] + b1 * prev
+            ref[t, c] = d * v[t, c] + wt @ xi.real
+            prev = v[t, c]
+    ref = ref[pad:pad + n]
+    for fn in {compiled.get('weighting_filter'), compiled.REFERENCE['weighting_filter']}:
+        y = np.empty_like(x)
+        fn(x, pad, reflect, ex, b0, b1, wt, d, y)
+        np.testing.assert_allclose(y, ref, rtol=0, atol=1e-12 * np.abs(ref).max())

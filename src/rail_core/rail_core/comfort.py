@@ -38,8 +38,10 @@ only error is the linear-interpolation attenuation sinc^2(f/fs) (-3.3 % at fs/10
 is removed by a 3-tap zero-phase pre-emphasis FIR [-1/12, 7/6, -1/12] (the second-order
 inverse of sinc^2): the residual magnitude error is below 0.1 % up to fs/10 (0.07 % at
 fs/10, 0.02 % at fs/20).  The recursion runs in modal coordinates (one first-order
-complex recursion per pole, ``scipy.signal.lfilter``), so it is O(n_samples x order)
-in compiled code.  ``mirror=True`` reflects both ends of the record before filtering
+complex recursion per pole pair, the compiled kernel ``weighting_filter`` of
+:mod:`rail_core.compiled`, with the padding and the pre-emphasis, every channel of a
+record at once), so it is O(n_samples x
+order); the modal coefficients are computed once per filter and sample rate.  ``mirror=True`` reflects both ends of the record before filtering
 (thesis Appendix D.3: "the time functions are mirrored in both ends before the
 filtering, in order to avoid transient errors"), long enough for the slowest pole to
 decay to 1e-3, and cuts the result back to the original length.
@@ -62,13 +64,14 @@ from typing import Callable
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.signal import lfilter
 
+from rail_core import compiled
 from rail_core.statespace import NamedStateSpace
 
 __all__ = [
     'WeightingFilter', 'FILTER_NAMES', 'get_filter', 'DIRECTIONS',
-    'ride_index_wz', 'crest_factor', 'wz_sperling', 'a_w_iso', 'n_mv', 'evaluate',
+    'ride_index_wz', 'ride_indices_wz', 'crest_factor', 'wz_sperling', 'a_w_iso', 'n_mv',
+    'evaluate',
     'sperling_b', 'SPERLING_BAND_HZ', 'band_edges_hz', 'check_sample_rate',
 ]
 
@@ -225,8 +228,9 @@ class WeightingFilter:
 
         Parameters
         ----------
-        signal : array_like, shape (n,)
-            Acceleration samples (m/s^2), uniformly sampled.
+        signal : array_like, shape (n,) or (n, channels)
+            Acceleration samples (m/s^2), uniformly sampled; a 2-D array is filtered
+            column by column (in one pass).
         fs : float
             Sample rate (Hz).
         mirror : bool
@@ -235,28 +239,25 @@ class WeightingFilter:
 
         Returns
         -------
-        numpy.ndarray, shape (n,)
+        numpy.ndarray, shape (n,) or (n, channels)
             Weighted acceleration (m/s^2).  Exact continuous response to the linear
             interpolation of the samples, with sinc^2 compensation (module docstring):
             error < 0.1 % up to fs/10 at fs = 1 kHz.  If fs is below ~2.5 x 100 Hz
             (the upper band limit) the images of the interpolated input near fs - f
             pass the filter and alias back (0.4 % at f = 10 Hz, fs = 100 Hz).
         """
-        x = _as_signal(signal, 'signal', min_len=2)
+        x = _as_signals(signal, 'signal', min_len=2)
+        one = x.ndim == 1
+        x = np.ascontiguousarray(x[:, None] if one else x)
         fs = _check_fs(fs)
-        n = x.size
-        pad = 0
-        if mirror:
-            pad = int(math.ceil(self.settling_time_s() * fs)) + 2
-            x = np.pad(x, pad, mode='reflect')
-        else:
-            x = np.concatenate([[x[0]], x, [x[-1]]])   # room for the 3-tap FIR
-            pad = 1
-        # zero-phase inverse of the linear-interpolation attenuation sinc^2(f/fs)
-        xc = x.copy()
-        xc[1:-1] = (7.0 * x[1:-1] - 0.5 * (x[:-2] + x[2:])) / 6.0
-        y = _foh_modal_filter(self, xc, 1.0 / fs)
-        return y[pad:pad + n]
+        # padding (reflected, or the end samples once: room for the 3-tap FIR), the
+        # zero-phase inverse of the linear-interpolation attenuation sinc^2(f/fs) and the
+        # modal recursion in one kernel
+        pad = int(math.ceil(self.settling_time_s() * fs)) + 2 if mirror else 1
+        ex, b0, b1, wt, d = _modal_coefficients(self, 1.0 / fs)
+        y = np.empty_like(x)
+        compiled.get('weighting_filter')(x, pad, bool(mirror), ex, b0, b1, wt, d, y)
+        return y[:, 0] if one else y
 
     def __repr__(self) -> str:
         return f'WeightingFilter({self.name!r}, order={self.order})'
@@ -313,12 +314,19 @@ def _phi12(x: np.ndarray):
     return ex, phi1, phi2
 
 
-def _foh_modal_filter(filt: WeightingFilter, u: np.ndarray, dt: float) -> np.ndarray:
-    """Exact first-order-hold response of the continuous filter, in modal coordinates.
+_MODAL_COEFFICIENTS: dict = {}
 
-    For a mode xi' = lam xi + b u with u linear between samples,
-    xi[k+1] = e^{lam dt} xi[k] + b dt ((phi1 - phi2) u[k] + phi2 u[k+1]).
-    """
+
+def _modal_coefficients(filt: WeightingFilter, dt: float):
+    """``(ex, b0, b1, wt, d)``: the exact first-order-hold response of the continuous
+    filter in modal coordinates, once per filter and ``dt``. For a mode ``xi' = lam xi + b
+    u`` with ``u`` linear between samples, ``xi[k+1] = e^{lam dt} xi[k] + b dt ((phi1 -
+    phi2) u[k] + phi2 u[k+1])``; one mode per real pole and per conjugate pair (weight 2:
+    twice the real part)."""
+    key = (id(filt), dt)
+    hit = _MODAL_COEFFICIENTS.get(key)
+    if hit is not None and hit[0] is filt:
+        return hit[1]
     A, B, C, D = filt._cascade()
     lam, V = np.linalg.eig(A)
     if np.linalg.cond(V) > 1e8:   # pragma: no cover - no registered filter has repeated poles
@@ -326,8 +334,8 @@ def _foh_modal_filter(filt: WeightingFilter, u: np.ndarray, dt: float) -> np.nda
     bt = np.linalg.solve(V, B[:, 0].astype(complex))
     ct = C[0] @ V
     ex, phi1, phi2 = _phi12(lam * dt)
-    y = D[0, 0] * u
     done = np.zeros(lam.size, dtype=bool)
+    modes, weights = [], []
     for i in range(lam.size):
         if done[i]:
             continue
@@ -337,10 +345,17 @@ def _foh_modal_filter(filt: WeightingFilter, u: np.ndarray, dt: float) -> np.nda
             j = np.argmin(np.abs(lam - np.conj(lam[i])) + done * 1e300)
             done[j] = True
             factor = 2.0
-        bb = ct[i] * bt[i] * dt * np.array([phi2[i], phi1[i] - phi2[i]])
-        xi = lfilter(bb, np.array([1.0, -ex[i]]), u.astype(complex))
-        y = y + factor * xi.real
-    return y
+        modes.append(i)
+        weights.append(factor)
+    m = np.array(modes)
+    g = ct[m] * bt[m] * dt
+    coef = (np.ascontiguousarray(ex[m]), np.ascontiguousarray(g * phi2[m]),
+            np.ascontiguousarray(g * (phi1[m] - phi2[m])), np.array(weights),
+            float(D[0, 0]))
+    if len(_MODAL_COEFFICIENTS) >= 64:
+        _MODAL_COEFFICIENTS.pop(next(iter(_MODAL_COEFFICIENTS)))
+    _MODAL_COEFFICIENTS[key] = (filt, coef)
+    return coef
 
 
 # ------------------------------------------------------------------------------------
@@ -588,6 +603,25 @@ def _as_signal(x, name: str = 'acc', min_len: int = 8) -> np.ndarray:
     return arr
 
 
+def _as_signals(x, name: str = 'acc', min_len: int = 8) -> np.ndarray:
+    """A 1-D signal (as :func:`_as_signal`) or a 2-D (samples, channels) array of them."""
+    try:
+        arr = np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be an array of numbers (m/s^2)') from None
+    if arr.ndim != 2 or 1 in arr.shape:
+        return _as_signal(arr, name, min_len)
+    if arr.shape[0] < min_len:
+        raise ValueError(f'{name} is too short: {arr.shape[0]} samples, need at least '
+                         f'{min_len}')
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        i = int(np.argmax(bad.any(axis=1)))
+        raise ValueError(f'{name} contains {int(bad.sum())} non-finite value(s) (NaN/inf), '
+                         f'first at sample {i}')
+    return arr
+
+
 def _check_direction(direction) -> str:
     if direction not in DIRECTIONS:
         raise ValueError(f"direction must be one of {DIRECTIONS} ('z' vertical, 'y' lateral, "
@@ -630,6 +664,16 @@ def ride_index_wz(acc, fs: float, direction: str = 'z') -> float:
     check_sample_rate(filt.name, fs)
     y = filt.apply(_as_signal(acc), fs, mirror=True)
     return float((100.0 * _rms(y)) ** 0.3)
+
+
+def ride_indices_wz(acc, fs: float, direction: str = 'z') -> np.ndarray:
+    """:func:`ride_index_wz` of every column of ``acc`` (samples, channels), filtered in
+    one pass: the same numbers as one call per column, at a fraction of the cost."""
+    filt = _thesis_filter(direction)
+    check_sample_rate(filt.name, fs)
+    x = _as_signals(acc)
+    y = filt.apply(x, fs, mirror=True).reshape(x.shape[0], -1)
+    return (100.0 * np.sqrt(np.mean(np.square(y), axis=0))) ** 0.3
 
 
 def crest_factor(acc, fs: float, direction: str = 'z') -> float:

@@ -64,6 +64,15 @@ Kernels
     ``z <- lam * z + G[t]; G[t] = z`` for ``t = 0 .. len(G) - 1`` (complex ``lam`` and
     ``z`` of the modes, ``G`` (T, modes) complex: the projected inputs in, the states
     ``z_1 .. z_T`` out). Offline, like ``limited_loop``.
+``weighting_filter(x, pad, reflect, ex, b0, b1, wt, d, y) -> None``
+    A filter in modal form over the columns of ``x`` (n, channels) into ``y`` (n,
+    channels): the record padded by ``pad`` samples at each end (reflected, as numpy's
+    ``pad`` mode 'reflect', or repeating the end samples), pre-emphasised by the 3-tap
+    FIR ``(7 p_t - (p_{t-1} + p_{t+1}) / 2) / 6`` (its two end samples kept), filtered
+    per mode ``i`` (complex ``ex``, ``b0``, ``b1``) by ``xi_t = ex xi_{t-1} + b0 v_t + b1
+    v_{t-1}`` from zero, ``out_t = d v_t + sum_i wt_i Re(xi_t)`` (real weights: 2 for
+    one mode of a conjugate pair), and cut back to the ``n`` samples of ``x``. The
+    comfort weightings' time-domain filter (:mod:`rail_core.comfort`). Offline.
 """
 from __future__ import annotations
 
@@ -158,15 +167,42 @@ def _modal_scan_np(lam, G, z):
         G[t] = z
 
 
+def _weighting_filter_np(x, pad, reflect, ex, b0, b1, wt, d, y):
+    # the padded, pre-emphasised record, then per channel the block-parallel scan
+    # (sqrt(T) vectorised steps instead of T)
+    n, nch = x.shape
+    p = np.pad(x, ((pad, pad), (0, 0)), mode='reflect' if reflect else 'edge')
+    v = p.copy()
+    v[1:-1] = (7.0 * p[1:-1] - 0.5 * (p[:-2] + p[2:])) / 6.0
+    T = pad + n
+    k = ex.shape[0]
+    L = max(4, int(round(np.sqrt(T))))
+    nb = -(-T // L)
+    with np.errstate(under='ignore'):
+        pw = ex[None, :] ** np.arange(1, L + 1)[:, None]
+    for c in range(nch):
+        u = v[:T, c]
+        g = np.zeros((nb * L, k), complex)
+        g[:T] = u[:, None] * b0[None, :]
+        g[1:T] += u[:-1, None] * b1[None, :]
+        X = g.reshape(nb, L, k)
+        for i in range(1, L):
+            X[:, i] += ex * X[:, i - 1]
+        for b in range(1, nb):
+            X[b] += pw * X[b - 1, L - 1]
+        y[:, c] = (d * u + g[:T].real @ wt)[pad:]
+
+
 #: kernels no node runs: not compiled by :func:`warm_up`
-OFFLINE = ('limited_loop', 'modal_scan')
+OFFLINE = ('limited_loop', 'modal_scan', 'weighting_filter')
 
 #: the numpy reference of every kernel, by name
 REFERENCE = {'lti_limits': _lti_limits_np, 'all_finite': _all_finite_np,
              'checked_lti_limits': _checked_lti_limits_np,
              'frame_lti_limits': _frame_lti_limits_np,
              'plant_step': _plant_step_np, 'matvec2': _matvec2_np,
-             'limited_loop': _limited_loop_np, 'modal_scan': _modal_scan_np}
+             'limited_loop': _limited_loop_np, 'modal_scan': _modal_scan_np,
+             'weighting_filter': _weighting_filter_np}
 
 
 # ---------------------------------------------------------------------------- compiled
@@ -432,12 +468,65 @@ def _nb_modal_scan(lam, G, z):
             G[t, i] = v
 
 
+def _nb_padded_index(j, n, pad, reflect):
+    # index into x of sample j of the record padded by pad samples at each end
+    i = j - pad
+    if i >= 0 and i < n:
+        return i
+    if not reflect or n == 1:
+        return 0 if i < 0 else n - 1
+    m = i % (2 * (n - 1))
+    return m if m < n else 2 * (n - 1) - m
+
+
+def _nb_weighting_filter(x, pad, reflect, ex, b0, b1, wt, d, y):
+    # One pass over the padded record, padding and pre-emphasis read on the fly; only its
+    # first pad + n samples are run (the filter is causal, the pre-emphasis looks one
+    # sample ahead: the end padding changes nothing kept). The modes in real arithmetic,
+    # every channel of a sample at once (the innermost loops run over the channels:
+    # independent, vectorised).
+    n, nch = x.shape
+    k = ex.shape[0]
+    N = n + 2 * pad
+    zr, zi = np.zeros((k, nch)), np.zeros((k, nch))
+    v, prev, acc = np.zeros(nch), np.zeros(nch), np.zeros(nch)
+    for t in range(pad + n):
+        j0 = _nb_padded_index(t, n, pad, reflect)
+        if t == 0 or t == N - 1:
+            for c in range(nch):
+                v[c] = x[j0, c]
+        else:
+            jm = _nb_padded_index(t - 1, n, pad, reflect)
+            jp = _nb_padded_index(t + 1, n, pad, reflect)
+            for c in range(nch):
+                v[c] = (7.0 * x[j0, c] - 0.5 * (x[jm, c] + x[jp, c])) / 6.0
+        for c in range(nch):
+            acc[c] = d * v[c]
+        for i in range(k):
+            er, ei = ex[i].real, ex[i].imag
+            p0, q0, p1, q1 = b0[i].real, b0[i].imag, b1[i].real, b1[i].imag
+            w = wt[i]
+            for c in range(nch):
+                vr = er * zr[i, c] - ei * zi[i, c] + p0 * v[c] + p1 * prev[c]
+                vi = er * zi[i, c] + ei * zr[i, c] + q0 * v[c] + q1 * prev[c]
+                zr[i, c] = vr
+                zi[i, c] = vi
+                acc[c] += w * vr
+        if t >= pad:
+            for c in range(nch):
+                y[t - pad, c] = acc[c]
+        for c in range(nch):
+            prev[c] = v[c]
+
+
 #: Kernel name -> its numba-dialect function; helpers the kernels call are compiled too.
 _NUMBA_SOURCES = {'lti_limits': _nb_lti_limits, 'all_finite': _nb_all_finite,
                   'checked_lti_limits': _nb_checked_lti_limits,
                   'frame_lti_limits': _nb_frame_lti_limits, 'plant_step': _nb_plant_step,
                   'matvec2': _nb_matvec2, 'ym': _nb_ym,
-                  'limited_loop': _nb_limited_loop, 'modal_scan': _nb_modal_scan}
+                  'limited_loop': _nb_limited_loop, 'modal_scan': _nb_modal_scan,
+                  'padded_index': _nb_padded_index,
+                  'weighting_filter': _nb_weighting_filter}
 
 
 def _compile() -> dict:
