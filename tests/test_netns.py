@@ -390,6 +390,15 @@ def test_launcher_netns_run_with_a_link_outage(tmp_path):
     stale = [d for d in diags if d[2].startswith('rail_controller') and d[3] == 2
              and 'stale' in d[4] and d[0] > t_down]
     assert stale, [d[2:5] for d in diags if d[2].startswith('rail_controller')][-8:]
+    # the bag analysis says what is missing (commands, in the outage) and does not fail
+    r = subprocess.run([sys.executable, '-m', 'rail_core.cli', 'bag', 'analyze', str(bag)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    warnings = [ln for ln in r.stderr.splitlines() if 'warning' in ln]
+    assert any('/rail/actuator_forces_stamped' in w and 'missing' in w for w in warnings), \
+        warnings
+    assert not any('/rail/measurements' in w or '/rail/plant_forces' in w for w in warnings), \
+        warnings
     _report_outage(f, cmd, t_down, s_down, s_up)
 
 
