@@ -159,21 +159,22 @@ def test_comfort_filter_of_many_channels_is_one_call_per_channel(monkeypatch, ke
         assert wz[c] == pytest.approx(comfort.ride_index_wz(X[:, c], fs, 'z'), rel=1e-12)
 
 
+@pytest.mark.parametrize('nch', [1, 2])
 @pytest.mark.parametrize('n, pad, reflect', [(3000, 400, True), (3000, 1, False),
                                             (50, 130, True)])   # pad > n: reflected again
-def test_comfort_filter_is_the_textbook_recursion_of_its_modes(n, pad, reflect):
+def test_comfort_filter_is_the_textbook_recursion_of_its_modes(n, pad, reflect, nch):
     """The kernel (and its twin) against padding, pre-emphasis and the modes' recursion
     written out sample by sample."""
     from rail_core import comfort
     filt = comfort.get_filter('thesis-xy')
     ex, b0, b1, wt, d = comfort._modal_coefficients(filt, 1e-3)
     rng = np.random.default_rng(5)
-    x = rng.standard_normal((n, 2))
+    x = rng.standard_normal((n, nch))
     p = np.pad(x, ((pad, pad), (0, 0)), mode='reflect' if reflect else 'edge')
     v = p.copy()
     v[1:-1] = (7.0 * p[1:-1] - 0.5 * (p[:-2] + p[2:])) / 6.0
     ref = np.empty_like(v)
-    for c in range(2):
+    for c in range(nch):
         xi = np.zeros(ex.size, complex)
         prev = 0.0
         for t in range(len(v)):

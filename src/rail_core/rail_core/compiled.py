@@ -479,6 +479,39 @@ def _nb_padded_index(j, n, pad, reflect):
     return m if m < n else 2 * (n - 1) - m
 
 
+def _nb_weighting_filter_1(x, pad, reflect, ex, b0, b1, wt, d, y):
+    # weighting_filter of one channel: scalars, the loop over the modes innermost
+    n = x.shape[0]
+    k = ex.shape[0]
+    N = n + 2 * pad
+    er, ei = ex.real.copy(), ex.imag.copy()
+    p0, q0, p1, q1 = b0.real.copy(), b0.imag.copy(), b1.real.copy(), b1.imag.copy()
+    zr, zi = np.zeros(k), np.zeros(k)
+    prev = 0.0
+    for t in range(pad + n):
+        if pad + 1 <= t < pad + n - 1:             # inside the record: no padding
+            i0 = t - pad
+            v = (7.0 * x[i0, 0] - 0.5 * (x[i0 - 1, 0] + x[i0 + 1, 0])) / 6.0
+        else:
+            j0 = _nb_padded_index(t, n, pad, reflect)
+            if t == 0 or t == N - 1:
+                v = x[j0, 0]
+            else:
+                jm = _nb_padded_index(t - 1, n, pad, reflect)
+                jp = _nb_padded_index(t + 1, n, pad, reflect)
+                v = (7.0 * x[j0, 0] - 0.5 * (x[jm, 0] + x[jp, 0])) / 6.0
+        acc = d * v
+        for i in range(k):
+            vr = er[i] * zr[i] - ei[i] * zi[i] + p0[i] * v + p1[i] * prev
+            vi = er[i] * zi[i] + ei[i] * zr[i] + q0[i] * v + q1[i] * prev
+            zr[i] = vr
+            zi[i] = vi
+            acc += wt[i] * vr
+        if t >= pad:
+            y[t - pad, 0] = acc
+        prev = v
+
+
 def _nb_weighting_filter(x, pad, reflect, ex, b0, b1, wt, d, y):
     # One pass over the padded record, padding and pre-emphasis read on the fly; only its
     # first pad + n samples are run (the filter is causal, the pre-emphasis looks one
@@ -486,6 +519,9 @@ def _nb_weighting_filter(x, pad, reflect, ex, b0, b1, wt, d, y):
     # every channel of a sample at once (the innermost loops run over the channels:
     # independent, vectorised).
     n, nch = x.shape
+    if nch == 1:
+        _nb_weighting_filter_1(x, pad, reflect, ex, b0, b1, wt, d, y)
+        return
     k = ex.shape[0]
     N = n + 2 * pad
     zr, zi = np.zeros((k, nch)), np.zeros((k, nch))
@@ -526,6 +562,7 @@ _NUMBA_SOURCES = {'lti_limits': _nb_lti_limits, 'all_finite': _nb_all_finite,
                   'matvec2': _nb_matvec2, 'ym': _nb_ym,
                   'limited_loop': _nb_limited_loop, 'modal_scan': _nb_modal_scan,
                   'padded_index': _nb_padded_index,
+                  'weighting_filter_1': _nb_weighting_filter_1,
                   'weighting_filter': _nb_weighting_filter}
 
 
