@@ -414,3 +414,50 @@ def _report_outage(f, cmd, t_down, s_down, s_up) -> None:
           f'{(zero_at[1] - last_cmd[1]) * 1e-6:.0f} ms of simulation time after the last '
           f'command\'s stamp; first command after the link returned stamped '
           f'{(first_after - s_up) * 1e-6:.0f} ms after it')
+
+
+def _wait_line(p, pattern: str, timeout_s: float = 120) -> list[str]:
+    import re
+    lines = []
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        line = p.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if re.search(pattern, line):
+            return lines
+    raise AssertionError(f'no line /{pattern}/ in:\n' + ''.join(lines[-30:]))
+
+
+@needs_netns
+def test_launcher_removes_the_link_on_ctrl_c():
+    p = _launcher('--netns', '--duration', '60', '--passive', '--no-record')
+    try:
+        _wait_line(p, r'started sim \(pid')
+        assert _our_namespaces(p.pid)
+        p.send_signal(2)
+        out, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, out[-2000:] + err[-2000:]
+    assert 'netns: namespaces and veth removed' in out
+    assert not _our_namespaces(p.pid) and f'rl{p.pid}p' not in _host_links()
+
+
+@needs_netns
+def test_launcher_removes_the_link_when_the_run_fails(tmp_path):
+    """A controller file for another rate: the controller refuses it, the run fails
+    (exit 1), and the link is removed all the same."""
+    import numpy as np
+
+    from rail_core.control.controller_file import save_controller, static_gain_controller
+    ctl = save_controller(static_gain_controller(np.zeros((4, 8)), rate_hz=500.0),
+                          tmp_path / 'c500.json')
+    p = _launcher('--netns', '--duration', '5', '--controller', str(ctl), '--no-record')
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 1, out[-2000:] + err[-2000:]
+    assert 'netns: namespaces and veth removed' in out
+    assert not _our_namespaces(p.pid) and f'rl{p.pid}p' not in _host_links()
