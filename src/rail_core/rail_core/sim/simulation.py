@@ -331,7 +331,10 @@ class _BlockPart:
 class _Plan:
     """Prepared simulator for one discrete model, output selection and method."""
 
-    def __init__(self, dmodel: NamedStateSpace, out_idx: list[int], method: str):
+    def __init__(self, dmodel: NamedStateSpace, out_idx: list[int], method: str,
+                 eig=None):
+        """``eig``: ``(scaling, lam, V, cond)`` of the balanced ``A`` when already at hand
+        (the automatic choice computes them), so that they are not computed twice."""
         self.n = dmodel.n_states
         self.Ad = dmodel.A
         self.Bd, self.Nd = dmodel.B, dmodel.N
@@ -352,10 +355,13 @@ class _Plan:
         if method == 'modal':
             # diagonal balancing (powers of 2, exact) first: position/velocity states of
             # a mechanical model differ by orders of magnitude, balancing fixes that
-            sc = _balance_scaling(self.Ad)
-            Ab = self.Ad * (1.0 / sc)[:, None] * sc[None, :]
-            lam, V = np.linalg.eig(Ab)
-            self.parts = [self._modal(Ab, np.diag(sc), np.diag(1.0 / sc), lam, V)]
+            if eig is None:
+                sc = _balance_scaling(self.Ad)
+                lam, V = np.linalg.eig(self.Ad * (1.0 / sc)[:, None] * sc[None, :])
+                cond = None
+            else:
+                sc, lam, V, cond = eig
+            self.parts = [self._modal(np.diag(sc), np.diag(1.0 / sc), lam, V, cond)]
         elif method == 'block':
             self.parts = [self._block(self.Ad, np.eye(self.n), np.eye(self.n))]
         elif method == 'hybrid':
@@ -368,15 +374,16 @@ class _Plan:
             raise ValueError(method)
 
     # ---------------------------------------------------------------- builders
-    def _modal(self, A, P, Win, lam, V):
-        """Modal part of sub-block ``A`` with ``x = P z`` and ``z = Win x``."""
+    def _modal(self, P, Win, lam, V, cond=None):
+        """Modal part of the sub-block with eigenvalues ``lam``, eigenvectors ``V``, with
+        ``x = P z`` and ``z = Win x`` (``cond``: that of the eigenvectors, if known)."""
         real = lam.imag == 0
         upper = lam.imag > 0
         if upper.sum() != (lam.imag < 0).sum():
             raise np.linalg.LinAlgError('eigenvalues are not in conjugate pairs')
         Vr, Vc = V[:, real].real, V[:, upper]
         Vfull = np.hstack([Vr, Vc, Vc.conj()])
-        cond = float(np.linalg.cond(Vfull))
+        cond = float(np.linalg.cond(Vfull)) if cond is None else cond
         self.info.setdefault('modal_cond', cond)
         self.info['modal_cond'] = max(self.info['modal_cond'], cond)
         W = np.linalg.inv(Vfull)
@@ -447,7 +454,7 @@ class _Plan:
         W1, W2 = Q1.T - X @ Q2.T, Q2.T                  # z = S^-1 Q^T x
         lam2, V2 = np.linalg.eig(T22)
         self.info.update(hybrid_block_size=r, sylvester_norm=xnorm)
-        return [self._block(T11, P1, W1), self._modal(T22, P2, W2, lam2, V2)]
+        return [self._block(T11, P1, W1), self._modal(P2, W2, lam2, V2)]
 
     # ---------------------------------------------------------------- running
     def start(self, x0):
@@ -641,12 +648,14 @@ def _auto_plan(dmodel: NamedStateSpace, out_idx: list[int]) -> _Plan:
     if n == 0:
         return _Plan(dmodel, out_idx, 'loop')
     candidates = []
+    eig = None
     try:
         sc = _balance_scaling(dmodel.A)
         lam, V = np.linalg.eig(dmodel.A * (1.0 / sc)[:, None] * sc[None, :])
         real, upper = lam.imag == 0, lam.imag > 0
         Vf = np.hstack([V[:, real].real, V[:, upper], V[:, upper].conj()])
         cond = float(np.linalg.cond(Vf))
+        eig = (sc, lam, V, cond)
     except np.linalg.LinAlgError:
         cond = np.inf
     if cond <= _COND_LIMIT:
@@ -656,7 +665,7 @@ def _auto_plan(dmodel: NamedStateSpace, out_idx: list[int]) -> _Plan:
     rejected = {}
     for method in candidates:
         try:
-            plan = _Plan(dmodel, out_idx, method)
+            plan = _Plan(dmodel, out_idx, method, eig if method == 'modal' else None)
         except (ValueError, np.linalg.LinAlgError) as exc:
             rejected[method] = str(exc)
             continue
