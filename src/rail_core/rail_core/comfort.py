@@ -220,8 +220,7 @@ class WeightingFilter:
     # ---------------------------------------------------------------- time domain
     def settling_time_s(self, decay: float = 1e-3) -> float:
         """Time for the slowest mode to decay by ``decay`` (used for the mirror length)."""
-        rate = float(np.min(-self.poles().real))
-        return math.log(1.0 / decay) / rate
+        return math.log(1.0 / decay) / _slowest_rate(self)
 
     def apply(self, signal, fs: float, mirror: bool = True) -> np.ndarray:
         """Weight a sampled acceleration in the time domain.
@@ -246,10 +245,12 @@ class WeightingFilter:
             (the upper band limit) the images of the interpolated input near fs - f
             pass the filter and alias back (0.4 % at f = 10 Hz, fs = 100 Hz).
         """
-        x = _as_signals(signal, 'signal', min_len=2)
+        return self._weight(_as_signals(signal, 'signal', min_len=2), _check_fs(fs), mirror)
+
+    def _weight(self, x: np.ndarray, fs: float, mirror: bool) -> np.ndarray:
+        """:meth:`apply` on a checked signal ``x`` and sample rate ``fs``."""
         one = x.ndim == 1
         x = np.ascontiguousarray(x[:, None] if one else x)
-        fs = _check_fs(fs)
         # padding (reflected, or the end samples once: room for the 3-tap FIR), the
         # zero-phase inverse of the linear-interpolation attenuation sinc^2(f/fs) and the
         # modal recursion in one kernel
@@ -261,6 +262,12 @@ class WeightingFilter:
 
     def __repr__(self) -> str:
         return f'WeightingFilter({self.name!r}, order={self.order})'
+
+
+@functools.lru_cache(maxsize=64)
+def _slowest_rate(filt: WeightingFilter) -> float:
+    """Decay rate (1/s) of the filter's slowest mode (filters hash by identity)."""
+    return float(np.min(-filt.poles().real))
 
 
 def _section_ss(b: np.ndarray, a: np.ndarray):
@@ -630,7 +637,8 @@ def _check_direction(direction) -> str:
 
 
 def _rms(y: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(y))))
+    y = np.ravel(y)
+    return float(np.sqrt(np.dot(y, y) / y.size))
 
 
 def _thesis_filter(direction: str) -> WeightingFilter:
@@ -662,7 +670,7 @@ def ride_index_wz(acc, fs: float, direction: str = 'z') -> float:
     """
     filt = _thesis_filter(direction)
     check_sample_rate(filt.name, fs)
-    y = filt.apply(_as_signal(acc), fs, mirror=True)
+    y = filt._weight(_as_signal(acc), _check_fs(fs), True)
     return float((100.0 * _rms(y)) ** 0.3)
 
 
