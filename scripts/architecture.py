@@ -15,10 +15,11 @@ The layering: every import between sub-packages of ``rail_core`` points down thi
     4  control
     5  cli
 
-Only matplotlib, numba and python-control may be imported inside a function: they are slow
-to import (python-control alone takes seconds) and needed only by the plotting, the compiled
-kernels and the conversion to python-control's StateSpace; any other import belongs at the
-top of the file, so the header shows what a module depends on.
+Only matplotlib, numba, python-control, dask/distributed and tqdm may be imported inside a
+function: they are slow to import (python-control alone takes seconds) and needed only by
+the plotting, the compiled kernels, the conversion to python-control's StateSpace, sweeps
+on a Dask cluster and progress bars; any other import belongs at the top of the file, so
+the header shows what a module depends on.
 """
 from __future__ import annotations
 
@@ -36,7 +37,9 @@ LAYERS = {'statespace': 0, 'report': 0, 'compiled': 0, 'signals': 0, 'plotting':
           'data': 0, 'comfort': 1, 'model': 1, 'track': 2, 'sim': 3, 'coupling': 3,
           'reduction': 3, 'bag': 3, 'control': 4, 'cli': 5}
 #: Top-level modules that may be imported inside a function (slow or optional imports).
-LAZY_ALLOWED = ('matplotlib', 'numba', 'llvmlite', 'control')
+#: dask/distributed (about 0.7 s to import) and tqdm are needed only by a sweep run on a
+#: cluster or shown with a progress bar: ``rail``'s serial runs and its start-up load neither.
+LAZY_ALLOWED = ('matplotlib', 'numba', 'llvmlite', 'control', 'dask', 'distributed', 'tqdm')
 ROS_MODULES = ('rclpy', 'rcl_interfaces', 'rosidl_runtime_py', 'std_msgs', 'sensor_msgs',
                'diagnostic_msgs', 'builtin_interfaces', 'rosgraph_msgs', 'lifecycle_msgs',
                'rail_msgs_py', 'rail_sim_node', 'rail_controller_node', 'rail_recorder',

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
+import re
 from pathlib import Path
 
 from rail_core.cli import CliError, checks
@@ -12,6 +12,7 @@ from rail_core.control.controller_file import ControllerFileError, load_controll
 from rail_core.control.evaluation import EvalSpec, evaluate
 from rail_core.control.registry import check_options, get_method, method_names, options_help
 from rail_core.control.skyhook import SkyhookGains
+from rail_core.control.sweep import Call, Executor, Progress, SweepError
 from rail_core.control.tuning import skyhook_parameterisation, tune
 from rail_core.report import format_table, print_json
 from rail_core.track.irregularities import TrackFileError, spectrum_names
@@ -68,6 +69,7 @@ def register(sub) -> None:
                         "vertical dampers removed); default: what the controller was made for")
     e.add_argument('--no-noise', action='store_true', help='switch sensor noise off')
     _add_cache_flag(e)
+    add_cluster_flags(e)
     e.add_argument('--json', action='store_true')
     e.set_defaults(func=_evaluate)
 
@@ -81,8 +83,31 @@ def register(sub) -> None:
     t.add_argument('--rate', type=float, default=1000.0)
     t.add_argument('--out', required=True, metavar='FILE.json')
     _add_cache_flag(t)
+    add_cluster_flags(t)
     t.add_argument('--json', action='store_true')
     t.set_defaults(func=_tune)
+
+
+def add_cluster_flags(p) -> None:
+    """``--workers N`` / ``--scheduler ADDRESS``: where the runs of a sweep go."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument('--workers', type=int, metavar='N',
+                   help='run on a local Dask cluster of N worker processes (default: serially '
+                        'in this process)')
+    g.add_argument('--scheduler', metavar='tcp://HOST:PORT',
+                   help='run on an existing Dask cluster (dask scheduler / dask worker on '
+                        'machines with the project installed)')
+
+
+def executor_from_args(args) -> Executor:
+    """The :class:`Executor` of ``--workers`` / ``--scheduler`` (checked)."""
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f'--workers must be >= 1, got {args.workers}')
+    if args.scheduler is not None and not re.fullmatch(r'[a-z][a-z0-9+]*://\S+',
+                                                       args.scheduler):
+        raise CliError(f'--scheduler takes a Dask scheduler address such as '
+                       f'tcp://127.0.0.1:8786, got {args.scheduler!r}')
+    return Executor(workers=args.workers, scheduler=args.scheduler)
 
 
 def _add_cache_flag(p) -> None:
@@ -246,26 +271,36 @@ def summary_rows(results):
     return rows
 
 
-def _evaluate(args) -> int:
-    _check_evaluate_args(args)
-    results = []
+def _evaluation_calls(args) -> tuple[list[Call], list]:
+    """The runs of ``rail evaluate``: every controller file on every condition."""
+    calls, ctrls = [], []
     for path in args.controller.split(','):
         try:
             ctrl = load_controller(path)
         except ControllerFileError as exc:
             raise CliError(str(exc))
         for spec in _specs_from_args(args, ctrl):
-            print(f'[rail evaluate] {Path(path).name}: {spec.speed_kmh:g} km/h, {spec.spectrum}, '
-                  f'scenario {spec.scenario} ...', file=sys.stderr)
-            try:
-                r = evaluate(ctrl, spec, cache=not args.no_cache)
-            except (ValueError, TrackFileError) as exc:
-                raise CliError(str(exc))
-            r['controller_file'] = path
-            if ctrl.provenance.get('bound'):
-                r['bound'] = True
-                r['notes'].insert(0, 'UPPER BOUND: this controller is not realisable.')
-            results.append(r)
+            label = (f'{Path(path).name} {spec.speed_kmh:g} km/h {spec.spectrum} '
+                     f'scenario {spec.scenario}')
+            calls.append(Call(evaluate, (ctrl, spec), dict(cache=not args.no_cache), label))
+            ctrls.append((path, ctrl))
+    return calls, ctrls
+
+
+def _evaluate(args) -> int:
+    _check_evaluate_args(args)
+    executor = executor_from_args(args)
+    calls, ctrls = _evaluation_calls(args)
+    try:
+        with executor, Progress.auto(len(calls), 'rail evaluate', quiet=args.json) as bar:
+            results = executor.map(calls, bar)
+    except (ValueError, TrackFileError, SweepError) as exc:
+        raise CliError(str(exc))
+    for r, (path, ctrl) in zip(results, ctrls):
+        r['controller_file'] = path
+        if ctrl.provenance.get('bound'):
+            r['bound'] = True
+            r['notes'].insert(0, 'UPPER BOUND: this controller is not realisable.')
     if args.json:
         print_json(results[0] if len(results) == 1 else results)
         return 0
@@ -303,10 +338,14 @@ def _tune(args) -> int:
         start = SkyhookGains.from_dict(g)
     specs = [EvalSpec(seed=s, speed_kmh=v, scenario=args.scenario) for s in seeds for v in speeds]
     param = skyhook_parameterisation(start, rate_hz=args.rate, scenario=args.scenario)
+    executor = executor_from_args(args)
     try:
-        res = tune(param, specs, args.evaluations,
-                   progress=lambda m: print(f'[rail tune] {m}', file=sys.stderr),
-                   cache=not args.no_cache)
+        with executor, Progress.auto(args.evaluations * len(specs), 'rail tune',
+                                     quiet=args.json) as bar:
+            res = tune(param, specs, args.evaluations, progress=bar.note,
+                       cache=not args.no_cache, executor=executor, bar=bar)
+    except SweepError as exc:
+        raise CliError(f'tune: {exc}') from None
     except ValueError as exc:
         raise CliError(f'tune: {exc}') from None
     res.controller.provenance.update(tuned=dict(evaluations=res.evaluations,

@@ -21,6 +21,8 @@ import numpy as np
 
 from rail_core import reduction as red
 from rail_core.cli import CliError, checks
+from rail_core.cli.cmd_control import add_cluster_flags, executor_from_args
+from rail_core.control.sweep import Call, Progress, SweepError
 from rail_core.model import vehicle
 from rail_core.report import format_table, print_json, to_jsonable
 from rail_core.signals import MEASUREMENT_CHANNELS
@@ -66,6 +68,7 @@ def register(subparsers) -> None:
     p.add_argument('--no-figures', action='store_true', dest='no_figures',
                    help='--compare: skip the Bode figures')
     p.add_argument('--json', action='store_true', help='machine-readable output')
+    add_cluster_flags(p)
     p.set_defaults(func=run)
 
 
@@ -197,10 +200,20 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_compare(args) -> int:
-    if args.out_dir is None:
-        raise CliError('--compare needs --out-dir DIR')
-    checks.output_dir(args.out_dir, '--out-dir')
+#: The options of ``rail reduce`` a reduction reads (what a worker is sent of ``args``).
+_REDUCE_OPTIONS = ('unstable', 'f_max', 'obs_limit', 'ctrb_limit', 'dc_match')
+
+
+def reduce_or_reason(model, method: str, order, options: dict):
+    """``((reduced, report), None)`` of one reduction of ``--compare``, or ``(None, reason)``
+    when the method fails at that order (a row of the failures list, not an abort)."""
+    try:
+        return _reduce_one(model, method, order, argparse.Namespace(**options)), None
+    except (ValueError, CliError, np.linalg.LinAlgError) as exc:
+        return None, str(exc)
+
+
+def _compare_orders(args) -> tuple[list[int], list[str]]:
     try:
         orders = [int(s) for s in args.orders.split(',') if s.strip()]
     except ValueError:
@@ -211,20 +224,46 @@ def _run_compare(args) -> int:
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
         raise CliError(f'unknown --methods {bad}; choose from {list(METHODS)}')
+    return orders, methods
+
+
+def _reduce_and_compare(args, model, orders, methods):
+    """``(results, failures, table)``: every method at every order, compared with the
+    full model; on the cluster of ``--workers`` / ``--scheduler`` when given."""
+    executor = executor_from_args(args)
+    options = {k: getattr(args, k) for k in _REDUCE_OPTIONS}
+    pairs = [(m, o) for m in methods for o in orders]
+    calls = [Call(reduce_or_reason, (model, m, o, options), {}, f'{m} order {o}')
+             for m, o in pairs]
+    results, failures = {}, []
+    try:
+        with executor, Progress.auto(2 * len(calls), 'rail reduce', quiet=args.json) as bar:
+            for (method, order), (value, reason) in zip(pairs, executor.map(calls, bar)):
+                if reason is None:
+                    results[f'{method}/{order}'] = value
+                else:
+                    failures.append({'method': method, 'order': order, 'error': reason})
+                    bar.note(f'{method} order {order} failed: {reason}')
+            bar.set_total(len(calls) + len(results))
+
+            def mapper(fn, jobs, labels):
+                return executor.map([Call(fn, a, {}, lb) for a, lb in zip(jobs, labels)], bar)
+            table = red.compare_reductions(model, results, mapper=mapper)
+    except SweepError as exc:
+        raise CliError(str(exc)) from None
+    return results, failures, table
+
+
+def _run_compare(args) -> int:
+    if args.out_dir is None:
+        raise CliError('--compare needs --out-dir DIR')
+    checks.output_dir(args.out_dir, '--out-dir')
+    orders, methods = _compare_orders(args)
     model = _load_model(args.model, args.outputs)
     too_big = [o for o in orders if o > model.n_states]
     if too_big:
         raise CliError(f'--orders {too_big} exceed the model order {model.n_states}')
-    results, failures = {}, []
-    for method in methods:
-        for order in orders:
-            try:
-                results[f'{method}/{order}'] = _reduce_one(model, method, order, args,
-                                                           _progress)
-            except (ValueError, CliError, np.linalg.LinAlgError) as exc:
-                failures.append({'method': method, 'order': order, 'error': str(exc)})
-                _progress(f'{method} order {order} failed: {exc}')
-    table = red.compare_reductions(model, results, progress=_progress)
+    results, failures, table = _reduce_and_compare(args, model, orders, methods)
     out = args.out_dir
     out.mkdir(parents=True, exist_ok=True)
     (out / 'reduction_comparison.md').write_text(table.to_markdown())

@@ -7,7 +7,8 @@ loop on the FULL model (:func:`rail_core.control.evaluation.evaluate`),
 averaged over the evaluation specs given (e.g. several seeds or speeds).  The search
 minimises the worst margin (plus a small share of the others, so that improvements below
 the worst still count) with Nelder-Mead from a starting design, with an initial simplex
-scaled to each parameter.
+scaled to each parameter.  The runs of a point, and the points of the initial simplex, can
+go to a Dask cluster (:class:`rail_core.control.sweep.Executor`).
 """
 from __future__ import annotations
 
@@ -21,9 +22,10 @@ from scipy.optimize import minimize
 from rail_core.control.controller_file import Controller
 from rail_core.control.evaluation import EvalSpec, evaluate
 from rail_core.control.skyhook import SkyhookGains, design_skyhook
+from rail_core.control.sweep import Call, Executor, Progress
 
 __all__ = ['Parameterisation', 'TuneResult', 'objective_from_results', 'tune',
-           'skyhook_parameterisation']
+           'skyhook_parameterisation', 'evaluate_or_reason']
 
 
 @dataclass
@@ -67,14 +69,67 @@ def objective_from_results(results: Sequence[dict]) -> float:
     return float(worst.max() + 0.1 * np.maximum(worst, -0.02).sum())
 
 
+def evaluate_or_reason(controller: Controller, spec: EvalSpec, cache=None):
+    """``(result, None)`` of :func:`evaluate`, or ``(None, reason)`` when the controller
+    cannot be evaluated on ``spec`` (``ValueError``, ``LinAlgError``: e.g. an unstable
+    closed loop) -- a score, not a failure, for a search."""
+    try:
+        return evaluate(controller, spec, cache=cache), None
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        return None, f'{type(exc).__name__}: {exc}'
+
+
+class _Points:
+    """Evaluated points of a search, by the bytes of their vector: each point's controller
+    on every spec, a batch of points at a time through an :class:`Executor`."""
+
+    def __init__(self, param: Parameterisation, specs, executor, cache, bar):
+        self.param, self.specs, self.cache, self.bar = param, list(specs), cache, bar
+        self.executor = executor or Executor()
+        self.memo: dict[bytes, tuple] = {}
+
+    def evaluate(self, xs) -> None:
+        todo, calls = [], []
+        for x in xs:
+            x = np.asarray(x, float)
+            if x.tobytes() in self.memo or any(np.array_equal(x, t[0]) for t in todo):
+                continue
+            try:
+                ctrl = self.param.build(x)
+            except (ValueError, np.linalg.LinAlgError):
+                self.memo[x.tobytes()] = (None, None)
+                continue
+            todo.append((x, ctrl))
+            calls += [Call(evaluate_or_reason, (ctrl, s), dict(cache=self.cache),
+                           f'point {len(self.memo) + len(todo)} at {s.speed_kmh:g} km/h '
+                           f'seed {s.seed}') for s in self.specs]
+        out = self.executor.map(calls, self.bar)
+        k = len(self.specs)
+        for n, (x, ctrl) in enumerate(todo):
+            pairs = out[n * k:(n + 1) * k]
+            ok = all(reason is None for _, reason in pairs)
+            self.memo[x.tobytes()] = (ctrl, [r for r, _ in pairs] if ok else None)
+
+    def __call__(self, x) -> tuple:
+        """``(controller, results)`` of ``x``; ``results`` is None when not evaluable."""
+        x = np.asarray(x, float)
+        if x.tobytes() not in self.memo:
+            self.evaluate([x])
+        return self.memo[x.tobytes()]
+
+
 def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: int = 300,
-         progress: Callable[[str], None] | None = None, cache=None) -> TuneResult:
+         progress: Callable[[str], None] | None = None, cache=None,
+         executor: Executor | None = None, bar: Progress | None = None) -> TuneResult:
     """Search a parameterised design for the best :func:`objective_from_results`.
 
     Nelder-Mead (adaptive) from ``param.x0`` with an initial simplex of one step
     ``param.step[i]`` along each parameter.  A point whose controller cannot be built or
     evaluated (``ValueError``, ``LinAlgError``: e.g. an unstable closed loop) or gives a
-    non-finite force scores 10 (a margin no usable controller has).
+    non-finite force scores 10 (a margin no usable controller has).  The runs of a point
+    (one per spec) go to ``executor`` together, and so do the points of the initial
+    simplex (the optimiser needs them all before its first step); the result is the same
+    as a serial search.
 
     Parameters
     ----------
@@ -89,6 +144,10 @@ def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: in
         Called with a line of text at every improvement.
     cache : bool, path or DiskCache, optional
         On-disk cache of the work shared by every point (:func:`evaluate`'s ``cache``).
+    executor : Executor, optional
+        Where the runs go (default: serially in this process).
+    bar : Progress, optional
+        Advanced at every finished run.
 
     Returns
     -------
@@ -117,14 +176,11 @@ def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: in
     best = {'j': np.inf}
     history = []
     t0 = time.monotonic()
+    points = _Points(param, specs, executor, cache, bar)
 
     def J(x):
-        try:
-            ctrl = param.build(x)
-            res = [evaluate(ctrl, s, cache=cache) for s in specs]
-        except (ValueError, np.linalg.LinAlgError):
-            return 10.0
-        if any(not np.isfinite(r['max_force_n']) for r in res):
+        ctrl, res = points(x)
+        if res is None or any(not np.isfinite(r['max_force_n']) for r in res):
             return 10.0
         j = objective_from_results(res)
         history.append(j)
@@ -142,6 +198,7 @@ def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: in
     x0 = np.asarray(param.x0, float)
     simplex = np.vstack([x0] + [x0 + np.eye(x0.size)[i] * param.step[i]
                                 for i in range(x0.size)])
+    points.evaluate(simplex[:max(1, min(len(simplex), int(max_evaluations)))])
     minimize(J, x0, method='Nelder-Mead',
              options=dict(maxfev=max_evaluations, initial_simplex=simplex, xatol=1e-4,
                           fatol=1e-5, adaptive=True))

@@ -127,7 +127,8 @@ def _compare_one(full, red, rep, key, f, W, Gu, Gw) -> dict[str, Any]:
 def compare_reductions(full: NamedStateSpace, reduced_models: Mapping[str, Any],
                        f_band: tuple[float, float] = EVALUATION_BAND_HZ, n_freq: int = 200,
                        weight_outputs: bool = True,
-                       progress: Callable[[str], None] | None = None) -> ComparisonTable:
+                       progress: Callable[[str], None] | None = None,
+                       mapper: Callable | None = None) -> ComparisonTable:
     """Accuracy of reduced models against the full one over ``f_band`` (Section 8.2).
 
     On a log-spaced grid ``f_1..f_K`` in ``f_band`` and per channel ``(i, j)``:
@@ -151,6 +152,10 @@ def compare_reductions(full: NamedStateSpace, reduced_models: Mapping[str, Any],
     weight_outputs : bool
     progress : callable, optional
         Called with a message per model.
+    mapper : callable, optional
+        ``mapper(fn, arg_tuples, labels) -> [fn(*a) for a in arg_tuples]``, in order: how
+        the rows are computed (e.g. on a cluster: ``rail reduce --compare --workers``);
+        default: one after the other here.  The rows are the same either way.
     """
     _check_model(full, 'full')
     lo, hi = _check_band(f_band, n_freq)
@@ -159,12 +164,19 @@ def compare_reductions(full: NamedStateSpace, reduced_models: Mapping[str, Any],
          else np.ones((f.size, full.n_outputs), complex))
     Gu = full.freqresp(f, inputs='u')
     Gw = full.freqresp(f, inputs='w')
-    rows = []
+    jobs, labels = [], []
     for key, value in reduced_models.items():
         red, rep = _unpack(value)
-        if progress:
-            progress(f'comparing {key} ({red.n_states} states)')
-        rows.append(_compare_one(full, red, rep, key, f, W, Gu, Gw))
+        jobs.append((full, red, rep, key, f, W, Gu, Gw))
+        labels.append(f'comparing {key} ({red.n_states} states)')
+    if mapper is None:
+        rows = []
+        for job, label in zip(jobs, labels):
+            if progress:
+                progress(label)
+            rows.append(_compare_one(*job))
+    else:
+        rows = list(mapper(_compare_one, jobs, labels))
     headers = ['method', 'order', 'n_states', 'stable', 'err_u_worst', 'err_u_median',
                'err_w_worst', 'err_w_median', 'hinf_rel_u', 'hinf_rel_w', 'runtime_s']
     wdesc = ('W = H_C,z on accelerations, H_bp (eq. 8.15) on deflections' if weight_outputs
