@@ -42,6 +42,8 @@ CASES = [
     ('bench_realtime.py', ['--duration', '2', '--lockstep-duration', '0.5', '--triggers',
                            'measurement'],
      rf'lock-step \(with recorder\): 500 steps in {_NUMBER} s = {_NUMBER} steps/s', True),
+    ('bench_live.py', ['--duration', '2', '--rounds', '1'],
+     rf'RATIO with / without the live view: latency p50 {_NUMBER}x, p99 {_NUMBER}x', True),
 ]
 
 

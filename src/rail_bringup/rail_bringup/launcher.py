@@ -4,6 +4,7 @@ Usage (``ros2_ws/launch.sh`` calls this)::
 
     python -m rail_bringup.launcher [--mode realtime|lockstep] [--duration S]
         [--params FILE] [--controller FILE] [--passive] [--bag PATH] [--no-record]
+        [--live [--live-port PORT]]
         [--netns [--link-down AT:SECONDS ...]]
 
 Each node runs as ``<venv python> -m <module> --ros-args --params-file ... -p ...``; the
@@ -45,6 +46,7 @@ from ament_index_python.packages import get_package_share_directory
 from rail_controller_node.controller_node import EXIT_DEGRADED
 from rail_controller_node.params import SCHEMA as CONTROLLER_SCHEMA
 from rail_core.control.controller_file import save_controller, zero_controller
+from rail_bringup import live
 from rail_bringup import netns
 from rail_msgs_py.params import ParamsFileError, check_params_files
 from rail_recorder.recorder_node import SCHEMA as RECORDER_SCHEMA
@@ -165,7 +167,8 @@ def build_commands(args, controller_file: str, bag: str | None,
     if args.duration is not None:
         sim += ['-p', f'duration_s:={float(args.duration)}']
     if args.mode == 'lockstep':
-        sim += ['-p', f'min_subscribers:={2 if bag else 1}']
+        n_sub = (2 if bag else 1) + live.lockstep_subscribers(args)
+        sim += ['-p', f'min_subscribers:={n_sub}']
     cmds['sim'] = sim
     ctl = [py, '-m', 'rail_controller_node.controller_node', '--ros-args', *pf,
            '-p', f'controller_file:={controller_file}']
@@ -179,6 +182,9 @@ def build_commands(args, controller_file: str, bag: str | None,
     if bag:
         cmds['recorder'] = [py, '-m', 'rail_recorder.recorder_node', '--ros-args', *pf,
                             '-p', f'output:={bag}']
+    live_cmd = live.command(args, sim_rate_hz(sections))      # --live: the live view
+    if live_cmd:
+        cmds['live'] = live_cmd
     return cmds
 
 
@@ -197,6 +203,7 @@ def _parse_args(argv):
                     help='run the zero-force (passive) controller')
     ap.add_argument('--bag', help='bag file to write (default bags/run_<mode>_<time>.mcap)')
     ap.add_argument('--no-record', action='store_true', help='do not start the recorder')
+    live.add_arguments(ap)
     ap.add_argument('--netns', action='store_true', help='two hosts on one machine: the '
                     'simulator and the recorder in one network namespace, the controller in '
                     'another, joined by a veth pair (needs root and ip)')
@@ -217,6 +224,7 @@ def _parse_args(argv):
         ap.error(f'--params {args.params}: no such file')
     if args.controller and not Path(args.controller).is_file():
         ap.error(f'--controller {args.controller}: no such file')
+    live.check_arguments(ap, args)
     return args
 
 
@@ -341,7 +349,7 @@ def _run(args, sections: dict, tmp: Path) -> tuple[int, str]:
         hosts.open()
         hosts.start_faults(env)
         # recorder and controller first, so the simulator finds its subscribers
-        for name in ('recorder', 'controller', 'sim'):
+        for name in ('live', 'recorder', 'controller', 'sim'):
             if name in cmds:
                 cmd, penv = hosts.wrap(name, cmds[name], env)
                 procs[name] = subprocess.Popen(cmd, env=penv, start_new_session=True)
@@ -350,7 +358,7 @@ def _run(args, sections: dict, tmp: Path) -> tuple[int, str]:
         if interrupted:
             _log('interrupted: stopping')
         results = {}
-        for name in ('sim', 'controller', 'recorder'):
+        for name in ('sim', 'controller', 'recorder', 'live'):
             if name in procs:
                 results[name] = stop_process(procs[name], name)
         _log('exit codes: ' + ', '.join(f'{n} {c}' for n, c in results.items()))
