@@ -24,6 +24,7 @@ from rail_core.control.controller_file import (Controller, load_controller, save
                                                static_gain_controller)
 from rail_core.sim.simulation import closed_loop, simulate
 from rail_core.statespace import NamedStateSpace
+from rail_controller_node.params import RECONFIGURABLE as CTL_RECONFIGURABLE
 from rail_controller_node.params import SCHEMA as CTL_SCHEMA
 from rail_controller_node.runtime import (ERROR, LOOP_STALL_S, OK, WARN, ControllerRuntime,
                                          WatchdogState)
@@ -474,7 +475,9 @@ def test_parameter_schemas_check_values_with_reasons():
     assert CTL_SCHEMA.validate('controller_file', 3) == 'controller_file must be a string, got 3'
     assert CTL_SCHEMA.validate('rt_priority', 2.5) == 'rt_priority must be an integer, got 2.5'
     assert 'finite' in CTL_SCHEMA.validate('stale_timeout_s', math.nan)
-    assert all(p.read_only for p in CTL_SCHEMA)
+    # the file and its limits are read at configure: settable while the controller is not
+    # active; everything else is read-only
+    assert all(p.read_only == (p.name not in CTL_RECONFIGURABLE) for p in CTL_SCHEMA)
     assert {p.name for p in SIM_SCHEMA if not p.read_only} == {
         'force_limit_n', 'rate_limit_n_per_s', 'acc_noise_std', 'defl_noise_std',
         'command_timeout_s', 'publish_preview', 'publish_comfort'}

@@ -19,5 +19,6 @@ setup(
     maintainer_email='rail-active-suspension@example.com',
     description='Bringup of the online stack: the launcher that starts the simulator, controller and recorder as separate processes, and their parameter files.',
     license='Apache-2.0',
-    entry_points={'console_scripts': ['launcher = rail_bringup.launcher:main']},
+    entry_points={'console_scripts': ['launcher = rail_bringup.launcher:main',
+                                      'lifecycle = rail_bringup.lifecycle:main']},
 )

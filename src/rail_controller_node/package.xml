@@ -3,7 +3,7 @@
 <package format="3">
   <name>rail_controller_node</name>
   <version>0.1.0</version>
-  <description>Controller node: validated discrete LTI controller file at a fixed rate, force and rate limits, stale-input watchdog with ramp to zero, /diagnostics.</description>
+  <description>Controller node (a managed lifecycle node): validated discrete LTI controller file at a fixed rate, force and rate limits, stale-input watchdog with ramp to zero, /diagnostics.</description>
   <maintainer email="rail-active-suspension@example.com">Active suspension team</maintainer>
   <license>Apache-2.0</license>
 
@@ -13,6 +13,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>rail_msgs_py</exec_depend>
   <exec_depend>rail_core</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

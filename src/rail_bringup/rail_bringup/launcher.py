@@ -23,6 +23,12 @@ controller is told the simulator's ``rate_hz`` (a controller file made for anoth
 is refused) and writes a summary of its run, from which the last line says whether the
 run was degraded.
 
+The controller is a managed (lifecycle) node started with ``autostart:=false``: once it
+runs (and, when recording, once the recorder listens to its transition events, so the
+bag holds them), the launcher configures and activates it (``python -m
+rail_bringup.lifecycle configure activate``), then starts the simulator. A controller
+file the controller refuses fails the run there, with the controller's reason.
+
 ``--netns`` runs the simulator and the recorder in one network namespace and the
 controller in another, joined by a veth pair (the two computers of a HIL bench; DDS over
 UDP between them): :mod:`rail_bringup.netns`. It needs root and iproute2's ``ip``.
@@ -46,6 +52,7 @@ from ament_index_python.packages import get_package_share_directory
 from rail_controller_node.controller_node import EXIT_DEGRADED
 from rail_controller_node.params import SCHEMA as CONTROLLER_SCHEMA
 from rail_core.control.controller_file import save_controller, zero_controller
+from rail_core.signals import CONTROLLER_TRANSITION_EVENT
 from rail_bringup import live
 from rail_bringup import netns
 from rail_msgs_py.params import ParamsFileError, check_params_files
@@ -178,7 +185,14 @@ def build_commands(args, controller_file: str, bag: str | None,
         ctl += ['-p', f'summary_file:={summary_file}']
     if args.mode:
         ctl += ['-p', f'mode:={args.mode}']
-    cmds['controller'] = ctl
+    cmds['controller'] = ctl + ['-p', 'autostart:=false']
+    # the launcher drives the controller's transitions (before the simulator starts), once
+    # the recorder takes them if it records them
+    events = bag and CONTROLLER_TRANSITION_EVENT in sections.get('rail_recorder', {}).get(
+        'topics', RECORDER_SCHEMA['topics'].default)
+    cmds['lifecycle'] = [py, '-m', 'rail_bringup.lifecycle', '--node', '/rail_controller',
+                         '--timeout', '60', '--wait-subscribers', '1' if events else '0',
+                         'configure', 'activate']
     if bag:
         cmds['recorder'] = [py, '-m', 'rail_recorder.recorder_node', '--ros-args', *pf,
                             '-p', f'output:={bag}']
@@ -275,6 +289,26 @@ def _wait_for_run(procs: dict[str, subprocess.Popen], args,
     return 0
 
 
+def _bring_up(cmd: list[str], env: dict, controller: subprocess.Popen,
+              interrupted: Callable[[], bool]) -> int:
+    """Configure and activate the controller (the lifecycle command ``cmd``): 0 when
+    done, 1 when it failed or the controller exited meanwhile (said why), or when
+    ``interrupted()`` (the command stopped)."""
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True)
+    while proc.poll() is None:
+        if interrupted() or controller.poll() is not None:
+            stop_process(proc, 'lifecycle', 2.0, 2.0)
+            if not interrupted():
+                _log(f'controller exited (code {controller.returncode}) before it was active')
+            return 1
+        time.sleep(0.05)
+    if proc.returncode:
+        _log(f'the controller was not brought up (lifecycle exit code {proc.returncode}): '
+             'stopping the run')
+        return 1
+    return 0
+
+
 def verdict(code: int, summary: dict | None) -> tuple[int, str]:
     """The exit code and the last line's text of a run that ended with ``code`` (0, 1 or
     130 so far), given the controller's summary (None: none written)."""
@@ -348,13 +382,21 @@ def _run(args, sections: dict, tmp: Path) -> tuple[int, str]:
     try:
         hosts.open()
         hosts.start_faults(env)
-        # recorder and controller first, so the simulator finds its subscribers
-        for name in ('live', 'recorder', 'controller', 'sim'):
-            if name in cmds:
+        # recorder and controller first, so the simulator finds its subscribers, and the
+        # controller active before the simulator's first sample
+        for name in ('live', 'recorder', 'controller', 'lifecycle', 'sim'):
+            if name == 'lifecycle':
+                cmd, penv = hosts.wrap('controller', cmds[name], env)
+                code = _bring_up(cmd, penv, procs['controller'], lambda: interrupted)
+                if code or interrupted:
+                    break
+                _log('controller configured and active')
+            elif name in cmds:
                 cmd, penv = hosts.wrap(name, cmds[name], env)
                 procs[name] = subprocess.Popen(cmd, env=penv, start_new_session=True)
                 _log(f'started {name} (pid {procs[name].pid})')
-        code = _wait_for_run(procs, args, lambda: interrupted)
+        if 'sim' in procs:
+            code = _wait_for_run(procs, args, lambda: interrupted)
         if interrupted:
             _log('interrupted: stopping')
         results = {}

@@ -1,4 +1,5 @@
-"""``controller_node``: a controller file run as an rclpy node (adapter over ControllerRuntime).
+"""``controller_node``: a controller file run as an rclpy managed (lifecycle) node, an
+adapter over ControllerRuntime.
 
 Subscribes ``/rail/measurements`` (JointState, y1..y8); publishes the forces on
 ``/rail/actuator_forces_stamped`` (JointState, stamp = the measurement answered) and, when
@@ -6,10 +7,43 @@ it has a subscriber (real hardware behind a ``forward_command_controller``, a re
 asked for it), on ``/rail/actuator_forces`` (Float64MultiArray, ros2_control forward
 command); ``/diagnostics`` (~2 Hz, see :meth:`ControllerRuntime.status`).
 
-Parameters (:data:`rail_controller_node.params.SCHEMA`, all read-only)
-    ``controller_file`` (str, required): the controller (:func:`load_controller`); a
-    missing, corrupt or invalid file stops the node at start with the reason on stderr
-    and exit code 2.
+Lifecycle (``rclpy.lifecycle``, the convention ros2_control's controllers follow). The node
+is always a managed node, with the standard services ``/rail_controller/get_state``,
+``change_state``, ``get_available_states``, ``get_available_transitions`` and the
+``lifecycle_msgs/msg/TransitionEvent`` topic ``/rail_controller/transition_event``, so any
+ROS tool drives it (here: ``python -m rail_bringup.lifecycle``). It answers every
+measurement in every state: with zeros unless it is active.
+
+- ``configure`` (unconfigured -> inactive) reads the parameters, loads and checks the
+  controller file and compiles (or loads from the cache) its kernels; a bad file fails
+  the transition, the node stays unconfigured and the reason is logged and on
+  ``/diagnostics`` (ERROR), the forces stay zero.
+- ``activate`` starts commanding from a zero controller state, the rate limit ramping the
+  forces in from what is commanded (no kick).
+- ``deactivate`` stops the law: the answers ramp linearly to zero over ``ramp_time_s``
+  (0.05 s at most) of sample time, then stay zero (:class:`~.runtime.ZeroRamp`).
+- ``cleanup`` (inactive -> unconfigured) drops the controller; with a new
+  ``controller_file`` set (it may be set whenever the node is not active) the next
+  ``configure`` loads it: a new law without restarting the process.
+- ``shutdown`` (from any state, to finalized) and an error in a transition (error
+  processing, back to unconfigured) ramp the forces to zero like a deactivation.
+
+Every transition is logged, published at once on ``/diagnostics`` (values
+``lifecycle_state``, ``lifecycle_reason``, ``lifecycle_transitions``) and by rclpy on the
+transition-event topic, which the recorder records.
+
+Start-up: with ``autostart`` (default true) the node configures and activates itself
+before it spins, so a direct start (scripts, tests) runs at once as a plain node would,
+and a bad controller file stops it with the reason on stderr and exit code 2. The
+launcher starts it with ``autostart:=false`` and drives configure and activate itself,
+before the simulator starts (and, when recording, once the recorder listens to the
+transition events).
+
+Parameters (:data:`rail_controller_node.params.SCHEMA`; read-only but for
+:data:`~rail_controller_node.params.RECONFIGURABLE`)
+    ``controller_file`` (str, required for configure): the controller
+    (:func:`load_controller`), loaded at configure.
+    ``autostart`` (bool, true): see above.
     ``mode`` ('realtime' | 'lockstep'): lockstep = exactly one update per measurement (a
     repeated stamp, i.e. the simulator re-sending, is answered with the same forces
     without a new update).
@@ -55,6 +89,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
+from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -68,8 +103,9 @@ from rail_msgs_py.executor import run_loop_node
 from rail_msgs_py.node import RailNode
 from rail_msgs_py.qos import publish_waiting, qos_for
 
-from .params import SCHEMA
-from .runtime import LOOP_STALL_S, ControllerRuntime, WatchdogState, plausible_limits
+from .params import DEACTIVATE_RAMP_MAX_S, RECONFIGURABLE, SCHEMA
+from .runtime import (ERROR, WARN, LOOP_STALL_S, ControllerRuntime, WatchdogState, ZeroRamp,
+                      plausible_limits)
 
 __all__ = ['ControllerNode', 'load_node_controller', 'main', 'EXIT_DEGRADED']
 
@@ -95,18 +131,72 @@ def load_node_controller(path: str, rate_hz: float = 0.0) -> Controller:
     return c
 
 
-class ControllerNode(RailNode):
-    """Controller node; raises ControllerFileError / ValueError on a bad set-up."""
+class ControllerNode(LifecycleNodeMixin, RailNode):
+    """Controller node (module docstring); with ``autostart`` the constructor raises
+    ControllerFileError / ValueError for a bad set-up."""
 
     def __init__(self, node_name: str = 'rail_controller', **kwargs):
-        super().__init__(node_name, **kwargs)
-        p = self.declare_schema(SCHEMA)
+        RailNode.__init__(self, node_name, **kwargs)
+        LifecycleNodeMixin.__init__(self, enable_communication_interface=True)
+        p = self.declare_schema(SCHEMA, on_change=self._on_parameter_change)
         self.mode = p['mode']
         self.trigger = p['trigger'] if self.mode == 'realtime' else 'measurement'
-        self.controller = load_node_controller(p['controller_file'], p['rate_hz'])
-        self.rt = self._make_runtime(p)
+        self.controller: Optional[Controller] = None
+        self.rt: Optional[ControllerRuntime] = None
         self._init_state(p)
         self._create_interfaces(p)
+        if p['autostart']:
+            self._autostarting = True       # a failure is the one error line of main()
+            for transition in (self.trigger_configure, self.trigger_activate):
+                if transition() != TransitionCallbackReturn.SUCCESS:
+                    raise ControllerFileError(self._lc['reason'])
+            self._autostarting = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def _params(self) -> dict:
+        """Every parameter's value now (a configure reads them anew)."""
+        return {prm.name: self.get_parameter(prm.name).value for prm in SCHEMA}
+
+    def _on_parameter_change(self, changes: dict) -> None:
+        if self._lc['state'] == 'active':
+            names = sorted(set(changes) & set(RECONFIGURABLE))
+            if names:
+                raise ValueError(f"{', '.join(names)}: the controller is active; deactivate "
+                                 'it first (the value is read at configure)')
+
+    def _transitioned(self, transition: str, state: str, reason: str = '',
+                      failed: bool = False) -> TransitionCallbackReturn:
+        """Record a transition's result (the state it leads to and why), log it and
+        publish it on /diagnostics at once."""
+        self._lc.update(state=state, reason=reason, failed=failed,
+                        transitions=self._lc['transitions'] + 1, last=transition)
+        text = f'lifecycle: {transition} ' + ('FAILED' if failed else 'done') + \
+            f' -> {state}' + (f': {reason}' if reason else '')
+        if not failed:
+            self.get_logger().info(text)
+        elif not self._autostarting:
+            self.get_logger().error(text)
+        self._publish_diagnostics()
+        return TransitionCallbackReturn.FAILURE if failed else TransitionCallbackReturn.SUCCESS
+
+    def _configure(self) -> TransitionCallbackReturn:
+        p = self._params()
+        try:
+            self.controller = load_node_controller(p['controller_file'], p['rate_hz'])
+            self.rt = self._make_runtime(p)
+        except (ControllerFileError, ValueError, OSError) as exc:
+            self.controller = self.rt = None
+            return self._transitioned('configure', 'unconfigured', str(exc), failed=True)
+        self._loaded_file = p['controller_file']
+        self._logged = {'resyncs': 0, 'implausible_faults': 0}
+        self._zero_logged = 0
+        self._stamp_warned = False
+        self._ramp_time_s = min(p['ramp_time_s'], DEACTIVATE_RAMP_MAX_S)
+        if self.trigger == 'timer':
+            self._period = self.controller.dt
+            self._tick_timer = self.create_timer(self._period, self._tick)
+        else:
+            self._period = 0.01
         c = self.controller
         self.get_logger().info(
             f"controller {p['controller_file']}: {c.n_states} states, {c.rate_hz:g} Hz, "
@@ -114,6 +204,75 @@ class ControllerNode(RailNode):
             f'{self.rt.rate_limit_n_per_s:g} N/s, mode {self.mode}'
             + (f', trigger {self.trigger}' if self.mode == 'realtime' else '')
             + f', kernels {compiled.status()}')
+        return self._transitioned('configure', 'inactive', f"loaded {p['controller_file']}")
+
+    def _stop_commanding(self) -> None:
+        """Leave the active state: the law stops, the answers ramp to zero."""
+        if self._active:
+            self._active = False
+            self._frame = None
+            last = self._last_answer[0] if self._last_answer is not None else None
+            self._ramp.start(self.rt.u, last, self._ramp_time_s)
+            self.rt.halt()
+
+    def _release(self) -> None:
+        """Drop the controller (cleanup, error): its counters go into the run's."""
+        if self.rt is not None:
+            self._past.append(self._runtime_summary(self.rt))
+        if self._tick_timer is not None:
+            self.destroy_timer(self._tick_timer)
+            self._tick_timer = None
+        self.controller = self.rt = None
+        self._loaded_file = ''
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._guarded('configure', self._configure)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        def activate():
+            self.rt.restart(self._ramp.u)
+            self._frame = None
+            self._last_periodic = None
+            self._active = True
+            return self._transitioned('activate', 'active', 'commanding')
+        return self._guarded('activate', activate)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        def deactivate():
+            self._stop_commanding()
+            return self._transitioned('deactivate', 'inactive',
+                                      f'forces ramp to zero over {self._ramp_time_s:g} s')
+        return self._guarded('deactivate', deactivate)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        def cleanup():
+            self._release()
+            return self._transitioned('cleanup', 'unconfigured', 'controller released')
+        return self._guarded('cleanup', cleanup)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        def shutdown():
+            self._stop_commanding()
+            return self._transitioned('shutdown', 'finalized',
+                                      f'shut down from {state.label}: forces ramp to zero')
+        return self._guarded('shutdown', shutdown)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_commanding()
+        self._release()
+        reason = self._lc['reason'] or 'an error in a transition'
+        self._transitioned('error processing', 'unconfigured', reason, failed=True)
+        return TransitionCallbackReturn.SUCCESS
+
+    def _guarded(self, transition: str, run) -> TransitionCallbackReturn:
+        """``run()``, an unforeseen exception turned into ERROR (error processing next)
+        with its reason recorded: rclpy would swallow it without a word."""
+        try:
+            return run()
+        except Exception as exc:        # noqa: BLE001  (reported, then error processing)
+            self._lc['reason'] = f'{transition}: {type(exc).__name__}: {exc}'
+            self.get_logger().error(f'lifecycle: {self._lc["reason"]}')
+            return TransitionCallbackReturn.ERROR
 
     def _make_runtime(self, p: dict) -> ControllerRuntime:
         """The runtime of the loaded controller with the node's watchdog and limits (the
@@ -130,6 +289,17 @@ class ControllerNode(RailNode):
             implausible_fault_samples=p['implausible_fault_samples'])
 
     def _init_state(self, p: dict) -> None:
+        self._lc = {'state': 'unconfigured', 'reason': 'not configured yet', 'failed': False,
+                    'transitions': 0, 'last': ''}
+        self._active = False
+        self._autostarting = False
+        self._ramp = ZeroRamp(len(ch.ACTUATOR_CHANNELS))   # what a not active node commands
+        self._ramp_time_s = min(p['ramp_time_s'], DEACTIVATE_RAMP_MAX_S)
+        self._loaded_file = ''
+        self._tick_timer = None
+        self._period = 0.01
+        self._past: List[dict] = []            # the summaries of released runtimes
+        self._last_seen: Optional[float] = None  # wall time of the newest measurement
         self._last_answer: Optional[tuple] = None
         self._timing_log = p['timing_log']
         self._tick_log: List[float] = []
@@ -167,12 +337,8 @@ class ControllerNode(RailNode):
         self._parse = JointStateParser()
         self.create_subscription(JointState, tp.MEASUREMENTS, self._on_measurement,
                                  q(tp.MEASUREMENTS), raw=True)
-        if self.trigger == 'timer':
-            self._period = self.controller.dt
-            self.create_timer(self._period, self._tick)
-        else:
-            self._period = 0.01
-            self.create_timer(self._period, self._watchdog)
+        # the tick timer (trigger 'timer') is the configured controller's
+        self.create_timer(0.01, self._watchdog)
         self.create_timer(p['diagnostics_period_s'], self._publish_diagnostics)
 
     # ------------------------------------------------------------------ io
@@ -251,7 +417,7 @@ class ControllerNode(RailNode):
                 self.get_logger().info('a single source again')
         self._sources = {'measurement_publishers': ', '.join(meas),
                          'command_publishers': ', '.join(cmd), 'reason': reason}
-        if self._exclusive:
+        if self._exclusive and self.rt is not None:
             self.rt.set_source_fault(f'second source: {reason}' if reason else '', now)
 
     def _log_zero(self) -> None:
@@ -268,6 +434,10 @@ class ControllerNode(RailNode):
     def _on_measurement(self, data: bytes) -> None:
         now = time.monotonic()
         t0 = time.perf_counter()
+        self._last_seen = now
+        if not self._active:
+            self._answer_inactive(data)
+            return
         fr = self._frame
         if fr is not None:
             # the steady stream (the next sample, the same layout, finite values): the
@@ -315,6 +485,21 @@ class ControllerNode(RailNode):
         self._frame = self._parse.frame if self.rt.channel_order.in_order(msg.name) else None
         self._answer(u, stamp_ns, now, t0, t_read)
 
+    def _answer_inactive(self, data: bytes) -> None:
+        """Not active: answer the sample with the ramp to zero, then zeros (the same
+        answer again to a repeated stamp); the law does not run."""
+        try:
+            stamp_ns = self._parse(data).stamp_ns
+        except MessageError as exc:
+            self._rejected(f'malformed ({exc})')
+            return
+        if self._last_answer is not None and stamp_ns == self._last_answer[0]:
+            self._publish(self._last_answer[1], stamp_ns)
+            return
+        u = self._ramp.output(stamp_ns)
+        self._publish(u, stamp_ns)
+        self._last_answer = (stamp_ns, u)
+
     def _answer(self, u: np.ndarray, stamp_ns: int, now: float, t0: float,
                 t_read: float) -> None:
         """Publish the forces computed for sample ``stamp_ns`` and account for the time
@@ -332,6 +517,8 @@ class ControllerNode(RailNode):
             self._answer_log.append((stamp_ns, now, time.monotonic()))
 
     def _tick(self) -> None:
+        if not self._active:
+            return                  # the measurements are answered (zeros) as they come
         now = time.monotonic()
         self._periodic(now)
         t0 = time.perf_counter()
@@ -349,8 +536,20 @@ class ControllerNode(RailNode):
 
     def _watchdog(self) -> None:
         """Measurement-triggered (lock-step or realtime): the stream may stop between
-        updates; ramp to zero in wall time."""
+        updates; ramp to zero in wall time. Not active (realtime): a ramp to zero that
+        the stream stopped answering ends at zero at once."""
         now = time.monotonic()
+        if not self._active:
+            stale = self.rt.stale_timeout_s if self.rt is not None else 0.05
+            if self.mode == 'realtime' and not self._ramp.done and \
+                    self._last_seen is not None and now - self._last_seen > stale:
+                u = self._ramp.output(None)
+                stamp = self._last_answer[0] if self._last_answer is not None else 0
+                self._publish(u, stamp)
+                self._last_answer = (stamp, u)
+            return
+        if self.trigger == 'timer':
+            return                  # the tick timer runs the loop and its watchdog
         self._periodic(now)
         was = self.rt.state
         self.rt.check_watchdog(now)
@@ -369,10 +568,23 @@ class ControllerNode(RailNode):
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
         self._watch_sources(now)
-        level, message, values = self.rt.status(now)
+        level, message, values = self.rt.status(now) if self.rt is not None else \
+            (WARN, '', {})
         reason = self._sources['reason']
-        if reason and level < 2:
+        lc = self._lc
+        if lc['state'] != 'active':
+            level = ERROR if lc['failed'] else WARN
+            message = (f"{lc['state']}: {lc['reason']}; forces "
+                       f"{'at' if self._ramp.done else 'ramping to'} zero")
+        elif reason and level < 2:
             level, message = 1, f'second source: {reason}'
+        values.update(lifecycle_state=lc['state'], lifecycle_reason=lc['reason'],
+                      lifecycle_transitions=lc['transitions'],
+                      lifecycle_last_transition=lc['last'], controller_file=self._loaded_file,
+                      # what this node's graph knows of the readers of its transition
+                      # events (the lifecycle command waits for the recorder's here)
+                      transition_event_subscribers=self.count_subscribers(
+                          self.get_fully_qualified_name() + '/transition_event'))
         values['mode'] = self.mode
         values['measurement_publishers'] = self._sources['measurement_publishers']
         values['command_publishers'] = self._sources['command_publishers']
@@ -402,17 +614,36 @@ class ControllerNode(RailNode):
     @property
     def exit_code(self) -> int:
         """:data:`EXIT_DEGRADED` when the run was degraded, else 0."""
-        return EXIT_DEGRADED if self.rt.degraded() else 0
+        return EXIT_DEGRADED if self.summary()['degraded'] else 0
+
+    @staticmethod
+    def _runtime_summary(rt: ControllerRuntime) -> dict:
+        return {'degraded': rt.degraded(), 'updates': rt.updates, 'rejected': dict(rt.rejected),
+                'watchdog_trips': rt.watchdog_trips, **rt.defence_counters(),
+                'last_reject_reason': rt.last_reject_reason}
 
     def summary(self) -> dict:
-        """The run's summary: degraded and why, the counters of the runtime."""
-        rt = self.rt
-        return {'degraded': rt.degraded(), 'updates': rt.updates,
-                'rejected': dict(sorted(rt.rejected.items())),
-                'watchdog_trips': rt.watchdog_trips, **rt.defence_counters(),
-                'last_reject_reason': rt.last_reject_reason,
-                'measurement_publishers': self._sources['measurement_publishers'],
-                'command_publishers': self._sources['command_publishers']}
+        """The run's summary: degraded and why, the counters of the runtime (summed over
+        every controller configured in the run), the lifecycle state."""
+        parts = self._past + ([self._runtime_summary(self.rt)] if self.rt is not None else [])
+        s = {'degraded': [d for part in parts for d in part['degraded']],
+             'updates': sum(part['updates'] for part in parts)}
+        rejected: dict = {}
+        for part in parts:
+            for k, n in part['rejected'].items():
+                rejected[k] = rejected.get(k, 0) + n
+        s['rejected'] = dict(sorted(rejected.items()))
+        for key in ('watchdog_trips', 'resyncs', 'implausible_faults', 'source_faults',
+                    'interruptions'):
+            s[key] = sum(part[key] for part in parts)
+        s['rejected_in_a_row'] = parts[-1]['rejected_in_a_row'] if parts else 0
+        s['last_reject_reason'] = next((part['last_reject_reason'] for part in reversed(parts)
+                                        if part['last_reject_reason']), '')
+        s.update(measurement_publishers=self._sources['measurement_publishers'],
+                 command_publishers=self._sources['command_publishers'],
+                 lifecycle_state=self._lc['state'],
+                 lifecycle_transitions=self._lc['transitions'])
+        return s
 
     def at_exit(self) -> None:
         """At the end of the run: the summary file, and one DEGRADED line on stderr."""

@@ -1,16 +1,28 @@
 """Parameter schema of the controller node (no ROS; see :mod:`rail_msgs_py.params`).
 
-Every parameter is read-only: the controller file fixes the law, its rate and its limits,
-and these settings fix how the node runs it; a change means a restart.
+The controller file fixes the law, its rate and its limits, and these settings fix how
+the node runs it. They are read when the node is configured (a lifecycle transition):
+``controller_file``, ``force_limit_n`` and ``rate_limit_n_per_s`` (:data:`RECONFIGURABLE`)
+may be set while the controller is not active and take effect at its next configure
+(a new controller file without a restart); every other parameter is read-only.
 """
 from __future__ import annotations
 
 from rail_msgs_py.params import Param, Schema
 
-__all__ = ['SCHEMA']
+__all__ = ['SCHEMA', 'RECONFIGURABLE', 'DEACTIVATE_RAMP_MAX_S']
+
+#: the longest ramp to zero force of a deactivation (s): ``ramp_time_s`` if shorter
+DEACTIVATE_RAMP_MAX_S = 0.05
+#: parameters a set may change while the controller is not active (read at configure)
+RECONFIGURABLE = ('controller_file', 'force_limit_n', 'rate_limit_n_per_s')
 
 SCHEMA = Schema(
-    Param('controller_file', '', 'controller file (.json, rail-controller format)'),
+    Param('controller_file', '', 'controller file (.json, rail-controller format), loaded at '
+          'configure; may be set while the controller is not active', read_only=False),
+    Param('autostart', True, 'configure and activate at start (a bad controller file then '
+          "stops the node, exit code 2); false: start unconfigured, forces zero, and wait for "
+          'the lifecycle transitions (the launcher drives them)'),
     Param('mode', 'realtime', "'realtime' (wall clock, see trigger) or 'lockstep' (one update "
           'per measurement)', choices=('realtime', 'lockstep')),
     Param('trigger', 'measurement', "realtime: 'measurement' (update when a sample arrives) "
@@ -20,11 +32,12 @@ SCHEMA = Schema(
     Param('lockstep_stale_timeout_s', 2.0, 'lock-step: measurement age (wall) that trips the '
           'watchdog (s); larger than stale_timeout_s since a lock-step run may pause',
           range=(1e-3, 3600.0)),
-    Param('ramp_time_s', 0.02, 'ramp to zero force after a trip (s)', range=(0.0, 60.0)),
-    Param('force_limit_n', 0.0, "force limit (N); 0 = the controller file's",
-          range=(0.0, 1e7)),
-    Param('rate_limit_n_per_s', 0.0, "force rate limit (N/s); 0 = the controller file's",
-          range=(0.0, 1e10)),
+    Param('ramp_time_s', 0.02, 'ramp to zero force after a trip or a deactivation (s; a '
+          'deactivation ramps over 0.05 s at most)', range=(0.0, 60.0)),
+    Param('force_limit_n', 0.0, "force limit (N); 0 = the controller file's; read at "
+          'configure', range=(0.0, 1e7), read_only=False),
+    Param('rate_limit_n_per_s', 0.0, "force rate limit (N/s); 0 = the controller file's; read "
+          'at configure', range=(0.0, 1e10), read_only=False),
     Param('diagnostics_period_s', 0.5, '/diagnostics period (s)', range=(0.05, 60.0)),
     Param('rt_priority', 0, 'SCHED_FIFO priority of all threads of the node (1..99, as for a '
           'HIL loop process; needs CAP_SYS_NICE); 0 = normal scheduler', range=(0, 99)),

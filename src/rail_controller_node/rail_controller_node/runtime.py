@@ -54,6 +54,12 @@ A fresh measurement restarts the controller from a zero state (the rate limit ma
 the restart bumpless).  Before the first measurement the output is
 zero (``WAITING``, WARN).
 
+Commanding on and off (the node's lifecycle): :meth:`ControllerRuntime.halt` stops
+the updates (``INACTIVE``: no watchdog trip, no update) while the caller commands a ramp
+to zero in sample time (:class:`ZeroRamp`); :meth:`ControllerRuntime.restart` starts
+again from the forces being commanded, with a zero controller state, and the rate limit
+ramps the forces in.
+
 Statistics (:meth:`ControllerRuntime.window_stats`, reset per diagnostics window, and
 cumulative counters): loop period, compute time, deadline misses (a period longer than
 1.5 nominal periods, or a compute time longer than one period; none in lock-step, which
@@ -74,7 +80,7 @@ import numpy as np
 from rail_core import compiled
 from rail_core.model.parameters import load_parameters
 
-__all__ = ['ChannelOrder', 'ControllerRuntime', 'WatchdogState', 'OK', 'WARN', 'ERROR',
+__all__ = ['ChannelOrder', 'ControllerRuntime', 'WatchdogState', 'ZeroRamp', 'OK', 'WARN', 'ERROR',
            'LOOP_STALL_S', 'plausible_limits', 'PLAUSIBLE_ACC_G', 'STROKE_FACTOR', 'G_M_S2',
            'suspension_stroke_m']
 
@@ -157,6 +163,7 @@ class WatchdogState:
     RUNNING = 'running'
     STALE = 'stale'          # measurement stream stale: ramp to zero / zero
     FAULT = 'fault'          # implausible measurements / source fault: ramp to zero / zero
+    INACTIVE = 'inactive'    # not commanding (a lifecycle deactivation): the caller ramps
 
 
 class ControllerRuntime:
@@ -442,6 +449,31 @@ class ControllerRuntime:
         self.fault_reason = reason
         self.xc[:] = 0.0
 
+    def halt(self) -> None:
+        """Stop commanding (the node deactivated): state ``INACTIVE``, the controller
+        state zeroed; the watchdog no longer trips and no update runs until
+        :meth:`restart`. What is commanded meanwhile (a ramp to zero from :attr:`u`) is
+        the caller's (:class:`ZeroRamp`)."""
+        self.state = WatchdogState.INACTIVE
+        self.xc[:] = 0.0
+        self._new = False
+        self._trip_open = self._zero_pending = False
+        self.fault_reason = ''
+
+    def restart(self, u_now) -> None:
+        """Start commanding again from the forces ``u_now`` being commanded (the node
+        activated): a fresh start on the next accepted sample, whatever its stamp (the
+        stream went on while inactive), from a zero controller state, and the rate limit
+        ramps the forces from ``u_now``: no kick."""
+        self.state = WatchdogState.WAITING
+        self.u = np.array(u_now, dtype=float).reshape(self.n_out)
+        self.xc[:] = 0.0
+        self.y_stamp_ns = self.y_time_s = None
+        self._new = self._trip_open = self._zero_pending = False
+        self._cand_stamp, self._cand_n = None, 0
+        self.implausible_run = self.rejected_run = 0
+        self._last_tick = None
+
     def set_source_fault(self, reason: str, now_s: float) -> None:
         """A fault of the source (e.g. a second publisher where one is required): while
         ``reason`` is set every sample is rejected and the output is held at zero; ''
@@ -458,7 +490,7 @@ class ControllerRuntime:
         watchdog's ramp; returns the limited forces (N)."""
         self.tick(now_s)
         self.check_watchdog(now_s)
-        if self.state == WatchdogState.WAITING:
+        if self.state in (WatchdogState.WAITING, WatchdogState.INACTIVE):
             self.u = np.zeros(self.n_out)
         elif self.tripped:
             if self.ramp_time_s <= 0:
@@ -702,6 +734,8 @@ class ControllerRuntime:
                    f'{"ramping to" if np.any(self.u) else "at"} zero')
         elif self.state == WatchdogState.WAITING:
             level, msg = WARN, 'waiting for measurements (output zero)'
+        elif self.state == WatchdogState.INACTIVE:
+            level, msg = WARN, 'inactive: not commanding'
         elif win['window_resyncs']:
             level, msg = WARN, (f're-synchronised on another stamp stream ({self.resyncs} '
                                 f'times so far)')
@@ -762,3 +796,49 @@ class ControllerRuntime:
             out.append(f'{self.rejected_run} samples rejected in a row at the end '
                        f'({self.last_reject_reason})')
         return out
+
+
+class ZeroRamp:
+    """Forces ramped linearly to zero over ``ramp_s`` of *sample* time: the output of a
+    deactivated controller, answer by answer.
+
+    :meth:`start` takes the forces commanded last and the stamp they answered; each
+    :meth:`output` for a later stamp gives ``u0 * max(0, 1 - (stamp - stamp0) / ramp_s)``
+    (never larger than the one before, so a stamp out of order cannot raise it), and
+    zeros from then on. Time is the stamps', so the ramp lasts ``ramp_s`` of simulation
+    time in lock-step as in realtime; ``output(None)`` (no sample to answer, the stream
+    stale) ends it at once.
+    """
+
+    def __init__(self, n_out: int):
+        self.u = np.zeros(n_out)
+        self._zeros = self.u
+        self._from = self.u
+        self._t0: int | None = None
+        self._ramp_ns = 0
+        self._frac = 0.0
+
+    def start(self, u, stamp_ns: int | None, ramp_s: float) -> None:
+        self._from = np.array(u, dtype=float).reshape(self.u.shape)
+        self.u = self._from.copy()
+        self._t0 = stamp_ns
+        self._ramp_ns = int(round(max(0.0, float(ramp_s)) * 1e9))
+        self._frac = 1.0 if np.any(self._from) else 0.0
+        if not self._frac:
+            self.u = self._zeros
+
+    @property
+    def done(self) -> bool:
+        """Whether the forces are zero."""
+        return self._frac == 0.0
+
+    def output(self, stamp_ns: int | None) -> np.ndarray:
+        """The forces for the sample stamped ``stamp_ns`` (a new array while ramping)."""
+        if self._frac > 0.0:
+            if stamp_ns is None or self._t0 is None or self._ramp_ns <= 0:
+                frac = 0.0
+            else:
+                frac = min(self._frac, max(0.0, 1.0 - (stamp_ns - self._t0) / self._ramp_ns))
+            self._frac = frac
+            self.u = self._from * frac if frac > 0.0 else self._zeros
+        return self.u

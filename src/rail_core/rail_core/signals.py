@@ -43,7 +43,8 @@ __all__ = [
     'MEASUREMENTS', 'ACTUATOR_FORCES', 'ACTUATOR_FORCES_STAMPED', 'COMFORT_ACCELERATIONS',
     'TRACK_PREVIEW', 'PLANT_FORCES', 'CLOCK', 'DIAGNOSTICS', 'JOINT_STATE',
     'FLOAT64_MULTI_ARRAY', 'CLOCK_TYPE', 'DIAGNOSTIC_ARRAY', 'TopicSpec', 'TOPICS',
-    'ALL_TOPICS', 'RECORDED_TOPICS', 'topic_spec',
+    'ALL_TOPICS', 'RECORDED_TOPICS', 'topic_spec', 'CONTROLLER_TRANSITION_EVENT',
+    'TRANSITION_EVENT_TYPE',
 ]
 
 #: The four actuator and sensor positions, thesis order (u1..u4, Table 9.2 columns).
@@ -210,6 +211,11 @@ JOINT_STATE = 'sensor_msgs/msg/JointState'
 FLOAT64_MULTI_ARRAY = 'std_msgs/msg/Float64MultiArray'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
+#: The controller's lifecycle transitions (rclpy.lifecycle publishes them on
+#: ``<node>/transition_event``; the controller node is ``rail_controller``). Not a rail
+#: topic of :data:`TOPICS` (its publisher and QoS are rcl's), but recorded by default.
+CONTROLLER_TRANSITION_EVENT = '/rail_controller/transition_event'
+TRANSITION_EVENT_TYPE = 'lifecycle_msgs/msg/TransitionEvent'
 
 
 class TopicSpec(NamedTuple):
@@ -247,8 +253,10 @@ ALL_TOPICS: Tuple[str, ...] = tuple(TOPICS)
 #: the stamp) and ``/clock`` (the stamps of every message; ``ros2 bag play --clock``
 #: regenerates it). Not recording them spares the loop two messages per sample (the
 #: publishers skip topics nobody subscribes to); ``topics:=[...]`` records them if wanted.
+#: The controller's lifecycle transitions are recorded too.
 RECORDED_TOPICS: Tuple[str, ...] = tuple(t for t in TOPICS
-                                         if t not in (ACTUATOR_FORCES, CLOCK))
+                                         if t not in (ACTUATOR_FORCES, CLOCK)) + \
+    (CONTROLLER_TRANSITION_EVENT,)
 
 
 def topic_spec(name: str) -> TopicSpec:

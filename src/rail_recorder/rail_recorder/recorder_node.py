@@ -13,7 +13,9 @@ reason)
     ``topics`` (str[])              default :data:`RECORDED_TOPICS`: every rail topic but
                                     ``/clock`` and ``/rail/actuator_forces``, which repeat
                                     the stamps and the stamped commands (name them to record
-                                    them; :data:`~rail_msgs_py.topics.ALL_TOPICS` is all)
+                                    them; :data:`~rail_msgs_py.topics.ALL_TOPICS` is all),
+                                    and the controller's lifecycle transitions
+                                    (``/rail_controller/transition_event``)
     ``types`` (str[], [])           optional, parallel to ``topics``; '' = from the graph
     ``flush_period_s`` (0.5)        chunk close + write period; bounds what a SIGKILL loses
     ``chunk_size`` (1048576)        bytes
@@ -120,7 +122,8 @@ SCHEMA = Schema(
     Param('run_name', 'run', "start of the bag's file name when output is ''"),
     Param('topics', tuple(RECORDED_TOPICS), 'topics to record (fully qualified names); '
           'default: every rail topic but /clock and /rail/actuator_forces, which repeat the '
-          'stamps and the stamped commands', check=_topics_reason),
+          "stamps and the stamped commands, and the controller's lifecycle transitions "
+          '(/rail_controller/transition_event)', check=_topics_reason),
     Param('types', (), "message types, one per topic ('' = the type the graph shows); "
           'empty: every type from the graph'),
     Param('flush_period_s', 0.5, 'period of closing the open chunk and writing it out (s): '
