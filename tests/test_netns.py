@@ -26,16 +26,18 @@ REASON = netns.unavailable_reason()
 needs_netns = pytest.mark.skipif(REASON is not None, reason=f'needs root and ip: {REASON}')
 DOMAIN = domain_for(__name__)
 
-#: A node that publishes a counter (pub TOPIC) or prints what it receives (sub TOPIC),
-#: reliable keep-last 10 as the command topic.
+#: A node that publishes a counter (pub TOPIC HISTORY) or prints what it receives (sub
+#: TOPIC HISTORY), reliable, keeping the last 10 (as the command topic) or all.
 PUBSUB = textwrap.dedent('''
     import sys, rclpy
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Int64
-    role, topic = sys.argv[1], sys.argv[2]
+    role, topic, history = sys.argv[1], sys.argv[2], sys.argv[3]
     rclpy.init()
     node = rclpy.create_node('netns_' + role + topic.replace('/', '_'))
-    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                     history=HistoryPolicy.KEEP_ALL if history == 'all' else
+                     HistoryPolicy.KEEP_LAST)
     if role == 'pub':
         pub = node.create_publisher(Int64, topic, qos)
         i = 0
@@ -183,21 +185,20 @@ def test_a_killed_runs_namespaces_and_processes_are_removed_at_the_next_start(tm
 @needs_netns
 def test_dds_crosses_the_veth_and_an_outage_cuts_only_the_link(link, tmp_path):
     """A publisher on the controller side reaches a subscriber on the plant side over the
-    veth (UDPv4 only: with shared memory the outage would not cut it); a publisher and a
-    subscriber on the plant side go on talking while the link is down; the cross stream
-    loses what was sent during the outage (more than the writer's history of 10) and
-    resumes by itself."""
+    veth; a publisher and a subscriber on the plant side go on talking while the link is
+    down (keep all: nothing lost); the cross stream (keep last 10) loses what was sent
+    during the outage, more than the writer's history, and resumes by itself."""
     script = tmp_path / 'pubsub.py'
     script.write_text(PUBSUB)
     env = _env()
     py = [sys.executable, str(script)]
-    cross = Lines(link.command('plant', [*py, 'sub', '/netns_cross']),
+    cross = Lines(link.command('plant', [*py, 'sub', '/netns_cross', 'last']),
                   link.env('plant', env, tmp_path))
-    local = Lines(link.command('plant', [*py, 'sub', '/netns_local']),
+    local = Lines(link.command('plant', [*py, 'sub', '/netns_local', 'all']),
                   link.env('plant', env, tmp_path))
-    pubs = [Lines(link.command('controller', [*py, 'pub', '/netns_cross']),
+    pubs = [Lines(link.command('controller', [*py, 'pub', '/netns_cross', 'last']),
                   link.env('controller', env, tmp_path)),
-            Lines(link.command('plant', [*py, 'pub', '/netns_local']),
+            Lines(link.command('plant', [*py, 'pub', '/netns_local', 'all']),
                   link.env('plant', env, tmp_path))]
     try:
         assert wait_for(lambda: len(cross.values) >= 50 and len(local.values) >= 50, 60), \
@@ -215,7 +216,8 @@ def test_dds_crosses_the_veth_and_an_outage_cuts_only_the_link(link, tmp_path):
     assert max(gaps) > 10, 'the outage did not cut the cross-namespace stream'
     assert cross.values == sorted(cross.values)
     local_gaps = [b - a for a, b in zip(local.values, local.values[1:])]
-    assert max(local_gaps) <= 10, 'the plant side lost its own traffic during the outage'
+    assert local.values == list(range(local.values[0], local.values[-1] + 1)), \
+        f'the plant side lost its own traffic: gaps {sorted(local_gaps)[-3:]}'
     print(f'outage: cross stream lost {max(gaps) - 1} samples; the plant side received '
           f'{len(local.values)} in all, largest gap {max(local_gaps) - 1}')
 
