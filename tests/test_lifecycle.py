@@ -224,7 +224,8 @@ def test_transitions_drive_the_forces_of_a_lockstep_run(ros_env, ros_node, tmp_p
     activated again, the forces ramp in again from zero. A
     new controller file (parameter + configure) while not active: the new law. A bad
     file: configure fails, the state stays unconfigured, the reason on /diagnostics and
-    in the command's one error line, no traceback. The transitions on their topic."""
+    in the command's one error line, no traceback; a good one is taken again after it.
+    shutdown while active: to zero, zeros on. The transitions on their topic."""
     file_a, file_b = _gain_file(tmp_path / 'a.json', GAIN_A), _gain_file(tmp_path / 'b.json',
                                                                           GAIN_B)
     bad = tmp_path / 'bad.json'
@@ -272,7 +273,14 @@ def test_transitions_drive_the_forces_of_a_lockstep_run(ros_env, ros_node, tmp_p
         rc, _, err = _tool(probe, ros_env, tmp_path, 'deactivate')
         assert rc == 1 and err == ('lifecycle: error: /rail_controller: cannot deactivate '
                                    'from unconfigured (available: configure, shutdown)\n')
-        probe.spin_for_commands(100)
+        # a good file again after the refused one, then shut down while active
+        for step, args in (('configure again', ['--file', str(file_a), 'configure']),
+                           ('activate 3', ['activate']), ('shutdown', ['shutdown'])):
+            marks[step] = probe.mark()
+            _ok(probe, ros_env, tmp_path, *args)
+            probe.spin_for_commands(400)
+        assert _ok(probe, ros_env, tmp_path, 'list') == \
+            '/rail_controller: finalized; available: none\n'
     finally:
         if sim is not None:
             sim.stop()
@@ -331,9 +339,14 @@ def _judge(probe, marks):
     _check_ramp_in(KB, Y, U, b1, m1)
     assert t[m1] >= marks['deactivate B'] and m1 - b1 >= 400
     assert sum(_follows(KA, Y, U, i) for i in range(b1 + 50, m1)) < 0.05 * (m1 - b1 - 50)
-    # the bad file leaves the controller unconfigured: zeros to the end of the run
-    zeros = _check_ramp_out(U, t, m1, len(t))
-    assert zeros >= 600 and np.all(U[t > marks['configure bad']] == 0.0)
+    # the bad file leaves the controller unconfigured: zeros until it is active again
+    c1, n1 = _active_stretch(KA, Y, U, t, marks['activate 3'])
+    zeros = _check_ramp_out(U, t, m1, c1)
+    assert zeros >= 600 and np.all(U[(t > marks['configure bad']) & (t <= marks['activate 3'])]
+                                   == 0.0)
+    # shutdown while active: to zero as a deactivation, and zeros on in finalized
+    _check_ramp_in(KA, Y, U, c1, n1)
+    assert t[n1] >= marks['shutdown'] and _check_ramp_out(U, t, n1, len(t)) >= 300
     print(f'{len(t)} commands; law A {l1 - a1 + 1} (the rate limit held in {held} of '
           f'them), law B {m1 - b1 + 1}; zero {np.argmax(np.all(U[l1:] == 0, axis=1))} ms '
           'after the last command of law A')
@@ -360,7 +373,10 @@ def _expected_events():
                              ('inactive', 'activating', 'active'),
                              ('active', 'deactivating', 'inactive'),
                              ('inactive', 'cleaningup', 'unconfigured'),
-                             ('unconfigured', 'configuring', 'unconfigured')):
+                             ('unconfigured', 'configuring', 'unconfigured'),
+                             ('unconfigured', 'configuring', 'inactive'),
+                             ('inactive', 'activating', 'active'),
+                             ('active', 'shuttingdown', 'finalized')):
         seq += [via, goal]
     return seq
 
