@@ -172,8 +172,7 @@ def test_a_killed_runs_namespaces_and_processes_are_removed_at_the_next_start(tm
     live = netns.Link(str(os.getppid()))                  # a running process's: kept
     live.create()
     try:
-        removed = netns.remove_stale()
-        assert set(removed) >= {stale.ns('plant'), stale.ns('controller')}
+        netns.remove_stale()          # (another --netns start on this host may come first)
         assert left.wait(10) is not None                  # its process ended first
         assert not any(stale.exists().values())
         assert all(live.exists().values())
@@ -341,8 +340,8 @@ def test_launcher_netns_run_with_a_link_outage(tmp_path):
                   '--bag', str(bag), '--link-down', '4:1')
     out, err = p.communicate(timeout=600)
     log = out + err
-    # the killed run's leftovers went first; this run's are gone too
-    assert f'removed rail-{killed}-plant' in out and f'removed rail-{killed}-controller' in out
+    # the killed run's leftovers went at this start (or at another --netns start on this
+    # host meanwhile: any launcher removes them); this run's are gone too
     assert not _our_namespaces(killed) and not _our_namespaces(p.pid), netns.namespaces()
     assert all(wait_for(lambda q=q: not netns._alive(q), 10) for q in killed_nodes)
     assert 'netns: namespaces and veth removed' in out
