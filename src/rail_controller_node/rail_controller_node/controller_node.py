@@ -58,7 +58,8 @@ Parameters (:data:`rail_controller_node.params.SCHEMA`; read-only but for
     ``stale_timeout_s`` (0.05), ``ramp_time_s`` (0.02): watchdog (ERROR when tripped;
     ``stale_to_zero_s`` on ``/diagnostics``: how long after the last measurement the
     forces were zero, measured by the controller itself).
-    ``force_limit_n``, ``rate_limit_n_per_s`` (0 = the file's; may only tighten).
+    ``force_limit_n``, ``rate_limit_n_per_s`` (0 = the file's; may only tighten; read at
+    configure, like ``controller_file`` settable while the node is not active).
     ``diagnostics_period_s`` (0.5), ``timing_log`` ('' or .npz path for benchmarks).
     ``rt_priority`` (SCHED_FIFO), ``cpu_affinity`` (CPUs, as for ``taskset -c``): a HIL
     machine's settings for its loop processes.
@@ -72,9 +73,10 @@ Parameters (:data:`rail_controller_node.params.SCHEMA`; read-only but for
     ``summary_file``: the run's summary (degraded and why, counters) written at exit.
 
 Exit code after a stop: 0, or :data:`EXIT_DEGRADED` when the run was degraded
-(:meth:`ControllerRuntime.degraded`: the stream interrupted or taken over, faults), with
-one line ``controller_node: DEGRADED: ...`` on stderr; 2 for a bad controller file or
-parameters.
+(:meth:`ControllerRuntime.degraded`, of every controller configured in the run: the
+stream interrupted or taken over, faults), with one line ``controller_node: DEGRADED:
+...`` on stderr; 2 for bad parameters, or (``autostart``) a bad controller file. A
+deliberate deactivation does not make a run degraded.
 """
 from __future__ import annotations
 
@@ -218,7 +220,7 @@ class ControllerNode(LifecycleNodeMixin, RailNode):
     def _release(self) -> None:
         """Drop the controller (cleanup, error): its counters go into the run's."""
         if self.rt is not None:
-            self._past.append(self._runtime_summary(self.rt))
+            self._past.append(self._runtime_summary(self.rt, self._loaded_file))
         if self._tick_timer is not None:
             self.destroy_timer(self._tick_timer)
             self._tick_timer = None
@@ -617,16 +619,20 @@ class ControllerNode(LifecycleNodeMixin, RailNode):
         return EXIT_DEGRADED if self.summary()['degraded'] else 0
 
     @staticmethod
-    def _runtime_summary(rt: ControllerRuntime) -> dict:
-        return {'degraded': rt.degraded(), 'updates': rt.updates, 'rejected': dict(rt.rejected),
+    def _runtime_summary(rt: ControllerRuntime, controller_file: str) -> dict:
+        return {'file': controller_file, 'degraded': rt.degraded(), 'updates': rt.updates,
+                'rejected': dict(rt.rejected),
                 'watchdog_trips': rt.watchdog_trips, **rt.defence_counters(),
                 'last_reject_reason': rt.last_reject_reason}
 
     def summary(self) -> dict:
         """The run's summary: degraded and why, the counters of the runtime (summed over
         every controller configured in the run), the lifecycle state."""
-        parts = self._past + ([self._runtime_summary(self.rt)] if self.rt is not None else [])
-        s = {'degraded': [d for part in parts for d in part['degraded']],
+        parts = self._past + ([self._runtime_summary(self.rt, self._loaded_file)]
+                              if self.rt is not None else [])
+        # several controllers in one run (configured one after another): each named
+        s = {'degraded': [(f"{part['file']}: {d}" if len(parts) > 1 else d)
+                          for part in parts for d in part['degraded']],
              'updates': sum(part['updates'] for part in parts)}
         rejected: dict = {}
         for part in parts:
