@@ -213,6 +213,7 @@ class ClientThread(threading.Thread):
         self.client = FoxgloveClient('127.0.0.1', port, timeout_s=1.0)
         self.messages = {}
         self.topics = {}             # subscription id -> topic
+        self.times = []              # the server's time broadcasts (ns)
         self.error = None
         self._halt = threading.Event()
 
@@ -227,6 +228,8 @@ class ClientThread(threading.Thread):
                     continue
                 if kind == 'json' and msg.get('op') == 'advertise':
                     c.subscribe(ch_['id'] for ch_ in msg['channels'])
+                elif kind == 'time':
+                    self.times.append(msg)
                 elif kind == 'message':
                     if msg[0] not in self.topics:
                         self.topics[msg[0]] = c.channels[c.subscriptions[msg[0]]]['topic']
@@ -288,6 +291,10 @@ def test_live_view_serves_the_run_over_the_foxglove_websocket_protocol(ros_side,
     got = client.messages
     assert set(got) == set(live.CHANNELS), {t: len(v) for t, v in got.items()}
     _check_signals(got, published)
+    # the app's clock: the simulation's, as far as the newest sample forwarded
+    times = client.times
+    assert times and times == sorted(times), times[-10:]
+    assert times[-1] >= max(t for t, _ in got[tp.MEASUREMENTS])
     _check_wz(got[live.LIVE_WZ], published)
     health = [m for _, m in got[live.LIVE_HEALTH]]
     assert any({'simulator', 'controller'} <= set(m) for m in health), health[-1]

@@ -30,6 +30,8 @@ simulation time, which is also the message's log time)
     ``/rail/live/health`` (:data:`LIVE_HEALTH`): the simulator's and the controller's
     latest ``/diagnostics`` status (``simulator``, ``controller``: level, level name,
     message and every value, numbers as numbers), published as each arrives.
+    The server has the Time capability: it broadcasts the newest measurement stamp (10 Hz),
+    so the app's clock is the simulation's.
 
 Not disturbing the loop. Every data topic is read best effort, keep last
 :data:`DEPTH` (:func:`live_qos`), in both clock modes: a best-effort reader matches the
@@ -39,8 +41,10 @@ sends no acknowledgements and is never waited for, so a live view that falls beh
 stopped or dies loses samples of its own and nothing else: a reliable keep-all reader
 would pace the lock-step loop on itself (``publish_waiting``) and hold the simulator at
 the end of the run. ``/diagnostics`` (2 Hz) is read with its own reliable keep-last
-profile, which never blocks a writer. The process lowers its priority (``--nice``), and
-a channel nobody subscribes to costs no encoding. The rolling Wz is recomputed from a
+profile, which never blocks a writer. The process lowers its priority (``--nice``), reads
+the signal subscriptions in batches, every :data:`TAKE_PERIOD_S`, as the recorder does
+(``take_message`` in a timer: a fraction of an executor callback per message), and a
+channel nobody subscribes to costs no encoding. The rolling Wz is recomputed from a
 ring buffer of the last ``window_s`` (4 filter runs, about 30 ms a second at 1 kHz and
 10 s), not per sample. ``benchmarks/bench_live.py`` measures the loop's latency with
 and without a live view that a client drains.
@@ -71,6 +75,7 @@ from rail_msgs_py.convert import JointStateParser, MessageError
 from rail_msgs_py.executor import (StopRequests, freeze_heap, make_executor, set_niceness,
                                    spin_until)
 from rail_msgs_py.qos import qos_for
+from rail_recorder.recorder_node import _detach     # a subscription kept out of executors
 
 __all__ = ['LIVE_WZ', 'LIVE_HEALTH', 'SIGNAL_TOPICS', 'CHANNELS', 'DEFAULT_PORT', 'DEPTH',
            'MIN_WZ_S', 'live_qos', 'RollingWz', 'health_entry', 'LiveNode', 'layout',
@@ -87,6 +92,8 @@ CHANNELS = SIGNAL_TOPICS + (LIVE_WZ, LIVE_HEALTH)
 DEFAULT_PORT = 8765
 #: reader history of a data topic: 1 s at 1 kHz of slack for a callback running late
 DEPTH = 1000
+#: how often the signal subscriptions are read (they hold DEPTH samples meanwhile)
+TAKE_PERIOD_S = 0.02
 #: the shortest window a rolling Wz is given for: one period of the 0.4 Hz band limit
 MIN_WZ_S = 2.5
 #: the JSON schema name of each channel
@@ -263,11 +270,13 @@ class LiveNode:
         self.rejected = 0
         acc = [ch.MEASUREMENT_CHANNELS.index(n) for n in ch.ACC_CHANNELS]
         self._acc = np.asarray(acc)
+        self._readers = []
         for topic in SIGNAL_TOPICS:
-            spec = tp.topic_spec(topic)          # every one a JointState
-            self.node.create_subscription(
-                JointState, topic, self._signal_callback(topic, spec),
-                live_qos(topic), raw=True)
+            read = self._signal_reader(topic, tp.topic_spec(topic))   # every one a JointState
+            sub = self.node.create_subscription(JointState, topic, read, live_qos(topic),
+                                                raw=True)
+            self._readers.append((_detach(self.node, sub), read))
+        self.node.create_timer(TAKE_PERIOD_S, self._take)
         self.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, self._on_diagnostics,
                                       live_qos(tp.DIAGNOSTICS))
         self.node.create_timer(1.0 / wz_hz, self._publish_wz)
@@ -282,14 +291,22 @@ class LiveNode:
             name=SCHEMA_NAMES[t], encoding='jsonschema', data=json.dumps(s).encode()))
             for t, s in schemas.items()}
 
-    def _signal_callback(self, topic: str, spec):
+    def _take(self) -> None:
+        """Read everything the signal subscriptions hold (module docstring)."""
+        for sub, read in self._readers:
+            handle, msg_type = sub.handle, sub.msg_type
+            with handle:
+                while (got := handle.take_message(msg_type, True)) is not None:
+                    read(got[0])
+
+    def _signal_reader(self, topic: str, spec):
         parse = JointStateParser()
         names = spec.channels
         channel = self.channels[topic]
         is_y = topic == tp.MEASUREMENTS
         dt_s = 1.0 / self.rate_hz
 
-        def callback(data: bytes) -> None:
+        def read(data: bytes) -> None:
             try:
                 v = parse(data)
             except MessageError:
@@ -311,7 +328,7 @@ class LiveNode:
             msg = {'stamp': _stamp(v.stamp_ns), 't_s': v.stamp_ns * 1e-9}
             msg.update(zip(names, values.tolist()))
             channel.log(msg, log_time=v.stamp_ns)
-        return callback
+        return read
 
     def _on_diagnostics(self, arr: DiagnosticArray) -> None:
         changed = False
@@ -341,9 +358,24 @@ class LiveNode:
         msg.update(zip(ch.POSITIONS, r['wz']))
         self.channels[LIVE_WZ].log(msg, log_time=last_ns)
 
+    def broadcast_time(self, server, period_s: float = 0.1) -> None:
+        """Tell the clients the run's time (the newest measurement stamp) every
+        ``period_s``: the server's Time capability, so the app's clock is the simulation's,
+        the clock every message's log time is on."""
+        sent = [-1]
+
+        def tick() -> None:
+            if self.last_ns != sent[0]:
+                server.broadcast_time(self.last_ns)
+                sent[0] = self.last_ns
+        self.node.create_timer(period_s, tick)
+
     def destroy(self) -> None:
         for c in self.channels.values():
             c.close()
+        for sub, _ in self._readers:
+            sub.destroy()
+        self._readers = []
         self.node.destroy_node()
 
 
@@ -509,8 +541,10 @@ def main(argv=None) -> int:
                signal_handler_options=SignalHandlerOptions.NO)
     server = live = None
     try:
-        server = foxglove.start_server(name='rail live view', host=args.host, port=args.port)
+        server = foxglove.start_server(name='rail live view', host=args.host, port=args.port,
+                                       capabilities=[foxglove.Capability.Time])
         live = LiveNode(context, args.rate_hz, args.window_s, args.wz_hz, every)
+        live.broadcast_time(server)
         set_niceness(args.nice, live.node.get_logger())
         print(f'[live] Foxglove WebSocket: ws://{args.host}:{server.port}', flush=True)
         executor = make_executor(context=context)

@@ -3,9 +3,10 @@
 Enough to check a live view (:mod:`rail_bringup.live`) without the Foxglove app: the
 handshake offering the protocol's subprotocols (:data:`SUBPROTOCOLS`: ``foxglove.sdk.v1``,
 which foxglove-sdk 0.30's server requires, and its former name ``foxglove.websocket.v1``,
-the same messages), masked client frames, the server's text (JSON: ``serverInfo``, ``advertise``,
-``status``...) and binary frames (``messageData``: opcode 0x01, u32 subscription id, u64
-log time ns, payload), ``subscribe``. The tests and ``benchmarks/bench_live.py`` use it;
+the same messages), masked client frames, the server's text frames (JSON:
+``serverInfo``, ``advertise``, ``status``...) and binary frames (``messageData``: opcode
+0x01, u32 subscription id, u64 log time ns, payload; ``time``: 0x02, u64 ns),
+``subscribe``. The tests and ``benchmarks/bench_live.py`` use it;
 from the command line it prints what a server advertises and the first messages::
 
     python -m rail_bringup.live_client ws://127.0.0.1:8765 [--seconds 5]
@@ -30,7 +31,7 @@ __all__ = ['SUBPROTOCOLS', 'FoxgloveClient', 'main']
 SUBPROTOCOLS = ('foxglove.sdk.v1', 'foxglove.websocket.v1')
 _GUID = b'258EAFA5-E914-47DA-95CA-C5AB0DC85B11'
 OP_TEXT, OP_BINARY, OP_CLOSE, OP_PING, OP_PONG = 0x1, 0x2, 0x8, 0x9, 0xA
-MESSAGE_DATA = 0x01
+MESSAGE_DATA, TIME = 0x01, 0x02
 
 
 class FoxgloveClient:
@@ -38,7 +39,7 @@ class FoxgloveClient:
 
     :meth:`recv` returns the next message: ``('json', dict)`` for a text frame,
     ``('message', (subscription id, log time ns, payload bytes))`` for messageData,
-    ``('binary', bytes)`` for another binary op; pings are answered, a close raises
+    ``('time', ns)`` for the server's time, ``('binary', bytes)`` for another binary op; pings are answered, a close raises
     ConnectionError. The channels advertised and not unadvertised are kept in
     :attr:`channels` (by channel id), their topics in :attr:`advertised`.
     """
@@ -152,6 +153,8 @@ class FoxgloveClient:
         if payload[:1] == bytes([MESSAGE_DATA]) and len(payload) >= 13:
             sub, t_ns = struct.unpack_from('<IQ', payload, 1)
             return 'message', (sub, t_ns, payload[13:])
+        if payload[:1] == bytes([TIME]) and len(payload) == 9:
+            return 'time', struct.unpack_from('<Q', payload, 1)[0]
         return 'binary', payload
 
     def wait_for_channels(self, topics: Iterable[str], timeout_s: float = 10.0) -> Dict[str, dict]:
