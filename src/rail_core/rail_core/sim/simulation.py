@@ -63,9 +63,10 @@ _KAPPA_LIMIT = 1e4       # eigenvalue condition number above which 'hybrid' spli
 _CHECK_TOL = 1e-10       # self-check tolerance (relative to the reference peak)
 _CHECK_SAMPLES = 300
 #: Run size (samples x states) from which the compiled modal scan is used even when numba
-#: is not loaded yet: loading it costs about as much as the numpy block scan spends over
-#: 300 s of a 100-state model at 1 kHz.
-_SCAN_MIN_WORK = 30_000_000
+#: is not loaded yet (loading it costs about half a second): 20 s of a 100-state model at
+#: 1 kHz. The callers that simulate that long (rail evaluate, the thesis cases, rail
+#: simulate) weight the result for comfort next, which loads numba anyway.
+_SCAN_MIN_WORK = 2_000_000
 
 
 # ====================================================================== discretisation
@@ -584,7 +585,7 @@ def _outputs(Y, z0, buf, Cout, T, work, first):
 def _scan_kernel(T: int, n: int):
     """The compiled modal scan for a run of ``T`` samples of ``n`` states, or None (the
     numpy block scan): compiled when numba is enabled and either already loaded by this
-    process or the run long enough to repay loading it (about half a second)."""
+    process or the run at least :data:`_SCAN_MIN_WORK`."""
     if 'numba' not in sys.modules and T * n < _SCAN_MIN_WORK:
         return None
     if not compiled.numba_enabled():
