@@ -222,10 +222,10 @@ def test_dds_crosses_the_veth_and_an_outage_cuts_only_the_link(link, tmp_path):
 
 
 # ============================================================== the launcher's --netns
-def _launcher(*args, env=None, **kw):
+def _launcher(*args, env=None, stderr=subprocess.PIPE):
     return subprocess.Popen([sys.executable, '-m', 'rail_bringup.launcher', *args],
-                            env=env or _env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kw)
+                            env=env or _env(), stdout=subprocess.PIPE, stderr=stderr,
+                            text=True)
 
 
 def _our_namespaces(pid: int) -> list[str]:
@@ -357,7 +357,8 @@ def test_launcher_netns_run_with_a_link_outage(tmp_path):
     assert len(downs) == 1, link
     t_down, s_down = downs[0][0], downs[0][1]
     t_up, s_up = next((d[0], d[1]) for d in link if d[5]['state'] == 'up' and d[0] > t_down)
-    assert 4e9 <= s_down < s_up and s_up >= s_down + 1e9
+    # (the fault process acts at the first stamp it sees at or past each time)
+    assert 4e9 <= s_down < 5e9 <= s_up
 
     # measurements and plant forces: every sample from the first recorded to the last
     dt_ns = 10**6
@@ -433,9 +434,13 @@ def _wait_line(p, pattern: str, timeout_s: float = 120) -> list[str]:
 
 @needs_netns
 def test_launcher_removes_the_link_on_ctrl_c():
-    p = _launcher('--netns', '--duration', '60', '--passive', '--no-record')
+    """Ctrl-C once the simulator runs (its plant built: a node still starting may take
+    longer than the launcher's first stop timeout on a loaded host, which is not what
+    this test is about): exit 130, the link removed."""
+    p = _launcher('--netns', '--duration', '60', '--passive', '--no-record',
+                  stderr=subprocess.STDOUT)
     try:
-        _wait_line(p, r'started sim \(pid')
+        _wait_line(p, r'\[rail_sim\]: plant: ', 300)
         assert _our_namespaces(p.pid)
         p.send_signal(2)
         out, err = p.communicate(timeout=120)
@@ -443,7 +448,7 @@ def test_launcher_removes_the_link_on_ctrl_c():
         if p.poll() is None:
             p.kill()
             p.wait()
-    assert p.returncode == 130, out[-2000:] + err[-2000:]
+    assert p.returncode == 130, out[-3000:]
     assert 'netns: namespaces and veth removed' in out
     assert not _our_namespaces(p.pid) and f'rl{p.pid}p' not in _host_links()
 
