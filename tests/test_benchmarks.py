@@ -29,6 +29,11 @@ CASES = [
      rf'real-time factor {_NUMBER}x', False),
     ('bench_closed_loop.py', ['--seconds', '0.5', '--rounds', '1'],
      rf'RATIO numpy / compiled modal: {_NUMBER}x; real-time factor {_NUMBER}x', False),
+    ('bench_sweep.py', ['--length', '300', '--speeds', '80,120'],
+     rf'RATIO serial / 2 workers: {_NUMBER}x cold, {_NUMBER}x with the cluster start, '
+     rf'{_NUMBER}x warm on warmed workers; cold / warm cache: {_NUMBER}x serial, '
+     rf'{_NUMBER}x 2 workers; real-time factor {_NUMBER}x serial cold, {_NUMBER}x 2 workers',
+     False),
     ('bench_bag_decode.py', ['--minutes', '0.05', '--generic-messages', '100', '--repeat',
                              '1'], rf'RATIO bulk/generic: {_NUMBER}x', False),
     ('bench_publish.py', ['--n', '20'],

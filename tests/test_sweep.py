@@ -8,9 +8,11 @@ address comes back through ``--scheduler-file``), with the venv's ``dask`` comma
 Workers run one thread, with their own cache directory (``RAIL_CACHE_DIR``).
 
 Same numbers: a worker runs the same code on the same inputs as the serial run, so the
-results agree to rounding at most (a worker's BLAS runs one thread: the summation order of
-a matrix product may differ).  :data:`RTOL` allows a few thousand eps: far below any
-figure printed (3 decimals) and far below any effect of a different input (a seed, a speed).
+results agree to rounding: the summation order inside a BLAS product depends on the memory
+alignment of its operands, which depends on what the process ran before (a passive run
+after another run differs from the same run first in a process by up to about 100 eps).
+:data:`RTOL` allows 4096 eps: far below any figure printed (3 decimals) and far below the
+effect of any different input (a seed, a speed).
 """
 import fcntl
 import json

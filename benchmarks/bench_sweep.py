@@ -1,0 +1,139 @@
+"""Benchmark: a ``rail evaluate`` sweep serially and on a local Dask cluster, cold and warm
+cache.
+
+The sweep: a shipped controller (best-parallel) at four speeds (80, 120, 160, 200 km/h),
+2 km of ERRI-high track each, on the full model with the actuator model and sensor noise
+(its linear run exceeds the limits at every speed: each run is repeated step by step with
+the limits applied, as ``rail evaluate`` does).  In one process, in this order:
+
+1. serial, cold cache (an empty cache directory, the in-memory caches emptied): the
+   baseline, what ``rail evaluate --speed 80,120,160,200`` costs the first time;
+2. serial, warm cache (the same directory: passive references, track inputs and
+   discretised plants read back);
+3. a local cluster of ``--workers`` processes started (timed: processes, imports);
+4. that cluster, cold cache (a second empty directory; the workers' first runs also load
+   the compiled kernels);
+5. that cluster, warm cache;
+6. that cluster again, warm cache (the workers warmed up: what a second sweep on a running
+   cluster, or a long sweep, costs per run).
+
+A warm-up run (300 m) first loads the compiled kernels in this process, so that the
+serial baseline does not pay it; the workers do (inside their first run), as a real
+``--workers`` sweep does.  Prints each wall time, the real-time factor (simulated seconds
+of active and passive runs per wall second) and the ratios; checks that every sweep gives
+the same numbers (to rounding: :data:`RTOL`).  No timing assertions.
+
+Run:  .venv/bin/python benchmarks/bench_sweep.py [--length 2000] [--speeds 80,120,160,200]
+      [--workers 2]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')     # one BLAS thread, as a Dask worker
+
+import numpy as np
+
+from rail_core.control import evaluation as ev
+from rail_core.control.controller_file import load_controller
+from rail_core.control.sweep import Call, Executor
+from rail_core.report import to_jsonable
+from rail_core.sim.cache import DiskCache
+from rail_core.track import inputs
+
+#: Agreement asked of the sweeps (relative): the same code on the same inputs in another
+#: process agrees to rounding only -- the summation order of a BLAS product depends on the
+#: memory alignment of its operands, which depends on what the process ran before (here
+#: about 100 eps at most); the limit of tests/test_sweep.py.
+RTOL = 4096 * np.finfo(float).eps
+CONTROLLER = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'controllers' / 'best-parallel.json'
+
+
+def _forget_in_memory() -> None:
+    """Empty this process's in-memory caches (what a new ``rail`` process starts with)."""
+    inputs.run_inputs.cache_clear()
+    ev._passive_cached.cache_clear()
+    ev._passive_statistics.cache_clear()
+    ev._vehicle.cache_clear()
+
+
+def _sweep(executor, ctrl, specs, cache) -> tuple[float, list]:
+    calls = [Call(ev.evaluate, (ctrl, s), dict(cache=cache), f'{s.speed_kmh:g} km/h')
+             for s in specs]
+    _forget_in_memory()
+    t0 = time.perf_counter()
+    out = executor.map(calls)
+    return time.perf_counter() - t0, out
+
+
+def _flat(obj, path='') -> dict:
+    if isinstance(obj, dict):
+        return {p: v for k, x in obj.items() for p, v in _flat(x, f'{path}/{k}').items()}
+    if isinstance(obj, list):
+        return {p: v for i, x in enumerate(obj) for p, v in _flat(x, f'{path}/{i}').items()}
+    return {path: obj}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--length', type=float, default=2000.0, help='track length per run (m)')
+    ap.add_argument('--speeds', default='80,120,160,200', help='speeds (km/h)')
+    ap.add_argument('--workers', type=int, default=2, help='worker processes')
+    args = ap.parse_args(argv)
+    ctrl = load_controller(CONTROLLER)
+    specs = [ev.EvalSpec(speed_kmh=float(v), length_m=args.length)
+             for v in args.speeds.split(',')]
+    ev.evaluate(ctrl, ev.EvalSpec(length_m=300.0))              # kernels loaded here
+    times, results = {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        serial_cache = DiskCache(Path(tmp) / 'serial')
+        cluster_cache = DiskCache(Path(tmp) / 'cluster')
+        serial = Executor()
+        times['serial cold'], results['serial cold'] = _sweep(serial, ctrl, specs, serial_cache)
+        times['serial warm'], results['serial warm'] = _sweep(serial, ctrl, specs, serial_cache)
+        t0 = time.perf_counter()
+        with Executor(workers=args.workers) as ex:
+            times['cluster start'] = time.perf_counter() - t0
+            for name, cache in (('cluster cold', cluster_cache), ('cluster warm', cluster_cache),
+                                ('cluster warm again', cluster_cache)):
+                times[name], results[name] = _sweep(ex, ctrl, specs, cache)
+    base = _flat(to_jsonable(results['serial cold']))
+    worst = 0.0
+    for r in results.values():
+        flat = _flat(to_jsonable(r))
+        assert flat.keys() == base.keys()
+        for p, v in flat.items():
+            if isinstance(v, float) and isinstance(base[p], float):
+                worst = max(worst, abs(v - base[p]) / max(abs(base[p]), 1e-300))
+            elif v != base[p]:
+                worst = float('inf')
+    same = worst <= RTOL
+    sim_s = 2 * sum(r['duration_s'] for r in results['serial cold'])   # active + passive
+    limited = sum(r['limits_applied'] for r in results['serial cold'])
+    print(f'{len(specs)} runs of {args.length:g} m at {args.speeds} km/h '
+          f'({sim_s / 2:.0f} s simulated each of active and passive; limits applied in '
+          f'{limited} of {len(specs)}); {args.workers} workers; cores {os.cpu_count()}, '
+          f'load average {os.getloadavg()[0]:.1f}')
+    for name, t in times.items():
+        rtf = '' if name == 'cluster start' else f'   real-time factor {sim_s / t:7.1f}x'
+        print(f'{name:20s} {t:8.2f} s{rtf}')
+    print(f'same numbers in every sweep: {same} (largest relative difference to serial '
+          f'cold {worst:.1e}, {worst / np.finfo(float).eps:.0f} eps; allowed {RTOL:.1e})')
+    w = args.workers
+    print(f'RATIO serial / {w} workers: {times["serial cold"] / times["cluster cold"]:.2f}x '
+          f'cold, {times["serial cold"] / (times["cluster start"] + times["cluster cold"]):.2f}x'
+          f' with the cluster start, {times["serial warm"] / times["cluster warm again"]:.2f}x '
+          f'warm on warmed workers; cold / warm cache: '
+          f'{times["serial cold"] / times["serial warm"]:.2f}x serial, '
+          f'{times["cluster cold"] / times["cluster warm"]:.2f}x {w} workers; '
+          f'real-time factor {sim_s / times["serial cold"]:.1f}x serial cold, '
+          f'{sim_s / times["cluster warm again"]:.1f}x {w} workers warm')
+    return 0 if same else 1
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
