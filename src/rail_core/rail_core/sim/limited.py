@@ -32,7 +32,8 @@ from rail_core.statespace import NamedStateSpace
 __all__ = ['simulate_limited', 'real_modal_form', 'CHUNK', 'COND_LIMIT', 'CHECK_TOL']
 
 #: Samples per chunk: the disturbance's share and the state trajectory of a chunk are held
-#: at a time (a few MB for the vehicle model), so a long run never holds them whole.
+#: at a time (under 1 MB each for the vehicle model, so they stay in the processor's
+#: cache), and a long run never holds them whole.
 CHUNK = 1024
 #: Largest condition number of the modal transform accepted (it bounds the rounding the
 #: transform adds, relative to the state's size: COND_LIMIT * eps).

@@ -18,9 +18,12 @@ same numbers as the textbook loop :func:`step_loop_reference` but run the recurs
 
 * ``'modal'``: eigen-decomposition ``A_d = V diag(lambda) V^-1``; the ``n`` decoupled
   first-order recursions ``z_{k+1} = lambda z_k + g_k`` (one per real mode or per
-  conjugate pair) are run with a block-parallel scan (sqrt(T) vectorised numpy steps per
-  chunk of ``T`` samples instead of ``T``), the input projection ``g = V^-1 [B_d N_d] v``
-  and the output map ``y = Re(C V z)`` are one BLAS matrix product each per chunk;
+  conjugate pair) are run by the compiled kernel ``modal_scan`` (:mod:`rail_core.compiled`)
+  or, without numba or for a short run before numba is loaded, with a block-parallel
+  scan (sqrt(T) vectorised numpy steps per chunk of ``T`` samples instead of ``T``); the
+  input projection ``g = V^-1 [B_d N_d] v`` (over the inputs that reach a state, the
+  disturbance part factored to its numerical rank) and the output map ``y = Re(C V z)``
+  are BLAS matrix products per chunk;
 * ``'hybrid'``: when a few eigenvalues are defective or badly conditioned (Jordan blocks,
   double integrators, rigid-body modes) they are split off with an ordered real Schur
   form and a Sylvester equation; that small block runs with the block scan below, the
