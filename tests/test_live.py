@@ -334,9 +334,10 @@ def _check_wz(messages, published):
             want = [ride_index_wz(acc[:, j], 1000.0) for j in range(4)]
             assert np.allclose(wz, want, rtol=1e-12, atol=0), (wz, want)
             compared += 1
-    print(f'rolling Wz: {len(messages)} messages, {compared} compared with the offline Wz; '
-          f"held {[m['held'] for _, m in messages]}, test lacks "
-          f"{[sum(s not in published for s in range(m['first_stamp_ns'], m['last_stamp_ns'] + 1, 10**6)) for _, m in messages]}")
+    # a window with a sample the live view lost (held) is not the offline Wz of the
+    # simulator's samples: compared are the windows without
+    print(f'rolling Wz: {len(messages)} messages, {compared} compared with the offline Wz '
+          f"(samples held per window: {[m['held'] for _, m in messages]})")
 
 
 def test_a_stopped_live_view_never_paces_the_lockstep_loop(ros_env, tmp_path):

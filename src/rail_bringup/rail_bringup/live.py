@@ -46,7 +46,7 @@ the signal subscriptions in batches, every :data:`TAKE_PERIOD_S`, as the recorde
 (``take_message`` in a timer: a fraction of an executor callback per message), and a
 channel nobody subscribes to costs no encoding. The rolling Wz is recomputed from a
 ring buffer of the last ``window_s`` (4 filter runs, about 30 ms a second at 1 kHz and
-10 s), not per sample. ``benchmarks/bench_live.py`` measures the loop's latency with
+10 s), not per sample, and only while a client subscribes to it and new samples came. ``benchmarks/bench_live.py`` measures the loop's latency with
 and without a live view that a client drains.
 """
 from __future__ import annotations
@@ -56,7 +56,6 @@ import json
 import math
 import socket
 import sys
-import time
 from pathlib import Path
 from typing import Dict, Optional, Sequence
 

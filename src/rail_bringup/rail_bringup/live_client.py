@@ -39,8 +39,8 @@ class FoxgloveClient:
 
     :meth:`recv` returns the next message: ``('json', dict)`` for a text frame,
     ``('message', (subscription id, log time ns, payload bytes))`` for messageData,
-    ``('time', ns)`` for the server's time, ``('binary', bytes)`` for another binary op; pings are answered, a close raises
-    ConnectionError. The channels advertised and not unadvertised are kept in
+    ``('time', ns)`` for the server's time, ``('binary', bytes)`` for another binary op;
+    pings are answered, a close raises ConnectionError. The channels advertised and not unadvertised are kept in
     :attr:`channels` (by channel id), their topics in :attr:`advertised`.
     """
 
