@@ -8,7 +8,7 @@ imports made inside functions, and imports that break the layering of ``rail_cor
 The layering: every import between sub-packages of ``rail_core`` points down this list
 (a module may import its own sub-package and any lower layer, never a higher one):
 
-    0  statespace, report, compiled, signals, plotting   (the base)
+    0  statespace, report, compiled, signals, plotting, spectra   (the base)
     1  comfort, model
     2  track
     3  sim, coupling, reduction, bag
@@ -34,6 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ('rail_core', 'rail_msgs_py', 'rail_sim_node', 'rail_controller_node',
             'rail_recorder', 'rail_bringup')
 LAYERS = {'statespace': 0, 'report': 0, 'compiled': 0, 'signals': 0, 'plotting': 0,
+          'spectra': 0,
           'data': 0, 'comfort': 1, 'model': 1, 'track': 2, 'sim': 3, 'coupling': 3,
           'reduction': 3, 'bag': 3, 'control': 4, 'cli': 5}
 #: Top-level modules that may be imported inside a function (slow or optional imports).

@@ -44,9 +44,8 @@ from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
-from scipy.signal import welch
 
-from rail_core import comfort
+from rail_core import comfort, spectra
 from rail_core.bag.info import completeness_warnings, is_lockstep, sample_completeness
 from rail_core.bag.reader import BagError, TopicSeries, read_topics
 from rail_core.plotting import FREQUENCY_LABEL, Curve, Hist, Panel, figure
@@ -648,7 +647,7 @@ def weighted_psd(x: np.ndarray, fs: float, direction: str) -> Tuple[np.ndarray, 
     Hamming window, 8 sections, 50 % overlap)."""
     y = _thesis_filter(direction).apply(x, fs, mirror=True)
     nper = max(16, int(2 * y.size / 9))
-    return welch(y, fs=fs, window='hamming', nperseg=nper, noverlap=nper // 2)
+    return spectra.welch(y, fs, nper, nper // 2)
 
 
 def _decimate(t, x, n_max=20000):

@@ -6,8 +6,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from scipy.signal import welch
-
+from rail_core import spectra
 from rail_core.cli import CliError, checks
 from rail_core.report import format_table, print_json
 from rail_core.sim.cases import (MAX_RUN_BYTES, RunSpec, appendix_d_tables, case_spec,
@@ -137,7 +136,7 @@ def write_plots(run, out: Path) -> list[Path]:
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(8, 5))
     for nm in ('acc_z_B1_C', 'acc_z_C_C', 'acc_y_B1_C', 'acc_front_right'):
-        f, P = welch(run[nm], fs=run.fs_hz, window='hamming', nperseg=min(run.t.size // 4.5 // 1, 8192))
+        f, P = spectra.welch(run[nm], run.fs_hz, min(int(run.t.size // 4.5), 8192))
         ax.loglog(f[1:], P[1:], lw=0.8, label=nm)
     ax.set_xlim(0.2, 100)
     ax.set_xlabel('frequency (Hz)')

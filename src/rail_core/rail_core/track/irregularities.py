@@ -45,7 +45,8 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
-from scipy import signal
+
+from rail_core import spectra
 
 __all__ = [
     'CHANNELS', 'CSV_COLUMNS', 'TWO_B0_M', 'TrackFileError', 'TrackRecord',
@@ -682,8 +683,7 @@ def welch_psd(track: TrackRecord, channel: str, *, sections: int = 8,
         raise ValueError(f'track too short for a {sections}-section Welch estimate: '
                          f'{x.size} samples')
     noverlap = int(overlap * nperseg)
-    f, p = signal.welch(x, fs=1.0 / track.dx_m, window='hamming', nperseg=nperseg,
-                        noverlap=noverlap, detrend='constant', scaling='density')
+    f, p = spectra.welch(x, 1.0 / track.dx_m, nperseg, noverlap)
     return f, p
 
 
