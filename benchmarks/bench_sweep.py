@@ -10,18 +10,21 @@ the limits applied, as ``rail evaluate`` does).  In one process, in this order:
    baseline, what ``rail evaluate --speed 80,120,160,200`` costs the first time;
 2. serial, warm cache (the same directory: passive references, track inputs and
    discretised plants read back);
-3. a local cluster of ``--workers`` processes started (timed: processes, imports);
-4. that cluster, cold cache (a second empty directory; the workers' first runs also load
-   the compiled kernels);
+3. a local cluster of ``--workers`` processes started (timed: processes, imports, the
+   compiled kernels loaded in every worker);
+4. that cluster, cold cache (a second empty directory);
 5. that cluster, warm cache;
-6. that cluster again, warm cache (the workers warmed up: what a second sweep on a running
-   cluster, or a long sweep, costs per run).
+6. that cluster again, warm cache (what a second sweep on a running cluster, or a long
+   sweep, costs per run).
 
-A warm-up run (300 m) first loads the compiled kernels in this process, so that the
-serial baseline does not pay it; the workers do (inside their first run), as a real
-``--workers`` sweep does.  Prints each wall time, the real-time factor (simulated seconds
+Before each sweep the in-memory caches are emptied, in this process and in the workers,
+so that "warm" means the disk cache only.  A warm-up run (300 m) first loads the compiled
+kernels in this process, so that the serial baseline does not pay it; the workers pay it
+in the cluster start (a ``--workers`` command pays both).  Prints each wall time, the real-time factor (simulated seconds
 of active and passive runs per wall second) and the ratios; checks that every sweep gives
-the same numbers (to rounding: :data:`RTOL`).  No timing assertions.
+the same numbers (to rounding: :data:`RTOL`).  On a loaded host the wall times mostly
+measure the load: the CPU time of the busiest process (each run's thread time, summed per
+process) gives the ratio the sweep would reach on free cores.  No timing assertions.
 
 Run:  .venv/bin/python benchmarks/bench_sweep.py [--length 2000] [--speeds 80,120,160,200]
       [--workers 2]
@@ -61,13 +64,32 @@ def _forget_in_memory() -> None:
     ev._vehicle.cache_clear()
 
 
+def _warm_up() -> None:
+    """What a process pays before its first run: imports, compiled kernels loaded."""
+    ev.evaluate(load_controller(CONTROLLER), ev.EvalSpec(length_m=300.0))
+
+
+def _timed_evaluate(ctrl, spec, cache):
+    """``(result, cpu_s, pid)``: :func:`evaluate` and the CPU time of the thread that ran
+    it (what the run cost, whatever else the host runs)."""
+    t0 = time.thread_time()
+    r = ev.evaluate(ctrl, spec, cache=cache)
+    return r, time.thread_time() - t0, os.getpid()
+
+
 def _sweep(executor, ctrl, specs, cache) -> tuple[float, list]:
-    calls = [Call(ev.evaluate, (ctrl, s), dict(cache=cache), f'{s.speed_kmh:g} km/h')
+    calls = [Call(_timed_evaluate, (ctrl, s), dict(cache=cache), f'{s.speed_kmh:g} km/h')
              for s in specs]
     _forget_in_memory()
+    if executor.client is not None:               # the workers' memory too: a fair warm
+        executor.client.run(_forget_in_memory)
     t0 = time.perf_counter()
     out = executor.map(calls)
-    return time.perf_counter() - t0, out
+    wall = time.perf_counter() - t0
+    per_process: dict[int, float] = {}
+    for _, cpu, pid in out:
+        per_process[pid] = per_process.get(pid, 0.0) + cpu
+    return wall, [r for r, _, _ in out], max(per_process.values())
 
 
 def _flat(obj, path='') -> dict:
@@ -87,20 +109,22 @@ def main(argv=None) -> int:
     ctrl = load_controller(CONTROLLER)
     specs = [ev.EvalSpec(speed_kmh=float(v), length_m=args.length)
              for v in args.speeds.split(',')]
-    ev.evaluate(ctrl, ev.EvalSpec(length_m=300.0))              # kernels loaded here
-    times, results = {}, {}
+    _warm_up()                                                 # kernels loaded here
+    times, results, busiest = {}, {}, {}
     with tempfile.TemporaryDirectory() as tmp:
         serial_cache = DiskCache(Path(tmp) / 'serial')
         cluster_cache = DiskCache(Path(tmp) / 'cluster')
         serial = Executor()
-        times['serial cold'], results['serial cold'] = _sweep(serial, ctrl, specs, serial_cache)
-        times['serial warm'], results['serial warm'] = _sweep(serial, ctrl, specs, serial_cache)
+        for name in ('serial cold', 'serial warm'):
+            times[name], results[name], busiest[name] = _sweep(serial, ctrl, specs,
+                                                               serial_cache)
         t0 = time.perf_counter()
         with Executor(workers=args.workers) as ex:
+            ex.client.run(_warm_up)
             times['cluster start'] = time.perf_counter() - t0
             for name, cache in (('cluster cold', cluster_cache), ('cluster warm', cluster_cache),
                                 ('cluster warm again', cluster_cache)):
-                times[name], results[name] = _sweep(ex, ctrl, specs, cache)
+                times[name], results[name], busiest[name] = _sweep(ex, ctrl, specs, cache)
     base = _flat(to_jsonable(results['serial cold']))
     worst = 0.0
     for r in results.values():
@@ -119,7 +143,9 @@ def main(argv=None) -> int:
           f'{limited} of {len(specs)}); {args.workers} workers; cores {os.cpu_count()}, '
           f'load average {os.getloadavg()[0]:.1f}')
     for name, t in times.items():
-        rtf = '' if name == 'cluster start' else f'   real-time factor {sim_s / t:7.1f}x'
+        rtf = '' if name == 'cluster start' else (
+            f'   real-time factor {sim_s / t:7.1f}x   CPU of the busiest process '
+            f'{busiest[name]:6.2f} s')
         print(f'{name:20s} {t:8.2f} s{rtf}')
     print(f'same numbers in every sweep: {same} (largest relative difference to serial '
           f'cold {worst:.1e}, {worst / np.finfo(float).eps:.0f} eps; allowed {RTOL:.1e})')
@@ -132,6 +158,9 @@ def main(argv=None) -> int:
           f'{times["cluster cold"] / times["cluster warm"]:.2f}x {w} workers; '
           f'real-time factor {sim_s / times["serial cold"]:.1f}x serial cold, '
           f'{sim_s / times["cluster warm again"]:.1f}x {w} workers warm')
+    print(f'RATIO by CPU time of the busiest process (what the wall time would be on {w} '
+          f'free cores): serial / {w} workers {busiest["serial cold"] / busiest["cluster cold"]:.2f}x '
+          f'cold, {busiest["serial warm"] / busiest["cluster warm again"]:.2f}x warm')
     return 0 if same else 1
 
 

@@ -1,9 +1,12 @@
 """The on-disk cache of passive references, track inputs and discretised plants.
 
 Every test uses its own directory (``RAIL_CACHE_DIR`` or an explicit path), never the
-user's.  A hit must give the same numbers as no cache, bit for bit (the cache stores the
-float64 values themselves); any changed input must miss; a damaged entry must be noticed,
-warned about and recomputed; ``--no-cache`` must neither read nor write.
+user's.  A hit must give the numbers of the run that wrote the entry, bit for bit (the
+cache stores the float64 values themselves), and the numbers of a run without the cache to
+rounding (:data:`RTOL`: the same computation at another point of a process's history can
+differ by ~100 eps, the summation order of a BLAS product following the memory alignment
+of its operands); any changed input must miss; a damaged entry must be noticed, warned
+about and recomputed; ``--no-cache`` must neither read nor write.
 """
 import dataclasses
 import json
@@ -28,6 +31,7 @@ from rail_core.sim.simulation import discretize
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = EvalSpec(speed_kmh=120.0, length_m=300.0)
+RTOL = 4096 * np.finfo(float).eps
 
 
 @pytest.fixture(scope='module')
@@ -42,6 +46,26 @@ def uncached(controller):
 
 def _canon(result) -> str:
     return json.dumps(to_jsonable(result), sort_keys=True)
+
+
+def _flat(obj, path=''):
+    if isinstance(obj, dict):
+        return {p: v for k, x in obj.items() for p, v in _flat(x, f'{path}/{k}').items()}
+    if isinstance(obj, list):
+        return {p: v for i, x in enumerate(obj) for p, v in _flat(x, f'{path}/{i}').items()}
+    return {path: obj}
+
+
+def assert_close(a, b):
+    """The same results to rounding (strings, flags and counts exactly)."""
+    fa, fb = _flat(json.loads(a) if isinstance(a, str) else to_jsonable(a)), \
+        _flat(json.loads(b) if isinstance(b, str) else to_jsonable(b))
+    assert fa.keys() == fb.keys()
+    for k, x in fa.items():
+        if isinstance(x, float) and isinstance(fb[k], float):
+            assert x == pytest.approx(fb[k], rel=RTOL, abs=0.0), k
+        else:
+            assert x == fb[k], k
 
 
 def _entries(root: Path, kind: str | None = None) -> list[Path]:
@@ -61,13 +85,14 @@ def test_the_directory_follows_the_environment(monkeypatch, tmp_path):
 
 
 def test_a_hit_gives_the_same_numbers_and_writes_nothing(controller, uncached, tmp_path):
-    assert _canon(evaluate(controller, SPEC, cache=tmp_path)) == uncached       # cold
+    cold = _canon(evaluate(controller, SPEC, cache=tmp_path))
+    assert_close(cold, uncached)
     kinds = {p.relative_to(tmp_path).parts[0] for p in _entries(tmp_path)}
     assert kinds == {'passive_reference', 'track_inputs', 'discrete_plant'}
     before = {p: p.stat().st_mtime_ns for p in _entries(tmp_path)}
     with warnings.catch_warnings():
         warnings.simplefilter('error', CacheWarning)
-        assert _canon(evaluate(controller, SPEC, cache=tmp_path)) == uncached   # warm
+        assert _canon(evaluate(controller, SPEC, cache=tmp_path)) == cold       # warm
     assert {p: p.stat().st_mtime_ns for p in _entries(tmp_path)} == before
 
 
@@ -83,7 +108,7 @@ def test_a_changed_input_misses(controller, tmp_path, change):
     r = evaluate(ctrl, dataclasses.replace(SPEC, **change), cache=tmp_path)
     new = set(_entries(tmp_path, 'passive_reference')) - first
     assert len(new) == 1
-    assert _canon(r) == _canon(evaluate(ctrl, dataclasses.replace(SPEC, **change)))
+    assert_close(r, evaluate(ctrl, dataclasses.replace(SPEC, **change)))
 
 
 def test_a_changed_model_parameter_changes_every_model_key(tmp_path):
@@ -139,10 +164,10 @@ def test_a_damaged_entry_is_recomputed_with_a_warning(controller, uncached, tmp_
         damage(path)
     with pytest.warns(CacheWarning, match='unusable'):
         r = evaluate(controller, SPEC, cache=tmp_path)
-    assert _canon(r) == uncached
+    assert_close(r, uncached)
     with warnings.catch_warnings():                   # repaired: the next run is a clean hit
         warnings.simplefilter('error', CacheWarning)
-        assert _canon(evaluate(controller, SPEC, cache=tmp_path)) == uncached
+        assert _canon(evaluate(controller, SPEC, cache=tmp_path)) == _canon(r)
 
 
 def _store_many(directory, seed, n):
@@ -187,8 +212,7 @@ def test_no_cache_neither_reads_nor_writes(controller, uncached, tmp_path):
     off = _rail(args + ['--no-cache'], tmp_path / 'cache')
     assert off.returncode == 0, off.stderr
     assert not (tmp_path / 'cache').exists()                          # wrote nothing
-    assert _canon(json.loads(off.stdout)) == _canon(
-        dict(json.loads(uncached), controller_file=str(ctrl)))
+    assert_close(json.loads(off.stdout), dict(json.loads(uncached), controller_file=str(ctrl)))
     on = _rail(args, tmp_path / 'cache')
     assert on.returncode == 0, on.stderr
     assert json.loads(on.stdout) == json.loads(off.stdout)

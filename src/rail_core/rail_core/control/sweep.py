@@ -37,6 +37,8 @@ __all__ = ['Call', 'Executor', 'Progress', 'SweepError', 'NO_WORKER_TIMEOUT_S']
 NO_WORKER_TIMEOUT_S = 120.0
 #: Interval at which a running sweep looks at its calls and the cluster (s).
 _POLL_S = 0.5
+#: The dask setting of the environment a nanny gives the worker processes it starts.
+_SPAWN_ENV = 'distributed.nanny.pre-spawn-environ'
 
 
 class SweepError(RuntimeError):
@@ -166,6 +168,7 @@ class Executor:
         self.close()
 
     def _start(self) -> None:
+        import dask.config
         from distributed import Client, LocalCluster
         if self.scheduler is not None:
             try:
@@ -174,9 +177,15 @@ class Executor:
                 raise SweepError(f'cannot reach the Dask scheduler {self.scheduler} '
                                  f'({type(exc).__name__}: {exc})', []) from None
             return
-        self._cluster = LocalCluster(n_workers=int(self.workers), threads_per_worker=1,
-                                     processes=True, host='127.0.0.1',
-                                     dashboard_address=None, silence_logs=logging.ERROR)
+        # dask's nannies start workers with MALLOC_TRIM_THRESHOLD_=65536, which switches
+        # off glibc's adaptive mmap threshold: every large array of a run is then mapped
+        # and unmapped afresh, and a run took 1.7x the CPU time of the same run in this
+        # process (measured: 0.26 s against 0.15 s of thread time, 1 km at 120 km/h).
+        # None unsets it (dask's documented way); the worker's malloc is then the default.
+        with dask.config.set({f'{_SPAWN_ENV}.MALLOC_TRIM_THRESHOLD_': None}):
+            self._cluster = LocalCluster(n_workers=int(self.workers), threads_per_worker=1,
+                                         processes=True, host='127.0.0.1',
+                                         dashboard_address=None, silence_logs=logging.ERROR)
         self.client = Client(self._cluster)
 
     def close(self) -> None:
