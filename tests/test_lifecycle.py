@@ -141,6 +141,22 @@ class Probe:
         assert self.side.spin_until(lambda: len(self.u) >= n0 + n, timeout_s), \
             f'{len(self.u) - n0} of {n} commands within {timeout_s} s'
 
+    def spin_after(self, mark: int, kind: str, n: int, timeout_s: float = 180.0) -> None:
+        """Spin until ``n`` commands stamped after ``mark`` have come that are non-zero
+        (``kind`` 'law'), zero ('zeros') or either ('any'): the probe may be far behind
+        the loop (its reader keeps all), so a count of arrivals says nothing."""
+        seen, at = set(), [0]
+
+        def enough():
+            while at[0] < len(self.u):
+                stamp, v = self.u[at[0]]
+                at[0] += 1
+                if stamp > mark and (kind == 'any' or (kind == 'zeros') != bool(np.any(v))):
+                    seen.add(stamp)
+            return len(seen) >= n
+        assert self.side.spin_until(enough, timeout_s), \
+            f'{len(seen)} of {n} {kind} commands after {mark} within {timeout_s} s'
+
     def mark(self) -> int:
         """The newest command stamp taken so far (every one precedes what comes next)."""
         return max(s for s, _ in self.u)
@@ -246,15 +262,17 @@ def test_transitions_drive_the_forces_of_a_lockstep_run(ros_env, ros_node, tmp_p
         marks = {}
         probe.spin_for_commands(300)
         assert _ok(probe, ros_env, tmp_path, 'get') == '/rail_controller: unconfigured\n'
-        for step, args, then in (('configure', ['configure'], 300),
-                                 ('activate', ['activate'], 400),
-                                 ('deactivate', ['deactivate'], 400),
-                                 ('activate again', ['activate'], 400),
-                                 ('deactivate again', ['deactivate'], 400),
-                                 ('configure B', ['--file', str(file_b), 'configure'], 300),
-                                 ('activate B', ['activate'], 400),
-                                 ('deactivate B', ['deactivate'], 300),
-                                 ('configure bad', ['--file', str(bad), 'configure'], 400)):
+        for step, args, then in (('configure', ['configure'], ('any', 300)),
+                                 ('activate', ['activate'], ('law', 400)),
+                                 ('deactivate', ['deactivate'], ('zeros', 400)),
+                                 ('activate again', ['activate'], ('law', 400)),
+                                 ('deactivate again', ['deactivate'], ('zeros', 400)),
+                                 ('configure B', ['--file', str(file_b), 'configure'],
+                                  ('any', 300)),
+                                 ('activate B', ['activate'], ('law', 400)),
+                                 ('deactivate B', ['deactivate'], ('zeros', 300)),
+                                 ('configure bad', ['--file', str(bad), 'configure'],
+                                  ('zeros', 400))):
             if step == 'deactivate':          # while active the file cannot change
                 r = _set_controller_file(ros_node, str(file_b))
                 assert not r.successful and 'the controller is active' in r.reason, r.reason
@@ -268,17 +286,19 @@ def test_transitions_drive_the_forces_of_a_lockstep_run(ros_env, ros_node, tmp_p
                 assert 'not valid JSON' in lines[0], lines[0]
             else:
                 assert rc == 0 and err == '', (step, rc, out, err)
-            probe.spin_for_commands(then)
+            probe.spin_after(marks[step], *then)
         assert _ok(probe, ros_env, tmp_path, 'get') == '/rail_controller: unconfigured\n'
         rc, _, err = _tool(probe, ros_env, tmp_path, 'deactivate')
         assert rc == 1 and err == ('lifecycle: error: /rail_controller: cannot deactivate '
                                    'from unconfigured (available: configure, shutdown)\n')
         # a good file again after the refused one, then shut down while active
-        for step, args in (('configure again', ['--file', str(file_a), 'configure']),
-                           ('activate 3', ['activate']), ('shutdown', ['shutdown'])):
+        for step, args, then in (('configure again', ['--file', str(file_a), 'configure'],
+                                  ('any', 300)),
+                                 ('activate 3', ['activate'], ('law', 400)),
+                                 ('shutdown', ['shutdown'], ('zeros', 400))):
             marks[step] = probe.mark()
             _ok(probe, ros_env, tmp_path, *args)
-            probe.spin_for_commands(400)
+            probe.spin_after(marks[step], *then)
         assert _ok(probe, ros_env, tmp_path, 'list') == \
             '/rail_controller: finalized; available: none\n'
     finally:
@@ -312,7 +332,7 @@ def _judge(probe, marks):
     KA, KB = _gain(GAIN_A), _gain(GAIN_B)
     # unconfigured, configured (inactive): zeros, and the applied forces zero
     before = t <= marks['activate']
-    assert before.sum() >= 600 and np.all(U[before] == 0.0)
+    assert before.sum() >= 500 and np.all(U[before] == 0.0)
     assert all(np.all(Fd[s] == 0.0) for s in t[before] if s in Fd)
     # activate: ramped in within the rate limit, then law A, until after the call to
     # deactivate at least

@@ -31,7 +31,10 @@ reason)
                                     recording yields the CPU to the simulator and controller
                                     (it has a deep queue and only needs throughput on average)
 
-Subscriptions are created once a publisher of the topic is seen in the graph, with the
+The controller's transition events (:data:`EAGER_TOPICS`) are subscribed at start, with
+their known type, reliable and volatile: rcl publishes each transition once, and a reader
+made only after the publisher was discovered could miss the first. Other subscriptions
+are created once a publisher of the topic is seen in the graph, with the
 QoS adapted to all offers (reliable only if every publisher is reliable), the type taken
 from the graph (or checked against ``types``), and the publishers' QoS and type hash
 written into the channel metadata. Topics whose publisher never appears still get a
@@ -86,6 +89,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
+from rail_core.signals import CONTROLLER_TRANSITION_EVENT, TRANSITION_EVENT_TYPE
 from rail_msgs_py import schemas as _schemas
 from rail_msgs_py.executor import (StopRequests, init_rclpy, make_executor, set_niceness,
                                    spin_until)
@@ -146,6 +150,13 @@ SCHEMA = Schema(
           'queued (s)', check=lambda v: None if v >= 0 else
           f'drain_timeout_s: must be >= 0 s, got {v!r}'),
 )
+
+
+#: topics subscribed at start with their known type, not once a publisher is seen: their
+#: publisher sends a few volatile messages as soon as it is there (the controller's
+#: lifecycle transitions, the first moments after the node appears), which a reader made
+#: after its discovery could miss
+EAGER_TOPICS = {CONTROLLER_TRANSITION_EVENT: TRANSITION_EVENT_TYPE}
 
 
 def _receive_time(item) -> int:
@@ -224,6 +235,10 @@ class RecorderNode(RailNode):
         self._take_timer = self.create_timer(p['take_period_s'], self.take)
         self._flush_timer = self.create_timer(p['flush_period_s'], self._writer.flush)
         self.get_logger().info(f'recording {len(topics)} topics to {self.bag_path}')
+        for topic, msg_type in EAGER_TOPICS.items():
+            if topic in self._pending and self._pending[topic] in (None, msg_type):
+                self._subscribe(topic, msg_type, [])     # reliable, volatile: matches rcl's
+                del self._pending[topic]
         self._discover()
 
     # ------------------------------------------------------------------ discovery
@@ -253,7 +268,7 @@ class RecorderNode(RailNode):
 
     def _subscribe(self, topic: str, msg_type: str, infos) -> None:
         offered = [i.qos_profile for i in infos]
-        graph_hash = str(infos[0].topic_type_hash)
+        graph_hash = str(infos[0].topic_type_hash) if infos else ''
         local_hash = _schemas.type_hash(msg_type)
         if graph_hash.startswith('RIHS') and graph_hash != local_hash:
             self.get_logger().warning(f'{topic}: publisher type hash {graph_hash} differs '
