@@ -28,6 +28,7 @@ import os
 import sys
 import time
 import uuid
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
@@ -182,7 +183,11 @@ class Executor:
         # and unmapped afresh, and a run took 1.7x the CPU time of the same run in this
         # process (measured: 0.26 s against 0.15 s of thread time, 1 km at 120 km/h).
         # None unsets it (dask's documented way); the worker's malloc is then the default.
-        with dask.config.set({f'{_SPAWN_ENV}.MALLOC_TRIM_THRESHOLD_': None}):
+        # The scheduler's HTTP server (no dashboard) binds 127.0.0.1:8787, or another free
+        # port when that one is taken, with a warning that is not the user's business.
+        with dask.config.set({f'{_SPAWN_ENV}.MALLOC_TRIM_THRESHOLD_': None}), \
+                warnings.catch_warnings():
+            warnings.filterwarnings('ignore', message=r'Port \d+ is already in use')
             self._cluster = LocalCluster(n_workers=int(self.workers), threads_per_worker=1,
                                          processes=True, host='127.0.0.1',
                                          dashboard_address=None, silence_logs=logging.ERROR)
