@@ -20,11 +20,18 @@ and recorder; steps per second of wall time (and real-time factor), and the CPU 
 step of each process (user + system, between the first and the last sample; a figure the
 noise of a shared host moves far less than the wall time).
 
+Quality phase (``--quality SECONDS``): a recorded realtime run and a lock-step run of the
+same length on the same track, judged where it matters, as ratios in one run: the latency
+measurement -> command as the recorder received them (p99 against the floor measured just
+before; target <= 1.5x), samples answered within one period (>= 99 %), plant steps that
+applied a fresh answer (the simulator's ``fresh_answer_share``, >= 99 %), and Wz at the four
+positions realtime / lock-step over the stamps both bags hold (within 2 %).
+
 The executor is ``$RAIL_EXECUTOR`` (default events, see rail_msgs_py.executor);
 ``--executor single`` runs everything on the classic SingleThreadedExecutor for
 comparison, ``--no-gc-freeze`` without gc.freeze after start-up.
 
-    .venv/bin/python benchmarks/bench_realtime.py [--duration 10] [--controller FILE]
+    .venv/bin/python benchmarks/bench_realtime.py [--duration 10] [--controller FILE] [--quality 30]
 """
 from __future__ import annotations
 
@@ -276,6 +283,79 @@ def realtime_phase(tmp: Path, duration: float, ctl: str, rate: float,
             'trigger': trigger}
 
 
+def _recorded_run(tmp: Path, name: str, mode: str, duration: float, ctl: str,
+                  rate: float) -> Path:
+    """One recorded run (recorder, controller, simulator in ``mode``) on the default track;
+    the bag's path."""
+    env, bag = _env(), tmp / f'{name}.mcap'
+    out = open(tmp / f'{name}.log', 'w')
+    ps = [subprocess.Popen([PY, '-m', 'rail_recorder.recorder_node', '--ros-args',
+                            '-p', f'output:={bag}'], env=env, stdout=out,
+                           stderr=subprocess.STDOUT),
+          subprocess.Popen([PY, '-m', 'rail_controller_node.controller_node', '--ros-args',
+                            *_sched_args('ctl'), '-p', f'controller_file:={ctl}',
+                            '-p', f'mode:={mode}'], env=env, stdout=out,
+                           stderr=subprocess.STDOUT)]
+    if mode == 'realtime':      # the simulator starts at once: give the others a start
+        time.sleep(3.0)
+    sim = subprocess.Popen([PY, '-m', 'rail_sim_node.sim_node', '--ros-args',
+                            *_sched_args('sim'), '-p', f'mode:={mode}',
+                            '-p', f'rate_hz:={float(rate)}', '-p', f'duration_s:={duration}',
+                            '-p', 'min_subscribers:=2'], env=env, stdout=out,
+                           stderr=subprocess.STDOUT)
+    try:
+        sim.wait(duration * 50 + 120)
+    except subprocess.TimeoutExpired:
+        _stop(sim)
+    for p in reversed(ps):
+        _stop(p, timeout=30.0)
+    out.close()
+    if not bag.exists():
+        raise SystemExit(f'bench_realtime: the {name} run wrote no bag:\n'
+                         + Path(out.name).read_text()[-3000:])
+    return bag
+
+
+def _wz_on_common_stamps(a: Path, b: Path, rate: float) -> dict:
+    """Wz (eq. 2.1) at the four actuator positions of two bags over the measurement stamps
+    both hold (a realtime recording may miss its first samples or a few inside)."""
+    from rail_core.bag.reader import read_topics
+    from rail_core.comfort import ride_indices_wz
+    from rail_msgs_py.channels import ACC_CHANNELS
+    from rail_msgs_py.topics import MEASUREMENTS
+    cols = []
+    for path in (a, b):
+        m = read_topics(path, [MEASUREMENTS])[0][MEASUREMENTS]
+        idx = [m.names.index(c) for c in ACC_CHANNELS]
+        cols.append(dict(zip(m.stamp_ns.tolist(), m.values('position')[:, idx])))
+    common = sorted(set(cols[0]) & set(cols[1]))
+    wz = [ride_indices_wz(np.array([c[k] for k in common]), rate) for c in cols]
+    return {'samples': len(common), 'wz_a': dict(zip(ACC_CHANNELS, wz[0].tolist())),
+            'wz_b': dict(zip(ACC_CHANNELS, wz[1].tolist())),
+            'max_rel_diff': float(np.max(np.abs(wz[0] / wz[1] - 1.0)))}
+
+
+def quality_phase(tmp: Path, duration: float, ctl: str, rate: float, floor_s: float
+                  ) -> dict:
+    """The realtime loop's quality where it matters, as ratios in one run: the latency
+    measurement -> command as the recorder received them (its p99 against the floor, an
+    empty paced round trip measured just before), the share of samples answered within one
+    period, the share of plant steps that applied a fresh answer (the simulator's
+    ``fresh_answer_share``), and the realtime run's Wz at the four positions against a
+    lock-step run on the same track (the offline closed loop's numbers)."""
+    from rail_core.bag import analysis as bag_analysis
+    floor = floor_phase(floor_s)
+    rt_bag = _recorded_run(tmp, 'quality_realtime', 'realtime', duration, ctl, rate)
+    ls_bag = _recorded_run(tmp, 'quality_lockstep', 'lockstep', duration, ctl, rate)
+    run = bag_analysis.load_run(rt_bag)
+    fresh = [float(st['values']['fresh_answer_share']) for msg in run.diagnostics
+             for st in msg.get('status', []) if st['name'].endswith(': plant') and
+             bag_analysis._number(st['values'].get('fresh_answer_share')) is not None]
+    return {'floor': floor, 'answer_timing': run.answer_timing,
+            'fresh_answer_share': fresh[-1] if fresh else None,
+            'wz': _wz_on_common_stamps(rt_bag, ls_bag, rate)}
+
+
 def lockstep_phase(tmp: Path, duration: float, ctl: str, record: bool) -> dict:
     env = _env()
     log = tmp / f'lockstep_{int(record)}.npz'
@@ -345,6 +425,10 @@ def main(argv=None) -> int:
     ap.add_argument('--floor-duration', type=float, default=None,
                     help='the round-trip floor measured before each realtime phase (s; '
                          'default a third of --duration, 0 = none)')
+    ap.add_argument('--quality', type=float, default=0.0, metavar='SECONDS',
+                    help='also the quality phase: a recorded realtime run of SECONDS and a '
+                         'lock-step run on the same track (recorder-side latency against '
+                         'the floor, answers within a period, fresh answers, Wz)')
     ap.add_argument('--json', action='store_true')
     args = ap.parse_args(argv)
     if args.executor:
@@ -369,6 +453,10 @@ def main(argv=None) -> int:
             res['lockstep_recorded'] = lockstep_phase(tmp, args.lockstep_duration, ctl, True)
             res['lockstep_no_recorder'] = lockstep_phase(tmp, args.lockstep_duration, ctl,
                                                          False)
+        if args.quality > 0:
+            res['quality'] = quality_phase(
+                tmp, args.quality, ctl, args.rate,
+                args.quality / 3 if args.floor_duration is None else args.floor_duration)
     if args.json:
         print(json.dumps(res, indent=1))
         return 0
@@ -427,7 +515,29 @@ def main(argv=None) -> int:
         by = s['cpu_us_per_step_by_process']
         print(f"  CPU per step {s['cpu_us_per_step']:.0f} us: "
               + ', '.join(f'{k} {v:.0f}' for k, v in by.items() if v))
+    q = res.get('quality')
+    if q:
+        _print_quality(q, args.quality)
     return 0
+
+
+def _print_quality(q: dict, seconds: float) -> None:
+    at, fl, wz = q['answer_timing'], q['floor'], q['wz']
+    print(f'quality phase: a recorded realtime run of {seconds:g} s and a lock-step run on '
+          'the same track (targets in brackets)')
+    if at:
+        print(f"  meas -> command at the recorder: p50 {at['p50_us']:.0f} us, p99 "
+              f"{at['p99_us']:.0f} us; floor p99 {fl['p99_us']:.0f} us: ratio "
+              f"{at['p99_us'] / fl['p99_us']:.2f} (<= 1.5)")
+        print(f"  samples answered within one period {at['within_period_share']:.2%} "
+              f"(>= 99 %), answered at all {at['answered_share']:.2%}")
+    fr = q['fresh_answer_share']
+    print('  plant steps with a fresh answer '
+          + (f'{fr:.2%} (>= 99 %)' if fr is not None else 'not reported'))
+    print(f"  Wz realtime / lock-step over {wz['samples']} common samples: "
+          + ', '.join(f"{c.replace('acc_', '')} {wz['wz_a'][c] / wz['wz_b'][c]:.4f}"
+                      for c in wz['wz_a'])
+          + f"; max difference {wz['max_rel_diff']:.2%} (<= 2 %)")
 
 
 if __name__ == '__main__':
