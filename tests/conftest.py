@@ -1,7 +1,12 @@
 """Test-session set-up shared by every test file."""
 import os
+import sys
+from pathlib import Path
 
 import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from ros_helpers import stop_leftover_processes  # noqa: E402
 
 
 @pytest.fixture(autouse=True, scope='session')
@@ -15,3 +20,12 @@ def _rail_cache_in_a_temporary_directory(tmp_path_factory):
         os.environ.pop('RAIL_CACHE_DIR', None)
     else:
         os.environ['RAIL_CACHE_DIR'] = before
+
+
+@pytest.fixture(autouse=True)
+def _no_node_outlives_its_test():
+    """A node process a test started through ros_helpers and left running (its test failed
+    before stopping it) is killed when the test ends, and named on stderr."""
+    yield
+    for cmd in stop_leftover_processes():
+        print(f'[conftest] killed a process the test left running: {cmd}', file=sys.stderr)

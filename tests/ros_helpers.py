@@ -104,6 +104,27 @@ def wait_for(condition: Callable[[], bool], timeout_s: float = 10.0,
     return bool(condition())
 
 
+#: Every node process a test started and has not stopped: ``stop_leftover_processes``
+#: (an autouse fixture of conftest.py) kills what a failed test left running, so that a
+#: realtime node without a duration never feeds the next tests on the module's domain.
+RUNNING: List[subprocess.Popen] = []
+
+
+def stop_leftover_processes() -> List[str]:
+    """SIGKILL every process in :data:`RUNNING` still alive; their command lines."""
+    left = []
+    for p in RUNNING:
+        if p.poll() is None:
+            left.append(' '.join(map(str, p.args))[:200])
+            p.kill()
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                pass
+    RUNNING.clear()
+    return left
+
+
 class NodeProcess:
     """A node started as a subprocess; output captured to a log file."""
 
@@ -113,6 +134,7 @@ class NodeProcess:
         self._log = open(self.log_path, 'wb')
         self.proc = subprocess.Popen(args, env=env, stdout=self._log,
                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        RUNNING.append(self.proc)
 
     def output(self) -> str:
         if not self._log.closed:

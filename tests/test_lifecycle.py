@@ -441,9 +441,13 @@ def test_the_launcher_brings_the_controller_up_and_the_bag_holds_its_transitions
             m = reader.deserialize(raw, c.msgtype)
             got[c.topic][m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec] = np.array(
                 m.effort if c.topic == tp.ACTUATOR_FORCES_STAMPED else m.position)
-    assert [(e.start_state.label, e.goal_state.label) for e in events] == [
-        ('unconfigured', 'configuring'), ('configuring', 'inactive'),
-        ('inactive', 'activating'), ('activating', 'active')]
+    # In order, every one; the first may be missing: the graph shows the recorder's reader
+    # before DDS has matched it with the controller's (volatile) event writer, and the
+    # lifecycle command can only wait for the graph (rclpy gives no handle on that writer)
+    expected = [('unconfigured', 'configuring'), ('configuring', 'inactive'),
+                ('inactive', 'activating'), ('activating', 'active')]
+    seen = [(e.start_state.label, e.goal_state.label) for e in events]
+    assert seen in (expected, expected[1:]), seen
     cmds, meas = got[tp.ACTUATOR_FORCES_STAMPED], got[tp.MEASUREMENTS]
     t = [k * DT_NS for k in range(300)]
     assert sorted(cmds) == t and sorted(meas) == t
@@ -456,4 +460,4 @@ def test_the_launcher_brings_the_controller_up_and_the_bag_holds_its_transitions
     assert rail_main(['bag', 'info', str(bag)]) == 0
     line = next(ln for ln in capsys.readouterr().out.splitlines()
                 if CONTROLLER_TRANSITION_EVENT in ln)
-    assert TRANSITION_EVENT_TYPE in line and '|     4 |' in line, line
+    assert TRANSITION_EVENT_TYPE in line and f'|     {len(seen)} |' in line, line

@@ -73,9 +73,13 @@ class Run:
         self.sim = NodeProcess(python_module_cmd(
             'rail_sim_node.sim_node', *_params(mode='realtime', track_scale=3.0)),
             env, tmp_path / 'sim.log')
-        assert side.spin_until(lambda: len(self.commands) > 300 and
-                               np.any(self.commands[-1][1] != 0), 60), \
-            f'no active loop\n{self.sim.output()[-2000:]}\n{self.ctl.output()[-2000:]}'
+        if not side.spin_until(lambda: len(self.commands) > 300 and
+                               np.any(self.commands[-1][1] != 0), 60):
+            # stopped here, or the two realtime nodes (no duration) would run on after the
+            # test and feed the module's later tests on the same domain
+            out = f'{self.sim.output()[-2000:]}\n{self.ctl.output()[-2000:]}'
+            self.close()
+            raise AssertionError(f'no active loop\n{out}')
 
     def active_after(self, t0: float, n: int, timeout_s: float = 10.0) -> bool:
         """Whether ``n`` non-zero commands arrive after monotonic time ``t0``."""
@@ -117,33 +121,54 @@ GOOD = np.array([0.5, -0.4, 0.01, -0.02, 0.3, 0.2, 0.015, -0.01])
 AHEAD_NS = 20_500_000
 
 
+def _send_until(run, send, make, taken, timeout_s: float = 10.0) -> list:
+    """Send ``make()`` (stamp, values) every 0.3 s until ``taken(stamps sent)``: the
+    measurement topic is best effort with a short queue (realtime), so on a loaded host one
+    forged message can be dropped or overwritten before the controller reads it, which
+    would test nothing. Returns the stamps sent (AssertionError if never taken)."""
+    sent = []
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        stamp, values = make()
+        send(stamp, values)
+        sent.append(stamp)
+        if run.side.spin_until(lambda: taken(sent), 0.3):     # diagnostics every 0.2 s
+            return sent
+    raise AssertionError(f'the controller never took the forged message ({len(sent)} sent)')
+
+
+def _implausible():
+    return np.r_[1000.0, GOOD[1], 1000.0, GOOD[3:]]
+
+
 @pytest.mark.parametrize('defences', [True, False])
 def test_a_forged_stamp_far_ahead_and_an_implausible_sample_cannot_take_the_stream(
         ros_env, ros_node, tmp_path, defences):
-    """One JointState with the right names stamped 100 s ahead, then one of 1000 m/s^2 /
+    """A JointState with the right names stamped 100 s ahead, then one of 1000 m/s^2 /
     1000 m stamped between two real samples, from a second publisher during a realtime
     run: the controller rejects both (counted on /diagnostics), keeps commanding non-zero
     forces on the real stream, answers neither, and names the second publisher. With its
     defences switched off by parameters the same messages lock the real stream out (the
     forces stay zero) and the implausible sample is answered: the failure this test
-    exists to catch."""
+    exists to catch. (Each forged message is resent until the controller took it: see
+    _send_until.)"""
     run = Run(ros_node, ros_env, tmp_path, **({} if defences else NO_DEFENCES))
     pub, send = _forged_publisher(ros_node)
+    stamps = lambda: {s for s, _, _ in run.commands}  # noqa: E731
+    counted = lambda key: lambda sent: any(  # noqa: E731
+        int(v.get(key, 0)) >= 1 for _, _, v in run.diag)
     try:
-        last = run.commands[-1][0]
+        ahead = run.commands[-1][0] + 100 * 10 ** 9
         if not defences:                   # the implausible sample first, while it can land
-            send(last + AHEAD_NS, np.r_[1000.0, GOOD[1], 1000.0, GOOD[3:]])
-            assert run.side.spin_until(lambda: any(s == last + AHEAD_NS
-                                                   for s, _, _ in run.commands), 5)
-            last = run.commands[-1][0]
-        t_forged = time.monotonic()
-        send(last + 100 * 10 ** 9, GOOD)
-        if not defences:
+            _send_until(run, send, lambda: (run.commands[-1][0] + AHEAD_NS, _implausible()),
+                        lambda sent: bool(stamps() & set(sent)))
+            ahead = run.commands[-1][0] + 100 * 10 ** 9
+            n0 = len(run.commands)
+            _send_until(run, send, lambda: (ahead, GOOD), lambda sent: ahead in stamps())
             # Locked out: the real stream's samples, older than the forged one, are refused,
             # the watchdog trips and ramps the forces to zero, and they stay zero. Judged by
             # the order of the commands (when the trip comes depends on the host's load):
             # from the first zero command after the forgery on, nothing but zeros.
-            n0 = len(run.commands)
             zero = lambda: next((i for i in range(n0, len(run.commands))  # noqa: E731
                                  if np.all(run.commands[i][1] == 0)), None)
             assert run.side.spin_until(lambda: zero() is not None, 10), \
@@ -153,18 +178,21 @@ def test_a_forged_stamp_far_ahead_and_an_implausible_sample_cannot_take_the_stre
             assert all(np.all(u == 0) for _, u, _ in run.commands[i0:]), \
                 'the stream was not locked out'
             return
+        t_forged = time.monotonic()
+        forged = _send_until(run, send, lambda: (ahead, GOOD), counted('rejected_stamp_ahead'))
         assert run.active_after(t_forged, 500), run.ctl.output()[-2000:]
-        last = run.commands[-1][0]
-        send(last + AHEAD_NS, np.r_[1000.0, GOOD[1], 1000.0, GOOD[3:]])
+        bad = _send_until(run, send, lambda: (run.commands[-1][0] + AHEAD_NS, _implausible()),
+                          counted('rejected_implausible'))
         t_bad = time.monotonic()
         assert run.active_after(t_bad, 300), run.ctl.output()[-2000:]
-        stamps = {s for s, _, _ in run.commands}
-        assert last + 100 * 10 ** 9 not in stamps and last + AHEAD_NS not in stamps
+        assert not stamps() & set(forged + bad)          # neither was answered
         assert max(np.max(np.abs(u)) for _, u, t in run.commands if t > t_forged) < 30e3
         me = ros_node.node.get_fully_qualified_name()
-        d = run.diag_where(lambda lv, msg, v: v.get('rejected_stamp_ahead') == '1' and
-                           v.get('rejected_implausible') == '1')
+        d = run.diag_where(lambda lv, msg, v: int(v.get('rejected_stamp_ahead', 0)) >= 1 and
+                           int(v.get('rejected_implausible', 0)) >= 1)
         assert d is not None, run.diag[-1:]
+        assert int(d[2]['rejected_stamp_ahead']) <= len(forged) and \
+            int(d[2]['rejected_implausible']) <= len(bad)
         assert me in d[2]['measurement_publishers'] and \
             '/rail_sim' in d[2]['measurement_publishers']
         assert d[2]['watchdog_trips'] == '0' and d[2]['resyncs'] == '0'

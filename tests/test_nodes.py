@@ -36,7 +36,7 @@ from rail_sim_node.params import build_plant, defaults, validate, validate_all
 from rail_sim_node.plant import MEASURED, ActuatorConfig, Plant, augment_with_actuators
 
 sys.path.insert(0, str(Path(__file__).parent))
-from ros_helpers import wait_for  # noqa: E402
+from ros_helpers import RUNNING, wait_for  # noqa: E402
 
 ACTS = ('act_front_right', 'act_front_left', 'act_rear_right', 'act_rear_left')
 
@@ -569,6 +569,7 @@ class Proc:
         self.log = open(tmp / f'{name}.log', 'w+')
         self.p = subprocess.Popen(cmd, env=ENV if env is None else env, stdout=self.log,
                                   stderr=subprocess.STDOUT, start_new_session=True)
+        RUNNING.append(self.p)
 
     def stop(self, sig=signal.SIGINT, timeout=5.0) -> int:
         for s in (sig, signal.SIGKILL):

@@ -38,6 +38,8 @@ EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 TRANSITIONS = ('configure', 'activate', 'deactivate', 'cleanup', 'shutdown')
 COMMANDS = ('get', 'list') + TRANSITIONS
 PROG = 'lifecycle'
+#: seconds given to DDS to match a transition-event reader the graph already shows
+SETTLE_S = 0.5
 EXIT_CODES = f'''exit codes:
   {EXIT_OK}    every command done
   {EXIT_FAILED}    a transition failed or is not available from the node's state, the node did not
@@ -194,6 +196,10 @@ class LifecycleClient:
                 max(0.0, t_end - time.monotonic())):
             raise LifecycleError(f'{topic}: the node sees {self._event_readers} of {n} '
                                  f'subscriber(s) within {self.timeout_s:g} s')
+        # the graph shows a reader before DDS has matched it with the node's event writer
+        # (rclpy gives no handle on that writer to ask): a moment for the match, so that
+        # the first event is not sent before it
+        self.spin_until(lambda: False, SETTLE_S)
 
 
 def _parse_args(argv):
