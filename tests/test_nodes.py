@@ -873,11 +873,12 @@ def test_measurement_stream_stops_controller_ramps_to_zero_and_reports_error(
           f'log; {n_stalls} stalls of its loop, {stalled:.3f} s)')
     assert 0.069 <= age < 0.5 + stalled                  # never before stale + ramp
     # what the rest of the system sees over DDS: zero forces and the ERROR diagnostic
-    # (this probe's reception can stall too after the kill, for seconds)
-    assert spin_until(lambda: len(us) > n0 + 5 and np.all(us[-1][1] == 0.0), 10), us[-3:]
+    # (this probe's reception can stall too after the kill, for seconds: more than 10 s
+    # once on CI, hence the generous waits)
+    assert spin_until(lambda: len(us) > n0 + 5 and np.all(us[-1][1] == 0.0), 30), us[-3:]
     t_zero = time.monotonic() - t_kill
     assert spin_until(lambda: any(d[0] == ERROR and d[2].get('stale_to_zero_s')
-                                  for d in diag), 10), diag[-1:]
+                                  for d in diag), 30), diag[-1:]
     err = [d for d in diag if d[0] == ERROR and d[2].get('stale_to_zero_s')][-1]
     assert 'stale' in err[1] and err[2]['watchdog'] == 'stale'
     assert int(err[2]['watchdog_trips']) >= 1
