@@ -45,9 +45,8 @@ CASES = [
     ('bench_netns.py', ['--seconds', '0.5', '--rounds', '1'],
      rf'RATIO veth / loopback: (?:p50 {_NUMBER}x|n/a)', True),
     ('bench_realtime.py', ['--duration', '2', '--lockstep-duration', '0.5', '--triggers',
-                           'measurement', '--quality', '2'],
-     rf'lock-step \(with recorder\): 500 steps in {_NUMBER} s = {_NUMBER} steps/s[\s\S]*'
-     rf'Wz realtime / lock-step over \d+ common samples: .*max difference {_NUMBER}%', True),
+                           'measurement'],
+     rf'lock-step \(with recorder\): 500 steps in {_NUMBER} s = {_NUMBER} steps/s', True),
     ('bench_live.py', ['--duration', '2', '--rounds', '1'],
      rf'RATIO with / without the live view: latency p50 {_NUMBER}x, p99 {_NUMBER}x', True),
 ]

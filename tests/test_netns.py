@@ -399,13 +399,13 @@ def test_launcher_netns_run_with_a_link_outage(tmp_path):
     warnings = [ln for ln in r.stderr.splitlines() if 'warning' in ln]
     assert any('/rail/actuator_forces_stamped' in w and 'missing' in w for w in warnings), \
         warnings
-    # the plant forces are published only while subscribed: a realtime recording may lack
-    # their first samples (before DDS matched the recorder), never any later one
+    # a realtime simulator does not wait for the recorder: the recording may lack the first
+    # samples of a topic (before DDS matched the recorder's reader across the link: up to
+    # 1.9 s on CI), never any later one
     late_start = lambda w: ('missing: the first' in w and 'gap' not in w  # noqa: E731
-                            and 'last' not in w)
-    assert not any('/rail/measurements' in w or
-                   ('/rail/plant_forces' in w and not late_start(w)) for w in warnings), \
-        warnings
+                            and 'the last' not in w)
+    assert not any(('/rail/measurements' in w or '/rail/plant_forces' in w)
+                   and not late_start(w) for w in warnings), warnings
     _report_outage(f, cmd, t_down, s_down, s_up)
 
 
