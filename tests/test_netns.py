@@ -400,8 +400,8 @@ def test_launcher_netns_run_with_a_link_outage(tmp_path):
     assert any('/rail/actuator_forces_stamped' in w and 'missing' in w for w in warnings), \
         warnings
     # a realtime simulator does not wait for the recorder: the recording may lack the first
-    # samples of a topic (before DDS matched the recorder's reader across the link: up to
-    # 1.9 s on CI), never any later one
+    # samples of a topic (before DDS matched the recorder's reader across the link), never
+    # any later one
     late_start = lambda w: ('missing: the first' in w and 'gap' not in w  # noqa: E731
                             and 'the last' not in w)
     assert not any(('/rail/measurements' in w or '/rail/plant_forces' in w)

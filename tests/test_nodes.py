@@ -873,8 +873,8 @@ def test_measurement_stream_stops_controller_ramps_to_zero_and_reports_error(
           f'log; {n_stalls} stalls of its loop, {stalled:.3f} s)')
     assert 0.069 <= age < 0.5 + stalled                  # never before stale + ramp
     # what the rest of the system sees over DDS: zero forces and the ERROR diagnostic
-    # (this probe's reception can stall too after the kill, for seconds: more than 10 s
-    # once on CI, hence the generous waits)
+    # (this probe's reception can stall too after the kill, for many seconds, hence the
+    # generous waits)
     assert spin_until(lambda: len(us) > n0 + 5 and np.all(us[-1][1] == 0.0), 30), us[-3:]
     t_zero = time.monotonic() - t_kill
     assert spin_until(lambda: any(d[0] == ERROR and d[2].get('stale_to_zero_s')
