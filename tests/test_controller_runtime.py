@@ -155,6 +155,20 @@ def test_a_source_fault_holds_the_forces_at_zero_until_cleared():
     assert rt.degraded() == ['1 source fault(s) (a second publisher)']
 
 
+def test_a_source_fault_longer_than_the_stamp_lead_ends_without_a_resync():
+    """The stream's stamps moved on while the fault rejected them: when it clears, the
+    next genuine sample restarts the controller at once (not ``resync_samples`` later, and
+    not counted as a stream taken over)."""
+    rt = _runtime(ramp_time_s=0.0, max_stamp_lead_s=1.0)
+    _stream(rt, 0, 10)
+    rt.set_source_fault('second source: 2 publishers on /rail/measurements', 0.0095)
+    _stream(rt, 10, 2500)                                   # 2.5 s of rejected samples
+    rt.set_source_fault('', 2.4995)
+    assert all(u is not None for u in _stream(rt, 2500, 2510))
+    assert rt.resyncs == 0 and rt.rejected.get('stamp_ahead', 0) == 0
+    assert rt.degraded() == ['1 source fault(s) (a second publisher)']
+
+
 def test_a_run_is_degraded_by_a_trip_the_stream_outlived_not_by_its_end():
     rt = _runtime(stale_timeout_s=0.05)
     assert rt.degraded() == []          # nothing yet: a stop before any run is no fault

@@ -236,7 +236,11 @@ def test_with_exclusive_source_a_second_publisher_is_a_fault_until_it_leaves(
             ros_node.node.destroy_publisher(pub)
         rc = run.close()
     assert rc['ctl'] == 3, rc                   # the run was degraded: exit code says so
-    assert 'controller_node: DEGRADED: 1 source fault(s)' in run.ctl.output()
+    # the summary line; a loaded host's stall of the realtime stream may add watchdog trips
+    # to it, but the stream after the fault is the same stream: never a re-synchronisation
+    summary = [ln for ln in run.ctl.output().splitlines() if 'controller_node: DEGRADED' in ln]
+    assert summary and '1 source fault(s) (a second publisher)' in summary[-1] and \
+        're-synchronisation' not in summary[-1], summary
 
 
 def _launch(env, tmp_path, *extra):

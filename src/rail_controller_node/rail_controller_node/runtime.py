@@ -494,12 +494,17 @@ class ControllerRuntime:
     def set_source_fault(self, reason: str, now_s: float) -> None:
         """A fault of the source (e.g. a second publisher where one is required): while
         ``reason`` is set every sample is rejected and the output is held at zero; ''
-        clears it (the next accepted sample restarts the controller)."""
+        clears it: the stream's stamps moved on while its samples were rejected, so the
+        stamp reference is forgotten and the next sample restarts the controller (it is not
+        a stream taken over: no re-synchronisation is due)."""
         if reason and not self.source_fault:
             self.source_faults += 1
             self._trip(now_s, WatchdogState.FAULT, reason)
-        elif not reason and self.source_fault and self.state == WatchdogState.FAULT:
-            self.fault_reason = ''
+        elif not reason and self.source_fault:
+            if self.state == WatchdogState.FAULT:
+                self.fault_reason = ''
+            self.y_stamp_ns = None
+            self._cand_stamp, self._cand_n = None, 0
         self.source_fault = reason
 
     def update(self, now_s: float) -> np.ndarray:
