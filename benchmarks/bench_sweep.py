@@ -61,7 +61,7 @@ def _forget_in_memory() -> None:
     inputs.run_inputs.cache_clear()
     ev._passive_cached.cache_clear()
     ev._passive_statistics.cache_clear()
-    ev._vehicle.cache_clear()
+    ev._vehicle_in.cache_clear()
 
 
 def _warm_up() -> None:

@@ -26,7 +26,7 @@ from rail_core.control.skyhook import design_skyhook
 from rail_core.control.tuning import default_skyhook_start
 from rail_core.report import to_jsonable
 from rail_core.sim.cache import (CACHE_ENV, CacheWarning, DiskCache, cache_dir, content_key,
-                                 cached_discretize)
+                                 cached_discretize, cached_vehicle_model)
 from rail_core.sim.simulation import discretize
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,7 +88,7 @@ def test_a_hit_gives_the_same_numbers_and_writes_nothing(controller, uncached, t
     cold = _canon(evaluate(controller, SPEC, cache=tmp_path))
     assert_close(cold, uncached)
     kinds = {p.relative_to(tmp_path).parts[0] for p in _entries(tmp_path)}
-    assert kinds == {'passive_reference', 'track_inputs', 'discrete_plant'}
+    assert kinds == {'passive_reference', 'track_inputs', 'discrete_plant', 'vehicle_model'}
     before = {p: p.stat().st_mtime_ns for p in _entries(tmp_path)}
     with warnings.catch_warnings():
         warnings.simplefilter('error', CacheWarning)
@@ -126,6 +126,37 @@ def test_a_changed_model_parameter_changes_every_model_key(tmp_path):
         assert np.array_equal(getattr(d1, k), getattr(fresh, k))
     assert d1.meta == fresh.meta and d1.dt == fresh.dt
     assert not np.array_equal(d0.A, d1.A)
+
+
+def test_the_vehicle_model_from_the_cache_is_the_model_built(tmp_path):
+    """A hit gives the built model exactly (matrices, names, units, meta); another speed,
+    scenario or parameter file is another entry, and a parameter file's content is in the
+    key (an edit of it misses)."""
+    from rail_core.model.vehicle import build_vehicle_model
+    kw = dict(scenario='scenario1', payload='full', speed_kmh=160.0, form='eq43')
+    first = cached_vehicle_model(tmp_path, **kw)
+    hit = cached_vehicle_model(tmp_path, **kw)
+    fresh = build_vehicle_model(**kw)
+    for m in (first, hit):
+        for k in 'ABNCDM':
+            assert np.array_equal(getattr(m, k), getattr(fresh, k))
+        for k in ('state_names', 'input_names', 'disturbance_names', 'output_names',
+                  'input_units', 'disturbance_units', 'output_units'):
+            assert getattr(m, k) == getattr(fresh, k)
+        assert m.meta == fresh.meta and m.dt is None and m.hash() == fresh.hash()
+    assert len(_entries(tmp_path, 'vehicle_model')) == 1
+    cached_vehicle_model(tmp_path, **dict(kw, speed_kmh=120.0))
+    cached_vehicle_model(tmp_path, **dict(kw, scenario='passive'))
+    assert len(_entries(tmp_path, 'vehicle_model')) == 3
+    params = tmp_path / 'p.toml'
+    params.write_text('[car_body]\nmass = 32000.0\n')
+    heavy = cached_vehicle_model(tmp_path, **dict(kw, parameter_file=str(params)))
+    params.write_text('[car_body]\nmass = 33000.0\n')
+    heavier = cached_vehicle_model(tmp_path, **dict(kw, parameter_file=str(params)))
+    assert len(_entries(tmp_path, 'vehicle_model')) == 5
+    assert not np.array_equal(heavy.A, heavier.A)
+    assert np.array_equal(heavier.A, build_vehicle_model(
+        **dict(kw, parameter_file=str(params))).A)
 
 
 def _truncate(path: Path):
@@ -168,6 +199,18 @@ def test_a_damaged_entry_is_recomputed_with_a_warning(controller, uncached, tmp_
     with warnings.catch_warnings():                   # repaired: the next run is a clean hit
         warnings.simplefilter('error', CacheWarning)
         assert _canon(evaluate(controller, SPEC, cache=tmp_path)) == _canon(r)
+
+
+@pytest.mark.parametrize('damage', [_truncate, _flip_a_data_byte, _garbage,
+                                    _wrong_values_same_header], ids=lambda f: f.__name__[1:])
+def test_a_damaged_vehicle_model_entry_is_rebuilt_with_a_warning(tmp_path, damage):
+    from rail_core.model.vehicle import build_vehicle_model
+    cached_vehicle_model(tmp_path, speed_kmh=80.0)
+    for path in _entries(tmp_path, 'vehicle_model'):
+        damage(path)
+    with pytest.warns(CacheWarning, match='unusable'):
+        m = cached_vehicle_model(tmp_path, speed_kmh=80.0)
+    assert m.hash() == build_vehicle_model(speed_kmh=80.0).hash()
 
 
 def _store_many(directory, seed, n):

@@ -7,9 +7,9 @@ gives, at the actuator positions and the comfort points, the ride index ratio
 Wz_active / Wz_passive (thesis eq. 2.1 filters) and the max-deflection ratio, plus force and
 power statistics.  Ratios below 1 are improvements.
 
-The closed loop is linear as long as no limit is reached, and is then simulated with the
-fast LTI path; if the linear run would exceed the force or rate limit, the run is repeated
-step by step with the limits applied (``limits_applied`` in the result says so).
+The closed loop runs with the force and rate limits applied, sample by sample in a compiled
+loop (linear wherever no limit is reached; ``limits_applied`` and ``saturated_samples`` in
+the result say whether and how often one was).
 """
 from __future__ import annotations
 
@@ -24,11 +24,10 @@ from rail_core.control.controller_file import Controller
 from rail_core.model.actuator import (ActuatorModel, SensorNoise, with_actuator_dynamics,
                                       with_sensor_noise)
 from rail_core.model.parameters import load_parameters
-from rail_core.model.vehicle import build_vehicle_model
 from rail_core.signals import COMFORT_POINT_LABELS as COMFORT_POINTS
 from rail_core.signals import POSITIONS
-from rail_core.sim.cache import (cached_discretize, cached_run_inputs, content_key, file_digest,
-                                 resolve_cache)
+from rail_core.sim.cache import (cached_discretize, cached_run_inputs, cached_vehicle_model,
+                                 content_key, file_digest, resolve_cache)
 from rail_core.sim.limited import simulate_limited
 from rail_core.sim.simulation import closed_loop, simulate
 from rail_core.statespace import NamedStateSpace
@@ -88,10 +87,15 @@ class EvalSpec:
         return cls(**base)
 
 
+def _vehicle(fidelity, scenario, payload, speed_kmh, cache=None):
+    """The vehicle model (in memory per process, and through the on-disk ``cache``)."""
+    return _vehicle_in(fidelity, scenario, payload, float(speed_kmh), resolve_cache(cache))
+
+
 @functools.lru_cache(maxsize=16)
-def _vehicle(fidelity, scenario, payload, speed_kmh):
-    return build_vehicle_model(fidelity=fidelity, scenario=scenario, payload=payload,
-                               speed_kmh=speed_kmh, form='eq43')
+def _vehicle_in(fidelity, scenario, payload, speed_kmh, store):
+    return cached_vehicle_model(store, fidelity=fidelity, scenario=scenario, payload=payload,
+                                speed_kmh=speed_kmh, form='eq43')
 
 
 def _outputs_of_interest(model) -> list[str]:
@@ -114,7 +118,7 @@ def _passive_cached(spec: EvalSpec, fs_hz: float):
 
 
 def _passive_signals(spec: EvalSpec, fs_hz: float, cache) -> dict[str, np.ndarray]:
-    model = _vehicle(spec.fidelity, 'passive', spec.payload, spec.speed_kmh)
+    model = _vehicle(spec.fidelity, 'passive', spec.payload, spec.speed_kmh, cache)
     t, W, names = cached_run_inputs(cache, *_track_args(spec, model.meta['axle_x_m'], fs_hz))
     outs = _outputs_of_interest(model)
     res = simulate(cached_discretize(cache, model, 1.0 / fs_hz), w=W, outputs=outs)
@@ -140,7 +144,7 @@ def passive_reference(spec: EvalSpec, fs_hz: float = 1000.0, cache=None) -> dict
     store = resolve_cache(cache)
     if store is None:
         return dict(_passive_statistics(spec, float(fs_hz)))
-    model = _vehicle(spec.fidelity, 'passive', spec.payload, spec.speed_kmh)
+    model = _vehicle(spec.fidelity, 'passive', spec.payload, spec.speed_kmh, store)
     args = _track_args(spec, model.meta['axle_x_m'], float(fs_hz))
     source = file_digest(spec.track_file) if spec.track_file else None
     key = content_key('passive_reference', model, args[:4], source, args[5:],
@@ -170,9 +174,11 @@ def reference_statistics(signals: dict[str, np.ndarray], fs: float) -> dict[str,
     return {k: float(v) for k, v in stats.items()}
 
 
-def active_plant(spec: EvalSpec, controller: Controller) -> NamedStateSpace:
-    """Continuous truth plant from force commands (actuator lag) with noise inputs."""
-    vehicle = _vehicle(spec.fidelity, SCENARIOS[spec.scenario], spec.payload, spec.speed_kmh)
+def active_plant(spec: EvalSpec, controller: Controller, cache=None) -> NamedStateSpace:
+    """Continuous truth plant from force commands (actuator lag) with noise inputs (the
+    vehicle model through the on-disk ``cache`` when one is given)."""
+    vehicle = _vehicle(spec.fidelity, SCENARIOS[spec.scenario], spec.payload, spec.speed_kmh,
+                       cache)
     plant = with_actuator_dynamics(vehicle, spec.actuator)
     measured = [n for n in controller.input_names if n in plant.output_names]
     if spec.noise is not None:
@@ -192,9 +198,9 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
 
     The truth plant (:func:`active_plant`: full vehicle, actuator model, sensor noise) in
     closed loop with ``controller`` at its rate, on the track of ``spec``; the passive
-    vehicle on the same track is the reference (:func:`passive_run`).  The run is linear
-    unless it would exceed the force or rate limit (the smaller of the actuator's and the
-    controller's), in which case it is repeated step by step with the limits applied.
+    vehicle on the same track is the reference (:func:`passive_run`).  The force and rate
+    limits (the smaller of the actuator's and the controller's) are applied at every
+    sample (the compiled limited loop: the linear closed loop where none is reached).
 
     Parameters
     ----------
@@ -252,7 +258,7 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
     say = progress or (lambda msg: None)
     say('passive reference')
     ref = passive_reference(spec, fs, cache)
-    plant = active_plant(spec, controller)
+    plant = active_plant(spec, controller, cache)
     measured, preview = _controller_channels(controller, plant)
     t, W, names = cached_run_inputs(cache, *_track_args(spec, plant.meta['axle_x_m'], fs))
     if spec.noise is not None:
@@ -299,23 +305,28 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
 
 def _closed_loop_run(dplant, dctrl, seen, W, outs, fs, lim, rlim, preview: bool, say):
     """``(Y, U, limited, n_saturated)``: the outputs ``outs`` and the forces of the closed
-    loop at ``fs``, linear unless that run exceeds the force limit ``lim`` or the rate limit
-    ``rlim``; then step by step with both applied."""
+    loop at ``fs`` with the force limit ``lim`` and the rate limit ``rlim`` applied.
+
+    The limited loop (:func:`simulate_limited`, compiled) is the run: where no limit is
+    reached it is the linear closed loop itself (the clip changes nothing), so a separate
+    linear run first would only be repeated. A controller fed track inputs (a perfect-
+    knowledge bound) runs linear, and is refused where that run exceeds a limit."""
     cl = closed_loop(dplant, dctrl, seen)
     rho = float(np.max(np.abs(np.linalg.eigvals(cl.A))))
     if rho >= 1.0:
         raise ValueError(f'the closed loop is unstable on the full model (spectral radius '
                          f'{rho:.6f} >= 1 at {fs:g} Hz): the controller cannot be evaluated')
+    if not preview:
+        Y, U, n_sat = simulate_limited(dplant, dctrl, seen, W, lim, rlim, outs)
+        if n_sat:
+            say(f'limits reached in {n_sat} samples: force and rate limits applied')
+        return Y, U, n_sat > 0, n_sat
     res = simulate(cl, w=W, outputs=outs + list(dplant.input_names))
     Y = res.y[:, :len(outs)]
     U = res.y[:, len(outs):]
     if np.abs(U).max() > lim or np.abs(np.diff(U, axis=0)).max() * fs > rlim:
-        if preview:
-            raise ValueError('the linear run exceeds the force/rate limits and the step-by-step '
-                             'limited simulation does not feed track inputs to a controller')
-        say('limits reached: repeating step by step with force and rate limits')
-        Y, U, n_sat = simulate_limited(dplant, dctrl, seen, W, lim, rlim, outs)
-        return Y, U, True, n_sat
+        raise ValueError('the linear run exceeds the force/rate limits and the step-by-step '
+                         'limited simulation does not feed track inputs to a controller')
     return Y, U, False, 0
 
 

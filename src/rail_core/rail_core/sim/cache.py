@@ -29,6 +29,7 @@ import os
 import tempfile
 import warnings
 import zipfile
+from importlib import resources
 from pathlib import Path
 from typing import Any, Callable
 
@@ -36,13 +37,15 @@ import numpy as np
 import scipy
 
 import rail_core
+from rail_core.model.parameters import DEFAULT_FILE
+from rail_core.model.vehicle import VehicleConfig, build_vehicle_model
 from rail_core.sim.simulation import discretize
 from rail_core.statespace import NamedStateSpace
 from rail_core.track.inputs import run_inputs
 
 __all__ = ['CACHE_ENV', 'CacheWarning', 'DiskCache', 'cache_dir', 'resolve_cache',
            'content_key', 'code_fingerprint', 'cached_run_inputs', 'cached_discretize',
-           'file_digest']
+           'cached_vehicle_model', 'file_digest']
 
 #: Environment variable naming the cache directory (overrides the XDG location).
 CACHE_ENV = 'RAIL_CACHE_DIR'
@@ -273,3 +276,34 @@ def cached_discretize(cache, model: NamedStateSpace, dt: float,
     meta['discretization'] = disc
     return dataclasses.replace(model, A=arr['A'], B=arr['B'], N=arr['N'], D=arr['D'],
                                M=arr['M'], dt=float(dt), meta=meta)
+
+
+#: The fields of a NamedStateSpace that are arrays, and those that are names or units.
+_MATRICES = ('A', 'B', 'N', 'C', 'D', 'M')
+_LABELS = ('state_names', 'input_names', 'disturbance_names', 'output_names', 'input_units',
+           'disturbance_units', 'output_units')
+
+
+def cached_vehicle_model(cache, **config) -> NamedStateSpace:
+    """:func:`rail_core.model.vehicle.build_vehicle_model` of the :class:`VehicleConfig`
+    fields ``config`` through the cache: the same matrices, names, units and ``meta``.
+    The key holds every field of the configuration, the bytes of the default parameter
+    file and of a ``parameter_file`` (the code is in every key)."""
+    store = resolve_cache(cache)
+    if store is None:
+        return build_vehicle_model(**config)
+    cfg = dataclasses.asdict(VehicleConfig(**config))
+    default = resources.files('rail_core.data').joinpath(DEFAULT_FILE).read_bytes()
+    user = file_digest(cfg['parameter_file']) if cfg['parameter_file'] else None
+    key = content_key('vehicle_model', cfg, hashlib.sha256(default).hexdigest(), user)
+
+    def compute():
+        m = build_vehicle_model(**config)
+        info = {k: list(getattr(m, k)) for k in _LABELS}
+        info.update(dt=m.dt, meta=m.meta)
+        return {k: getattr(m, k) for k in _MATRICES}, info
+
+    info, arr = store.get_or_compute('vehicle_model', key, compute)
+    return NamedStateSpace(**{k: arr[k] for k in _MATRICES},
+                           **{k: tuple(info[k]) for k in _LABELS}, dt=info['dt'],
+                           meta=info['meta'])
