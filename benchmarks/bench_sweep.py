@@ -17,6 +17,10 @@ the limits applied, as ``rail evaluate`` does).  In one process, in this order:
 6. that cluster again, warm cache (what a second sweep on a running cluster, or a long
    sweep, costs per run).
 
+Then, as a user runs it: ``rail evaluate --speed ...`` as a new process (process start,
+imports and the compiled kernels' load included), once on an empty cache directory and
+``--repeats`` times on the warm one; the figure of the target is the warm median.
+
 Before each sweep the in-memory caches are emptied, in this process and in the workers,
 so that "warm" means the disk cache only.  A warm-up run (300 m) first loads the compiled
 kernels in this process, so that the serial baseline does not pay it; the workers pay it
@@ -33,6 +37,10 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
+import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -92,6 +100,24 @@ def _sweep(executor, ctrl, specs, cache) -> tuple[float, list]:
     return wall, [r for r, _, _ in out], max(per_process.values())
 
 
+def _process_sweeps(speeds: str, length: float, cache_dir: Path, repeats: int) -> list:
+    """``[(wall_s, cpu_s), ...]``: ``rail evaluate`` of the sweep as a new process, first on
+    the empty ``cache_dir``, then ``repeats`` times on it warm (CPU: the child's user +
+    system time)."""
+    cmd = [sys.executable, '-m', 'rail_core.cli', 'evaluate', '--controller', str(CONTROLLER),
+           '--speed', speeds, '--length', f'{length:g}', '--json']
+    env = dict(os.environ, RAIL_CACHE_DIR=str(cache_dir))
+    out = []
+    for _ in range(1 + repeats):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        out.append((wall, after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime))
+    return out
+
+
 def _flat(obj, path='') -> dict:
     if isinstance(obj, dict):
         return {p: v for k, x in obj.items() for p, v in _flat(x, f'{path}/{k}').items()}
@@ -105,6 +131,8 @@ def main(argv=None) -> int:
     ap.add_argument('--length', type=float, default=2000.0, help='track length per run (m)')
     ap.add_argument('--speeds', default='80,120,160,200', help='speeds (km/h)')
     ap.add_argument('--workers', type=int, default=2, help='worker processes')
+    ap.add_argument('--repeats', type=int, default=5,
+                    help='warm runs of the sweep as a new process')
     args = ap.parse_args(argv)
     ctrl = load_controller(CONTROLLER)
     specs = [ev.EvalSpec(speed_kmh=float(v), length_m=args.length)
@@ -125,6 +153,8 @@ def main(argv=None) -> int:
             for name, cache in (('cluster cold', cluster_cache), ('cluster warm', cluster_cache),
                                 ('cluster warm again', cluster_cache)):
                 times[name], results[name], busiest[name] = _sweep(ex, ctrl, specs, cache)
+        process = _process_sweeps(args.speeds, args.length, Path(tmp) / 'process',
+                                  args.repeats)
     base = _flat(to_jsonable(results['serial cold']))
     worst = 0.0
     for r in results.values():
@@ -147,6 +177,13 @@ def main(argv=None) -> int:
             f'   real-time factor {sim_s / t:7.1f}x   CPU of the busiest process '
             f'{busiest[name]:6.2f} s')
         print(f'{name:20s} {t:8.2f} s{rtf}')
+    warm_wall = statistics.median(w for w, _ in process[1:])
+    warm_cpu = statistics.median(c for _, c in process[1:])
+    print(f'rail evaluate as a new process: cold {process[0][0]:.2f} s (CPU {process[0][1]:.2f} '
+          f's), warm median of {len(process) - 1} {warm_wall:.2f} s (CPU {warm_cpu:.2f} s)')
+    print(f'RATIO real-time factor of rail evaluate, process start included: '
+          f'{sim_s / warm_wall:.1f}x warm ({sim_s / warm_cpu:.1f}x by its CPU time), '
+          f'{sim_s / process[0][0]:.1f}x cold')
     print(f'same numbers in every sweep: {same} (largest relative difference to serial '
           f'cold {worst:.1e}, {worst / np.finfo(float).eps:.0f} eps; allowed {RTOL:.1e})')
     w = args.workers

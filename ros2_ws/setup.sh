@@ -32,8 +32,18 @@ digest="$( (cat "$here/requirements.txt"; \
             for p in "$root"/src/*/; do cat "$p/setup.py" "$p/package.xml" 2>/dev/null; done; \
             echo "$pyver") | sha256sum | cut -d' ' -f1)"
 
+# Our packages are installed editable: their bytecode is written where Python runs them,
+# unless PYTHONDONTWRITEBYTECODE is set (then every process would compile them anew, about
+# 0.25 s per `rail` command). Written here once, brought up to date on every run (a source
+# newer than its .pyc is recompiled; the others are left).
+compile_sources() {
+    PYTHONDONTWRITEBYTECODE= "$venv/bin/python" -m compileall -q "$root"/src/*/ >/dev/null || \
+        log "warning: could not write the bytecode of src/ (read-only checkout?)"
+}
+
 if [ -z "${RAIL_FORCE_SETUP:-}" ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$digest" ] \
    && "$venv/bin/python" -c 'import rclpy, rail_core' >/dev/null 2>&1; then
+    compile_sources
     log "up to date ($venv)"
     exit 0
 fi
@@ -63,6 +73,8 @@ for pkg in "$root"/src/*/; do
     # "setup.py develop" path with current setuptools; PEP 660 editable installs work.
     "${pip[@]}" install --no-deps --no-build-isolation --use-pep517 -e "$pkg"
 done
+
+compile_sources
 
 log "self-check: rclpy publisher -> subscriber over DDS on loopback"
 # shellcheck source=/dev/null

@@ -522,7 +522,7 @@ def test_compare_commands(tmp_path, bags, capsys):
 
 # ----------------------------------------------------------------------------- playback
 PLAY_RATE = 2.0
-N_PLAY = 200          # 1 s at 200 Hz, played in 0.5 s
+N_PLAY = 400          # 2 s at 200 Hz, played in 1 s
 #: Stated tolerance of playback timing: the rate of the receive times at a subscriber on
 #: loopback DDS against the schedule within 1 % (robust line fit, Theil-Sen: a wrong rate
 #: or a drift fails it), their median distance from that line 20 ms, and the player's own
@@ -532,7 +532,12 @@ N_PLAY = 200          # 1 s at 200 Hz, played in 0.5 s
 #: spread is the host's (a stall of the player, DDS or this subscriber delays samples, and
 #: the player then catches up with its absolute schedule), and on a loaded shared host it
 #: exceeds a few milliseconds while the player itself keeps to its schedule.
+#: The player starts once it sees this test's reader; this side may match the player's
+#: writer later (DDS discovery is not symmetric, and a loaded host stretches it), and what
+#: was sent meanwhile arrives in one burst at the match. The timing is judged on what
+#: arrived after the match (and PLAY_SETTLE_S), at least PLAY_MIN_JUDGED samples.
 PLAY_RATE_TOL, PLAY_SPREAD_S, PLAY_LATE_MS = 0.01, 0.02, 2.0
+PLAY_SETTLE_S, PLAY_MIN_JUDGED = 0.02, 100
 
 
 def test_play_republishes_with_original_timing(tmp_path, ros_env, ros_node):
@@ -547,17 +552,22 @@ def test_play_republishes_with_original_timing(tmp_path, ros_env, ros_node):
             if k % 10 == 0:
                 w.write(topics.ACTUATOR_FORCES, serialize_message(convert.forces_to_command(
                     np.full(4, float(k)))), T0_LOG + k * 5_000_000 + 1000)
-    got = []
-    ros_node.node.create_subscription(
+    got, matched = [], []
+    sub = ros_node.node.create_subscription(
         JointState, topics.MEASUREMENTS,
         lambda m: got.append((time.monotonic(), convert.msg_to_measurements(m))),
         qos.LOCKSTEP_QOS)
+
+    def done():
+        if not matched and sub.get_publisher_count() >= 1:
+            matched.append(time.monotonic())
+        return len(got) >= N_PLAY or proc.poll() is not None
     proc = subprocess.Popen([sys.executable, '-m', 'rail_core.cli', 'bag', 'play', str(p),
                              '--rate', str(PLAY_RATE), '--topics', topics.MEASUREMENTS,
                              '--wait-subscribers', '1', '--json'],
                             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
-        ros_node.spin_until(lambda: len(got) >= N_PLAY or proc.poll() is not None, 30.0)
+        ros_node.spin_until(done, 30.0)
         ros_node.spin_until(lambda: len(got) >= N_PLAY, 2.0)
         out, err = proc.communicate(timeout=20)
     finally:
@@ -572,10 +582,15 @@ def test_play_republishes_with_original_timing(tmp_path, ros_env, ros_node):
     assert np.array_equal([g[1][1][0] for g in got], np.arange(N_PLAY, dtype=float))
     arrival = np.array([g[0] for g in got])
     expected = stamps / 1e9 / PLAY_RATE
+    assert matched
+    judged = arrival > max(matched[0], arrival[0]) + PLAY_SETTLE_S
+    assert judged.sum() >= PLAY_MIN_JUDGED, (judged.sum(), matched[0] - arrival[0])
+    arrival, expected = arrival[judged], expected[judged]
     from scipy.stats import theilslopes
     slope, offset, _, _ = theilslopes(arrival - arrival[0], expected)
     resid = (arrival - arrival[0]) - (offset + slope * expected)
-    why = (slope, np.percentile(np.abs(resid), [50, 99, 100]), stats['lateness_ms'])
+    why = (slope, np.percentile(np.abs(resid), [50, 99, 100]), stats['lateness_ms'],
+           judged.sum())
     assert abs(slope - 1.0) < PLAY_RATE_TOL, why                     # rate, no drift
     assert np.median(np.abs(resid)) < PLAY_SPREAD_S, why             # no batches
     assert 0.0 <= stats['lateness_ms']['median'] < PLAY_LATE_MS, why  # the player's own

@@ -332,3 +332,87 @@ def test_real_modal_form_is_a_similarity_to_a_banded_matrix_or_none():
     # a Jordan block has no modal form: refused, not returned badly conditioned
     J = np.array([[0.5, 1.0, 0.0], [0.0, 0.5, 1.0], [0.0, 0.0, 0.5]])
     assert real_modal_form(J) is None and COND_LIMIT < 1e12
+
+
+def _with_upstream_integrators(d_cont, n_int, seed):
+    """``d_cont`` (continuous) with ``n_int`` double integrators of new acceleration inputs
+    appended that drive its states and are driven by none (the Appendix-B structure)."""
+    rng = np.random.default_rng(seed)
+    n0, ng = d_cont.n_states, n_int // 2
+    A = np.zeros((n0 + n_int, n0 + n_int))
+    A[:n0, :n0] = d_cont.A
+    N = np.zeros((n0 + n_int, d_cont.n_disturbances + ng))
+    N[:n0, :d_cont.n_disturbances] = d_cont.N
+    C = np.hstack([d_cont.C, np.zeros((d_cont.n_outputs, n_int))])
+    for g in range(ng):
+        sp, sv = n0 + 2 * g, n0 + 2 * g + 1
+        A[sp, sv] = 1.0
+        A[n0 // 2:n0, sp] = rng.standard_normal(n0 - n0 // 2)      # forces from the track
+        N[sv, d_cont.n_disturbances + g] = 1.0
+        C[g % d_cont.n_outputs, sp] = 1.0
+    M = np.hstack([d_cont.M, np.zeros((d_cont.n_outputs, ng))])
+    B = np.vstack([d_cont.B, np.zeros((n_int, d_cont.n_inputs))])
+    return NamedStateSpace.build(A, B, N, C, d_cont.D, M)
+
+
+def test_states_undriven_by_the_rest_run_first_then_the_rest_modally():
+    """Double integrators that drive the model (Jordan blocks at z = 1: no modal form of
+    the whole) go to the cascade: the undriven states by the block scan, the rest modally
+    with them as inputs; the same numbers as the loop, across chunks and from a start
+    state."""
+    d = discretize(_with_upstream_integrators(random_mechanical(30, 2, 4, 6, 21), 8, 3), DT)
+    rng = np.random.default_rng(5)
+    T = 1600
+    w, u = rng.standard_normal((T, d.n_disturbances)), rng.standard_normal((T, 2))
+    x0 = rng.standard_normal(d.n_states)
+    ref = step_loop_reference(d, w, u, x0)
+    r = simulate(d, w, u, x0, chunk_samples=613)
+    assert r.method == 'cascade' and r.info['eigvec_cond'] > 1e5
+    assert r.info['cascade_tail_size'] >= 4                 # at least the velocities
+    assert rel_err(r.y, ref.y) <= 1e-9
+    assert np.max(np.abs(r.x_final - ref.x_final)) <= 1e-9 * np.max(np.abs(ref.x_final))
+
+
+def test_cascade_is_refused_where_every_state_drives_every_other():
+    d = discretize(random_mechanical(20, 2, 3, 4, 2), DT)
+    with pytest.raises(ValueError, match='cascade'):
+        simulate(d, np.zeros((10, 3)), np.zeros((10, 2)), method='cascade')
+
+
+def test_the_high_fidelity_appendix_b_model_runs_as_a_cascade():
+    """Its 24 integrator states carry Jordan blocks: modal is refused, the cascade is
+    chosen and equals the loop."""
+    from rail_core.model.vehicle import build_vehicle_model
+    d = discretize(build_vehicle_model(fidelity='high'), DT)
+    rng = np.random.default_rng(9)
+    w = rng.standard_normal((700, d.n_disturbances))
+    ref = step_loop_reference(d, w)
+    r = simulate(d, w, chunk_samples=300)
+    assert r.method == 'cascade'
+    assert rel_err(r.y, ref.y) <= 1e-9
+
+
+def test_outputs_through_a_basis_of_their_rank_equal_the_full_product():
+    """82 outputs of the 300-state model span 48 state directions: the output map runs
+    through 48 of them (the others as their combinations), to rounding (relative to the
+    size of the summands) for every output."""
+    from rail_core.model.vehicle import build_vehicle_model
+    from rail_core.sim.simulation import _OutputMap
+    d = discretize(build_vehicle_model(fidelity='high', form='eq43'), DT)
+    rng = np.random.default_rng(4)
+    Cout = d.C.T.copy()
+    om = _OutputMap(Cout)
+    assert om.E is not None and om.E.shape[1] == np.linalg.matrix_rank(Cout) < d.n_outputs
+    Z = rng.standard_normal((257, d.n_states))
+    z0 = rng.standard_normal(d.n_states)
+    Y = np.empty((258, d.n_outputs))
+    om.apply(Y, z0, Z, 258, {}, True)
+    ref = np.vstack([z0, Z]) @ Cout
+    assert om.basis.size == om.E.shape[1] and np.array_equal(om.F[:, om.basis],
+                                                               np.eye(om.basis.size))
+    Zs = np.abs(np.vstack([z0, Z]))
+    # the size of the summands of either path (an output through the basis sums |K| terms)
+    scale = np.maximum(Zs @ np.abs(Cout), (Zs @ np.abs(om.E)) @ np.abs(om.F))
+    zero = scale == 0                                          # outputs no state reaches
+    assert np.all(Y[zero] == 0.0)
+    assert np.max(np.abs(Y - ref)[~zero] / scale[~zero]) <= 1e3 * np.finfo(float).eps

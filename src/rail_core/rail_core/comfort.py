@@ -63,7 +63,6 @@ import math
 from typing import Callable
 
 import numpy as np
-import scipy.linalg as sla
 
 from rail_core import compiled
 from rail_core.statespace import NamedStateSpace
@@ -294,6 +293,7 @@ def _section_ss(b: np.ndarray, a: np.ndarray):
 
 def _balance(A, B, C):
     """Square-root balanced realisation of a stable minimal (A, B, C)."""
+    import scipy.linalg as sla
     P = sla.solve_continuous_lyapunov(A, -B @ B.T)
     Q = sla.solve_continuous_lyapunov(A.T, -C.T @ C)
     P, Q = 0.5 * (P + P.T), 0.5 * (Q + Q.T)

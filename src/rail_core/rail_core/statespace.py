@@ -17,8 +17,6 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-import scipy.io
-import scipy.linalg as sla
 
 __all__ = ['NamedStateSpace', 'ModelFileError']
 
@@ -198,6 +196,7 @@ class NamedStateSpace:
         ``C (sI-A)^-1 N + M``).  For a discrete model ``z = exp(j 2 pi f dt)``.
         Uses one Hessenberg reduction of ``A`` and a solve per frequency.
         """
+        import scipy.linalg as sla
         if inputs not in ('u', 'w'):
             raise ValueError(f"inputs must be 'u' or 'w', got {inputs!r}")
         Bx, Dx = (self.B, self.D) if inputs == 'u' else (self.N, self.M)
@@ -254,6 +253,7 @@ class NamedStateSpace:
 
     def save(self, path: str | Path) -> Path:
         """Write ``.npz`` or MATLAB ``.mat`` (v5, loadable by MATLAB and scipy.io.loadmat)."""
+        import scipy.io
         path = Path(path)
         d = self.to_dict()
         if path.suffix == '.npz':
@@ -274,6 +274,7 @@ class NamedStateSpace:
         missing, ``D = 0``, no disturbance input when ``N``/``M`` are missing.  A matrix
         with a non-zero imaginary part or a NaN/inf entry is refused (``ModelFileError``).
         """
+        import scipy.io
         path = Path(path)
         if not path.exists():
             raise ModelFileError(f'{path}: no such file')

@@ -28,7 +28,6 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 
 from rail_core.control.observer import (KalmanFilter, augment_with_disturbance_model,
                                         kalman_filter, shaping_filter,
@@ -59,6 +58,7 @@ DEFLECTION_SCALE = 317.0
 # ====================================================================== design model
 def _track_input_scale(model: NamedStateSpace, speed_mps: float, spectrum: str = 'erri-high'):
     """Per-disturbance rms (m, m/s, rad, rad/s) of the ERRI shaping filters; 0 elsewhere."""
+    import scipy.linalg as sla
     scale = np.zeros(model.n_disturbances)
     for kind, ch in (('vert', 'vertical_m'), ('roll', 'roll')):
         A, B, Cp, Cv = shaping_filter(spectrum, ch, speed_mps=speed_mps)

@@ -355,9 +355,11 @@ def _controller_statespace(controller: Controller, measured, preview) -> NamedSt
                                  output_names=controller.output_names, dt=controller.dt)
 
 
+@functools.lru_cache(maxsize=1)
 def secondary_stroke_m() -> float:
     """The secondary vertical stroke to the bump stop, per side (m), of the default vehicle
-    (``secondary.air_spring_bump_stop_stroke`` of vehicle_default.toml)."""
+    (``secondary.air_spring_bump_stop_stroke`` of vehicle_default.toml; read once: parsing
+    the file costs about as much as a short run's statistics)."""
     return float(load_parameters()['secondary.air_spring_bump_stop_stroke'])
 
 

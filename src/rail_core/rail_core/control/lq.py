@@ -39,7 +39,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg as sla
 
 from rail_core.comfort import ride_index_wz
 from rail_core.control.controller_file import Controller
@@ -102,6 +101,7 @@ def lqr(A, B, Q, R, N=None):
 
     Returns ``(L, S, E)``: gain, Riccati solution, closed-loop eigenvalues (as Matlab ``lqr``).
     """
+    import scipy.linalg as sla
     A, B, Q, R, N = _lq_args(A, B, Q, R, N)
     S = sla.solve_continuous_are(A, B, Q, R, s=N)
     L = np.linalg.solve(R, B.T @ S + N.T)
@@ -110,6 +110,7 @@ def lqr(A, B, Q, R, N=None):
 
 def dlqr(A, B, Q, R, N=None):
     """Discrete LQ: ``u[k] = -L x[k]`` minimising ``sum x'Qx + u'Ru + 2x'Nu``; ``(L, S, E)``."""
+    import scipy.linalg as sla
     A, B, Q, R, N = _lq_args(A, B, Q, R, N)
     S = sla.solve_discrete_are(A, B, Q, R, s=N)
     L = np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A + N.T)
@@ -141,6 +142,7 @@ def sampled_lq_weights(A, B, Qx, Rx, Nx, dt):
 
     ``int_0^dt [x;u]' [[Qx, Nx],[Nx', Rx]] [x;u] dt`` with ``u`` held: returns ``(Qd, Rd, Nd)``.
     """
+    import scipy.linalg as sla
     n, m = np.shape(B)
     F = np.zeros((n + m, n + m))
     F[:n, :n] = A

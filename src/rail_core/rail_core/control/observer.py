@@ -45,7 +45,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sla
 
 from rail_core.control.controller_file import (DEFAULT_INPUT_UNITS, DEFAULT_INPUTS,
                                                DEFAULT_OUTPUTS, Controller)
@@ -383,6 +382,7 @@ def augment_with_disturbance_model(plant: NamedStateSpace, dist: NamedStateSpace
 # ====================================================================== Kalman filter
 def van_loan_noise(A: np.ndarray, G: np.ndarray, W: np.ndarray, dt: float) -> np.ndarray:
     """``Q_d = int_0^dt e^{A t} G W G' e^{A' t} dt`` (Van Loan 1978): sampled process noise."""
+    import scipy.linalg as sla
     n = A.shape[0]
     M = np.zeros((2 * n, 2 * n))
     M[:n, :n] = -A
@@ -438,6 +438,7 @@ def kalman_filter(dmodel: NamedStateSpace, measured, *, process_noise=None,
     process_noise_scale, measurement_noise_scale : float
         Tuning factors on ``Q_d`` and ``R``.
     """
+    import scipy.linalg as sla
     if not dmodel.is_discrete:
         raise ValueError('kalman_filter needs a discrete model (discretise it first)')
     measured = list(measured)

@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 
 from rail_core.statespace import NamedStateSpace
 
@@ -95,6 +94,7 @@ def static_equilibrium(model: NamedStateSpace) -> tuple[dict, np.ndarray, list[s
     fixed by the equilibrium and is ``None``, and if no state satisfies the equations
     (gravity accelerates such a motion) every output is ``None``.  ``notes`` says which.
     """
+    import scipy.linalg as sla
     Bg = np.asarray(model.meta['gravity_state_input'], float) * model.meta.get('gravity', 9.81)
     n = model.n_states
     Bg = np.concatenate([Bg, np.zeros(n - Bg.size)])

@@ -22,7 +22,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import scipy.linalg as sla
 
 from rail_core.reduction.common import (ReductionReport, _assemble, _check_model,
                                         _check_order, _check_policy, _check_positive,
@@ -41,6 +40,7 @@ def _gramian_factor(A: np.ndarray, BB: np.ndarray, rtol: float | None = 1e-14) -
     left out, so near-singular gramians do not break the balancing.  ``rtol=None`` keeps
     all ``n`` columns, the negative eigenvalues clipped to 0 (zero columns).
     """
+    import scipy.linalg as sla
     if BB.shape[1] == 0 or A.shape[0] == 0:
         return np.zeros((A.shape[0], 0))
     P = sla.solve_continuous_lyapunov(A, -BB @ BB.T)
@@ -310,6 +310,7 @@ def _residualize(A, G, C, Dg, T1, Ti1):
     residualisation covers the weak balanced states and the non-minimal part alike and
     the DC gain of every channel is exact.
     """
+    import scipy.linalg as sla
     r = T1.shape[1]
     T = np.hstack([T1, sla.null_space(Ti1)])
     Ti = np.linalg.solve(T, np.eye(T.shape[0]))

@@ -14,7 +14,6 @@ import math
 from typing import Any, Sequence
 
 import numpy as np
-import scipy.linalg as sla
 
 from rail_core.statespace import NamedStateSpace
 
@@ -155,6 +154,7 @@ class _Split:
 
 
 def _split(A: np.ndarray, slow_tol: float) -> _Split:
+    import scipy.linalg as sla
     n = A.shape[0]
     lam = np.linalg.eigvals(A)
     slow = _is_slow(lam, slow_tol)
@@ -217,6 +217,7 @@ def _assemble(model: NamedStateSpace, A, B, N, C, D, M, state_names) -> NamedSta
 def _combine(model: NamedStateSpace, red: tuple, slow: _Split | None, keep_slow: bool,
              red_names: list[str]) -> tuple[np.ndarray, ...]:
     """Block-diagonal recombination of a reduced stable part and the (kept) slow part."""
+    import scipy.linalg as sla
     Ar, Br, Nr, Cr = red
     names = list(red_names)
     if slow is not None and keep_slow and slow.Au.shape[0]:

@@ -21,7 +21,6 @@ import time
 from typing import Any, Sequence
 
 import numpy as np
-import scipy.linalg as sla
 
 from rail_core.reduction.common import (ReductionReport, _assemble, _check_model,
                                         _check_order, _check_policy, _check_positive,
@@ -339,6 +338,7 @@ def _real_block_form(model: NamedStateSpace, modes: _Modes, idx: Sequence[int]):
     A conjugate pair ``sigma +- j omega`` becomes ``[[sigma, -omega], [omega, sigma]]``
     with states ``sqrt2 Re z``, ``sqrt2 Im z``.
     """
+    import scipy.linalg as sla
     blocks_A, rows_B, rows_N, cols_C, names = [], [], [], [], []
     r2 = math.sqrt(2.0)
     for i in idx:

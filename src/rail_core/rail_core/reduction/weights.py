@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg as sla
 
 from rail_core import comfort
 from rail_core.reduction.common import _check_model, _check_positive
@@ -94,6 +93,7 @@ def _input_weight(model: NamedStateSpace, inputs: str) -> NamedStateSpace:
 
 def _output_weight(model: NamedStateSpace) -> NamedStateSpace:
     """Block-diagonal output weight: H_C,z on accelerations, H_bp on deflections, else 1."""
+    import scipy.linalg as sla
     p = model.n_outputs
     hcz = _comfort_z()
     blocks = []

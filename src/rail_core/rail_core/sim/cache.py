@@ -102,7 +102,7 @@ def _feed(h, value) -> None:
     elif isinstance(value, np.ndarray):
         a = np.ascontiguousarray(value)
         h.update(f'a{a.dtype.str}{a.shape}:'.encode())
-        h.update(a.tobytes())
+        h.update(memoryview(a.reshape(-1)).cast('B'))      # the bytes of tobytes(), uncopied
     elif isinstance(value, (list, tuple)):
         h.update(f'l{len(value)}:'.encode())
         for v in value:

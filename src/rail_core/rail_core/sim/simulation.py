@@ -28,6 +28,12 @@ same numbers as the textbook loop :func:`step_loop_reference` but run the recurs
   double integrators, rigid-body modes) they are split off with an ordered real Schur
   form and a Sylvester equation; that small block runs with the block scan below, the
   rest modally;
+* ``'cascade'``: when some states are driven by no state outside their own small group
+  (``A_d[tail, head] == 0`` exactly: the integrator states of the Appendix-B form, which
+  integrate the track inputs and drive the vehicle but are not driven by it, and carry
+  its Jordan blocks at z = 1), those run first with the block scan, then the rest
+  modally with the tail's states as inputs: no decoupling transform, so nothing of the
+  tail's conditioning reaches the modal part;
 * ``'block'``: the same block-parallel scan with the full matrix ``A_d`` (matrix powers
   instead of scalar ones): no eigenvectors needed, always valid, BLAS-3 throughout;
 * ``'loop'``: the plain loop (the reference).
@@ -51,7 +57,6 @@ import sys
 from typing import Iterator, Sequence
 
 import numpy as np
-import scipy.linalg as sla
 
 from rail_core import compiled
 from rail_core.statespace import NamedStateSpace
@@ -59,7 +64,7 @@ from rail_core.statespace import NamedStateSpace
 __all__ = ['discretize', 'simulate', 'simulate_iter', 'step_loop_reference',
            'closed_loop', 'SimulationResult', 'SIMULATION_METHODS']
 
-SIMULATION_METHODS = ('auto', 'modal', 'hybrid', 'block', 'loop')
+SIMULATION_METHODS = ('auto', 'modal', 'cascade', 'hybrid', 'block', 'loop')
 _HOLDS = ('zoh', 'foh')
 _COND_LIMIT = 1e5        # eigenvector condition (after balancing) accepted for modal
 _KAPPA_LIMIT = 1e4       # eigenvalue condition number above which 'hybrid' splits it off
@@ -126,6 +131,7 @@ def discretize(model: NamedStateSpace, dt: float, method: str = 'zoh',
         Discrete model with ``dt`` set, the same names and units, and
         ``meta['discretization'] = {'method', 'u_method', 'dt'}`` (plus the FOH shift).
     """
+    import scipy.linalg as sla
     if not isinstance(model, NamedStateSpace):
         raise ValueError(f'model must be a NamedStateSpace, got {type(model).__name__}')
     if model.is_discrete:
@@ -192,7 +198,7 @@ class SimulationResult:
     x_final : ndarray, shape (n,)
         State after the last sample, ``x_T`` (start state for a continuation).
     method : str
-        Recursion path used (``'modal'``, ``'hybrid'``, ``'block'`` or ``'loop'``).
+        Recursion path used (``'modal'``, ``'cascade'``, ``'hybrid'``, ``'block'`` or ``'loop'``).
     info : dict
         Plan diagnostics (condition numbers, sizes, self-check error).
     """
@@ -230,6 +236,7 @@ class _ModalPart:
         self.Gin_u, self.Gin_w = Gin_u, Gin_w   # (n_u, 2k), (n_w, 2k) real
         self.inputs = _InputMap(Gin_u, Gin_w)
         self.Cout = Cout                # (2k, p) real
+        self.outputs = _OutputMap(Cout)
         self.Xout = Xout                # (2k, n) real: x = zf @ Xout
         self.Win = Win                  # (k, n) complex: z0 = Win @ x0
 
@@ -265,7 +272,7 @@ class _ModalPart:
                 X[b] += pw * z
                 z = X[b, L - 1].copy()
             zT = buf[T - 1].view(complex).copy()
-        _outputs(Y, self._z_float(zstart), buf, self.Cout, T, work, first)
+        self.outputs.apply(Y, self._z_float(zstart), buf, T, work, first)
         return zT
 
     def _powers(self, L):
@@ -368,6 +375,13 @@ class _Plan:
             self.parts = [self._modal(np.diag(sc), np.diag(1.0 / sc), lam, V, cond)]
         elif method == 'block':
             self.parts = [self._block(self.Ad, np.eye(self.n), np.eye(self.n))]
+        elif method == 'cascade':
+            parts = self._cascade()
+            if parts is None:
+                raise ValueError('cascade split not possible for this model (no small group '
+                                 'of states undriven by the others with a well-conditioned '
+                                 'rest); use method="hybrid" or "block"')
+            self.parts = parts
         elif method == 'hybrid':
             parts = self._hybrid()
             if parts is None:
@@ -378,9 +392,10 @@ class _Plan:
             raise ValueError(method)
 
     # ---------------------------------------------------------------- builders
-    def _modal(self, P, Win, lam, V, cond=None):
+    def _modal(self, P, Win, lam, V, cond=None, B=None):
         """Modal part of the sub-block with eigenvalues ``lam``, eigenvectors ``V``, with
-        ``x = P z`` and ``z = Win x`` (``cond``: that of the eigenvectors, if known)."""
+        ``x = P z`` and ``z = Win x`` (``cond``: that of the eigenvectors, if known); its
+        ``u`` inputs enter through ``B`` (default the model's ``B_d``)."""
         real = lam.imag == 0
         upper = lam.imag > 0
         if upper.sum() != (lam.imag < 0).sum():
@@ -401,7 +416,7 @@ class _Plan:
         Win_z[:nr] = Win_z[:nr].real
         Xout = _interleave_rows(PV.T)                   # (2k, n)
         Cout = Xout @ self.C.T
-        Gu = Win_z @ self.Bd
+        Gu = Win_z @ (self.Bd if B is None else B)
         Gw = Win_z @ self.Nd
         Gu[:nr] = Gu[:nr].real
         Gw[:nr] = Gw[:nr].real
@@ -415,8 +430,41 @@ class _Plan:
                           np.ascontiguousarray((Win @ self.Nd).T),
                           Xout @ self.C.T, Xout, Win)
 
+    def _cascade(self):
+        """``[tail block part, head modal part]``: the tail is every state whose
+        dependency closure in ``A_d`` (the states it is driven by, transitively) is at most
+        a quarter of the states; such a set is closed (``A_d[tail, head] == 0``). The head
+        runs modally with the tail states ``x_t,k`` as extra inputs through
+        ``A_d[:, tail]``; None when there is no such tail or the head is not modal."""
+        A, n = self.Ad, self.n
+        reach = (A != 0) | np.eye(n, dtype=bool)
+        for _ in range(max(1, int(np.ceil(np.log2(n)))) + 1):    # transitive closure
+            nxt = (reach.astype(np.float32) @ reach.astype(np.float32)) > 0
+            if (nxt == reach).all():
+                break
+            reach = nxt
+        is_tail = reach.sum(axis=1) <= n // 4
+        tail, head = np.flatnonzero(is_tail), np.flatnonzero(~is_tail)
+        if not tail.size or not head.size or np.any(A[np.ix_(tail, head)] != 0):
+            return None
+        Ahh = A[np.ix_(head, head)]
+        sc = _balance_scaling(Ahh)
+        lam, V = np.linalg.eig(Ahh * (1.0 / sc)[:, None] * sc[None, :])
+        real, upper = lam.imag == 0, lam.imag > 0
+        cond = float(np.linalg.cond(np.hstack([V[:, real].real, V[:, upper],
+                                                V[:, upper].conj()])))
+        if not np.isfinite(cond) or cond > _COND_LIMIT:
+            return None
+        Sh, St = np.eye(n)[:, head], np.eye(n)[:, tail]      # x = Sh x_h + St x_t
+        tail_part = self._block(A[np.ix_(tail, tail)], St, St.T)
+        head_part = self._modal(Sh * sc[None, :], (1.0 / sc)[:, None] * Sh.T, lam, V, cond,
+                                B=np.hstack([self.Bd, A[:, tail]]))
+        self.info.update(cascade_tail_size=int(tail.size))
+        return [tail_part, head_part]
+
     def _hybrid(self):
         """Split defective / ill-conditioned eigenvalues off with an ordered Schur form."""
+        import scipy.linalg as sla
         A = self.Ad
         n = self.n
         lam, VL, VR = sla.eig(A, left=True, right=True)
@@ -497,12 +545,31 @@ class _Plan:
                 Y += Xs @ self.C.T
             return Y, [x]
         L = _block_length(T)
+        if self.method == 'cascade':
+            return self._run_cascade(zs, u, w, T, L, Y, work)
         new = []
         for i, (part, z) in enumerate(zip(self.parts, zs)):
             new.append(part.run(z, u if part.Gin_u.size else None,
                                 w if part.Gin_w.size else None, T, L, Y, work, i == 0))
         self._feedthrough(Y, u, w, work)
         return Y, new
+
+    def _run_cascade(self, zs, u, w, T, L, Y, work):
+        """The tail over the chunk, then the head driven by the tail's states."""
+        tail, head = self.parts
+        zt, zh = zs
+        r, nu = tail.Ab.shape[0], self.Bd.shape[1]
+        ztT = tail.run(zt, u if tail.Gin_u.size else None, w if tail.Gin_w.size else None,
+                       T, L, Y, work, True)
+        # the tail's states at 1..T are the first T rows of its scan buffer
+        states = work[id(tail)][:T * r].reshape(T, r)
+        ux = _work_buffer(work, 'cascade_inputs', T, nu + r)   # [u_k, x_t,k]
+        ux[:, :nu] = 0.0 if u is None else u
+        ux[0, nu:] = zt
+        ux[1:, nu:] = states[:T - 1]
+        zhT = head.run(zh, ux, w if head.Gin_w.size else None, T, L, Y, work, False)
+        self._feedthrough(Y, u, w, work)
+        return Y, [ztT, zhT]
 
     def _feedthrough(self, Y, u, w, work):
         """``Y += w M' + u D'`` over the input columns that reach an output."""
@@ -572,6 +639,55 @@ class _InputMap:
         buf[T:] = 0.0
 
 
+class _OutputMap:
+    """``y = z C_out`` of a part's states, ``C_out`` (s, p). When its numerical rank r
+    (columns scaled: outputs of mixed units) makes ``r (s + p)`` under 0.8 of ``s p``, the
+    product runs through r of its columns: ``C_out = C_out[:, basis] F`` with ``F`` the
+    identity on the basis (column-pivoted QR picks it, so ``F`` stays small), and
+    ``y = (z C_out[:, basis]) F``: the vehicle's 82 outputs of the 300-state model span 48
+    directions of its state."""
+
+    def __init__(self, Cout):
+        self.C, self.E, self.F, self.basis = Cout, None, None, None
+        s, p = Cout.shape
+        if not (s and p):
+            return
+        import scipy.linalg as sla
+        scale = np.linalg.norm(Cout, axis=0)
+        scale[scale == 0] = 1.0
+        Cs = Cout / scale
+        _, R, piv = sla.qr(Cs, mode='economic', pivoting=True)
+        d = np.abs(np.diag(R))
+        r = int(np.sum(d > _RANK_TOL * d[0])) if d.size and d[0] > 0 else 0
+        if not r or r * (s + p) >= 0.8 * s * p:
+            return
+        basis = np.sort(piv[:r])
+        # in scaled columns (each output relative to its own size), then back
+        Ks, *_ = np.linalg.lstsq(Cs[:, basis], Cs, rcond=None)
+        Ks[:, basis] = np.eye(r)                        # a basis output is itself
+        if np.abs(Cs[:, basis] @ Ks - Cs).max() > 64 * np.finfo(float).eps * max(s, p):
+            return
+        K = Ks / scale[basis][:, None] * scale[None, :]
+        K[:, basis] = np.eye(r)
+        self.E, self.F = np.ascontiguousarray(Cout[:, basis]), np.ascontiguousarray(K)
+        self.basis = basis
+
+    def apply(self, Y, z0, buf, T, work, first):
+        """Row 0 from the start state ``z0``, row j from ``buf[j - 1]`` (the state at j);
+        written into ``Y`` when ``first``, else added."""
+        if self.E is None:
+            _outputs(Y, z0, buf, self.C, T, work, first)
+            return
+        Yb = _work_buffer(work, ('basis', id(self)), T, self.E.shape[1])
+        np.matmul(z0, self.E, out=Yb[0])
+        if T > 1:
+            np.matmul(buf[:T - 1], self.E, out=Yb[1:])
+        if first:
+            np.matmul(Yb, self.F, out=Y)
+        else:
+            _addmul(Y, Yb, self.F, work)
+
+
 def _outputs(Y, z0, buf, Cout, T, work, first):
     """Outputs of a part: row 0 from the start state ``z0``, row j from ``buf[j - 1]``
     (the state at j); written into ``Y`` when ``first``, else added."""
@@ -605,6 +721,7 @@ def _addmul(Y, a, b, work):
 
 def _balance_scaling(A: np.ndarray) -> np.ndarray:
     """Diagonal scaling ``s`` with ``diag(s)^-1 A diag(s)`` balanced (no permutation)."""
+    import scipy.linalg as sla
     _, (s, _perm) = sla.matrix_balance(A, permute=False, separate=True)
     return np.asarray(s, dtype=float)
 
@@ -664,7 +781,7 @@ def _auto_plan(dmodel: NamedStateSpace, out_idx: list[int]) -> _Plan:
         cond = np.inf
     if cond <= _COND_LIMIT:
         candidates.append('modal')
-    candidates += ['hybrid', 'block']
+    candidates += ['cascade', 'hybrid', 'block']
     ref = None
     rejected = {}
     for method in candidates:
@@ -895,7 +1012,7 @@ def simulate(dmodel: NamedStateSpace, w=None, u=None, x0=None, outputs=None,
         keeps the work buffers in cache, which measured fastest for n = 100-300.
     n_samples : int, optional
         Number of samples when neither ``w`` nor ``u`` is given (or to run fewer).
-    method : {'auto', 'modal', 'hybrid', 'block', 'loop'}
+    method : {'auto', 'modal', 'cascade', 'hybrid', 'block', 'loop'}
         Recursion path (see the module docstring); ``'auto'`` chooses and self-checks.
 
     Returns
