@@ -5,7 +5,9 @@ Builds a random stable 300-state model with vehicle-like structure (lightly damp
 (exact ZOH), simulates 60 s (and 600 s when that is quick) with ``simulate`` and compares
 with the bare loop ``x = Ad x + Bd u + Nd w; y = C x + D u + M w`` run in the same process
 (a shorter stretch, scaled). If ``rail_core.model.vehicle.build_vehicle_model()`` exists, its
-default model is benchmarked too. Prints figures only; no timing assertions.
+default model (100 states) and its high-fidelity model (300 states, Appendix-B form) are
+benchmarked too, each with the time its matrix products alone take (the floor of what
+``simulate`` can reach with these outputs). Prints figures only; no timing assertions.
 
 The compiled modal scan is loaded before the runs (its one-time cost printed apart).
 
@@ -84,6 +86,34 @@ def bare_loop_seconds(d: NamedStateSpace, w, u, n_steps: int) -> float:
     return time.perf_counter() - t0
 
 
+def _blas_floor(d: NamedStateSpace, T: int) -> tuple[float, str]:
+    """Wall time of the per-chunk matrix products of the plan ``simulate`` chose (input
+    projection and output map of each part), over ``T`` samples in chunks of 1024, on
+    random data: what the run costs if the recursion and everything else were free."""
+    from rail_core.sim.simulation import _get_plan
+    plan = _get_plan(d, list(range(d.n_outputs)), 'auto')
+    rng = np.random.default_rng(0)
+    products = []
+    for part in plan.parts:
+        im = part.inputs
+        products.append((im.G.shape[0], im.G))                   # [u, w P] [Gu; Q]
+        if im.P is not None:
+            products.append((im.P.shape[0], im.P))               # w P
+        om = getattr(part, 'outputs', None)
+        if om is not None and om.E is not None:
+            products += [(om.E.shape[0], om.E), (om.F.shape[0], om.F)]
+        else:
+            products.append((part.Cout.shape[0], part.Cout))
+    chunk = 1024
+    bufs = [(rng.standard_normal((chunk, k)), m, np.empty((chunk, m.shape[1])))
+            for k, m in products]
+    t0 = time.perf_counter()
+    for _ in range(-(-T // chunk)):
+        for a, m, out in bufs:
+            np.matmul(a, m, out=out)
+    return time.perf_counter() - t0, ', '.join(f'{k}x{m.shape[1]}' for k, m in products)
+
+
 def bench(label: str, model: NamedStateSpace, seconds: float, loop_seconds: float,
           rng) -> dict:
     t0 = time.perf_counter()
@@ -106,6 +136,7 @@ def bench(label: str, model: NamedStateSpace, seconds: float, loop_seconds: floa
     ref = step_loop_reference(d, w[:n_loop], u[:n_loop])
     scale = np.maximum(np.max(np.abs(ref.y), axis=0), 1e-300)
     err = float(np.max(np.abs(r.y[:n_loop] - ref.y) / scale))
+    t_blas, shapes = _blas_floor(d, T)
     out = dict(label=label, n=d.n_states, n_w=d.n_disturbances, n_u=d.n_inputs,
                p=d.n_outputs, sim_s=seconds, method=r.method, t_disc=t_disc,
                t_plan=t_plan, t_sim=t_sim, rtf=seconds / t_sim, t_loop=t_loop,
@@ -116,6 +147,9 @@ def bench(label: str, model: NamedStateSpace, seconds: float, loop_seconds: floa
     print(f'  simulate {seconds:.0f} s at 1 kHz: {t_sim:.3f} s wall '
           f'({t_sim / seconds * 1e3:.2f} ms per simulated s), real-time factor '
           f'{out["rtf"]:.0f}x')
+    print(f'  its matrix products alone ({shapes}, the same BLAS calls on random data): '
+          f'{t_blas:.3f} s, so at most {seconds / t_blas:.0f}x real time for this model and '
+          f'these outputs; simulate reaches {t_blas / t_sim:.0%} of that')
     print(f'  bare numpy loop (timed {loop_seconds:.0f} s, scaled): {t_loop:.3f} s -> '
           f'speed-up {out["speedup"]:.1f}x; max rel. deviation from loop {err:.1e}')
     return out
@@ -126,6 +160,8 @@ def main() -> None:
     ap.add_argument('--seconds', type=float, default=60.0)
     ap.add_argument('--states', type=int, default=300)
     ap.add_argument('--loop-seconds', type=float, default=5.0)
+    ap.add_argument('--quick', action='store_true',
+                    help='leave out the 300-state vehicle model (its build takes seconds)')
     args = ap.parse_args()
     rng = np.random.default_rng(1)
     print(f'OPENBLAS_NUM_THREADS={os.environ.get("OPENBLAS_NUM_THREADS")}')
@@ -156,6 +192,10 @@ def main() -> None:
         else:
             results.append(bench('vehicle model (default)', vm, args.seconds,
                                  args.loop_seconds, rng))
+            if not args.quick:
+                results.append(bench('vehicle model (high fidelity, Appendix-B form)',
+                                     build_vehicle_model(fidelity='high'), args.seconds,
+                                     args.loop_seconds, rng))
     for r in results:
         print(f'SUMMARY {r["label"]}: n={r["n"]} {r["sim_s"]:.0f} s simulated in '
               f'{r["t_sim"]:.3f} s wall, real-time factor {r["rtf"]:.0f}x, '

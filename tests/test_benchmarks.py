@@ -25,11 +25,12 @@ CASES = [
     ('bench_controller_step.py', ['--n', '20'], rf'paced / back-to-back: frame {_NUMBER}',
      False),
     ('bench_plant_step.py', ['--n', '20'], rf'paced 1 kHz\s+{_NUMBER}\s+{_NUMBER}', False),
-    ('bench_simulation.py', ['--seconds', '1', '--states', '50', '--loop-seconds', '0.5'],
+    ('bench_simulation.py', ['--seconds', '1', '--states', '50', '--loop-seconds', '0.5',
+                             '--quick'],
      rf'real-time factor {_NUMBER}x', False),
     ('bench_closed_loop.py', ['--seconds', '0.5', '--rounds', '1'],
      rf'RATIO numpy / compiled modal: {_NUMBER}x; real-time factor {_NUMBER}x', False),
-    ('bench_sweep.py', ['--length', '300', '--speeds', '80,120'],
+    ('bench_sweep.py', ['--length', '300', '--speeds', '80,120', '--repeats', '1'],
      rf'RATIO serial / 2 workers: {_NUMBER}x cold, {_NUMBER}x with the cluster start, '
      rf'{_NUMBER}x warm on warmed workers; cold / warm cache: {_NUMBER}x serial, '
      rf'{_NUMBER}x 2 workers; real-time factor {_NUMBER}x serial cold, {_NUMBER}x 2 workers',

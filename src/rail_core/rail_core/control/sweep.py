@@ -185,12 +185,19 @@ class Executor:
         # None unsets it (dask's documented way); the worker's malloc is then the default.
         # The scheduler's HTTP server (no dashboard) binds 127.0.0.1:8787, or another free
         # port when that one is taken, with a warning that is not the user's business.
+        # The cluster's own logs are silenced below CRITICAL: what goes wrong in a sweep
+        # reaches the user from here (a call's exception, or a SweepError naming the calls
+        # a lost worker left without a result), and at close a worker whose heartbeat meets
+        # the closing scheduler logs an ERROR with a traceback after a sweep that succeeded
+        # (seen in 1 of 8 closes beside two busy processes; retiring the workers first did
+        # not prevent it).
         with dask.config.set({f'{_SPAWN_ENV}.MALLOC_TRIM_THRESHOLD_': None}), \
                 warnings.catch_warnings():
             warnings.filterwarnings('ignore', message=r'Port \d+ is already in use')
             self._cluster = LocalCluster(n_workers=int(self.workers), threads_per_worker=1,
                                          processes=True, host='127.0.0.1',
-                                         dashboard_address=None, silence_logs=logging.ERROR)
+                                         dashboard_address=None,
+                                         silence_logs=logging.CRITICAL)
         self.client = Client(self._cluster)
 
     def close(self) -> None:

@@ -309,6 +309,9 @@ class _BlockPart:
         return z @ self.Xout
 
     def run(self, z, gu, gw, T, L, Y, work, first=False):
+        """Advance ``T`` samples from ``z``; outputs into ``Y`` (T, p), added unless
+        ``first``, none when ``Y`` is None (the caller adds them from :meth:`states`);
+        return z_T."""
         r = self.Ab.shape[0]
         zstart = z
         L = min(L, 32)                          # PW is r x L r: bound its size
@@ -324,8 +327,14 @@ class _BlockPart:
             X[b] += (z @ PW).reshape(L, r)
             z = X[b, L - 1].copy()
         zT = buf[T - 1].copy()
-        _outputs(Y, zstart, buf, self.Cout, T, work, first)
+        if Y is not None:
+            _outputs(Y, zstart, buf, self.Cout, T, work, first)
         return zT
+
+    def states(self, work, T):
+        """The states at 1..T of the chunk just run (rows of its scan buffer)."""
+        r = self.Ab.shape[0]
+        return work[id(self)][:T * r].reshape(T, r)
 
     def _powers(self, L):
         if getattr(self, '_pw_L', None) != L:
@@ -460,6 +469,7 @@ class _Plan:
         head_part = self._modal(Sh * sc[None, :], (1.0 / sc)[:, None] * Sh.T, lam, V, cond,
                                 B=np.hstack([self.Bd, A[:, tail]]))
         self.info.update(cascade_tail_size=int(tail.size))
+        self._ux_out = np.ascontiguousarray(np.vstack([self.D.T, tail_part.Cout]))
         return [tail_part, head_part]
 
     def _hybrid(self):
@@ -560,15 +570,16 @@ class _Plan:
         zt, zh = zs
         r, nu = tail.Ab.shape[0], self.Bd.shape[1]
         ztT = tail.run(zt, u if tail.Gin_u.size else None, w if tail.Gin_w.size else None,
-                       T, L, Y, work, True)
-        # the tail's states at 1..T are the first T rows of its scan buffer
-        states = work[id(tail)][:T * r].reshape(T, r)
+                       T, L, None, work)
         ux = _work_buffer(work, 'cascade_inputs', T, nu + r)   # [u_k, x_t,k]
         ux[:, :nu] = 0.0 if u is None else u
         ux[0, nu:] = zt
-        ux[1:, nu:] = states[:T - 1]
-        zhT = head.run(zh, ux, w if head.Gin_w.size else None, T, L, Y, work, False)
-        self._feedthrough(Y, u, w, work)
+        ux[1:, nu:] = tail.states(work, T)[:T - 1]
+        # the head's large output product writes Y; the tail's outputs and the input
+        # feed-through add to it as one product: [u_k, x_t,k] [D'; C_t']
+        zhT = head.run(zh, ux, w if head.Gin_w.size else None, T, L, Y, work, True)
+        _addmul(Y, ux, self._ux_out, work)
+        self._feedthrough(Y, None, w, work)
         return Y, [ztT, zhT]
 
     def _feedthrough(self, Y, u, w, work):
@@ -713,7 +724,17 @@ def _scan_kernel(T: int, n: int):
 
 
 def _addmul(Y, a, b, work):
-    """Y += a @ b through a reused scratch buffer."""
+    """``Y += a @ b``: BLAS ``dgemm`` with ``beta = 1`` into ``Y`` itself (C-ordered
+    float64 ``Y`` is the transposed, Fortran-ordered operand it updates in place: no
+    scratch product and no second pass over ``Y``); otherwise through a reused scratch
+    buffer."""
+    if Y.flags.c_contiguous and Y.dtype == np.float64 and a.dtype == np.float64 and \
+            b.dtype == np.float64 and Y.size:
+        from scipy.linalg.blas import dgemm
+        out = dgemm(1.0, b.T, a.T, beta=1.0, c=Y.T, overwrite_c=True)
+        if out.ctypes.data != Y.ctypes.data:        # the wrapper copied after all
+            Y[...] = out.T
+        return
     tmp = _work_buffer(work, ('tmp', Y.shape[1]), Y.shape[0], Y.shape[1])
     np.matmul(a, b, out=tmp)
     Y += tmp
