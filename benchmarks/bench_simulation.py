@@ -169,8 +169,8 @@ def main() -> None:
     # load it here, once, and say what that costs
     t0 = time.perf_counter()
     if compiled.numba_enabled():
-        compiled.get('modal_scan')(np.ones(1, complex), np.ones((2, 1), complex),
-                                   np.zeros(1, complex))
+        compiled.get('modal_scan')(np.ones(1), np.ones(1), np.zeros(1), np.ones((2, 3)),
+                                   np.zeros(3))
     print(f'kernels {compiled.status()}: loaded in {time.perf_counter() - t0:.2f} s '
           f'(once per process, not in the figures below)')
     results = [bench('random vehicle-like', random_vehicle_like(args.states),

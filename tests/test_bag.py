@@ -523,21 +523,15 @@ def test_compare_commands(tmp_path, bags, capsys):
 # ----------------------------------------------------------------------------- playback
 PLAY_RATE = 2.0
 N_PLAY = 400          # 2 s at 200 Hz, played in 1 s
-#: Stated tolerance of playback timing: the rate of the receive times at a subscriber on
-#: loopback DDS against the schedule within 1 % (robust line fit, Theil-Sen: a wrong rate
-#: or a drift fails it), their median distance from that line 20 ms, and the player's own
-#: median lateness (publish time against its deadline) 2 ms. Checked to fail with the
-#: player's rate off by 1.5 % or 3 % and with a player sending in batches of 0.1 s.
-#: Single receive times are not bounded, nor is their median held tighter than 20 ms: their
-#: spread is the host's (a stall of the player, DDS or this subscriber delays samples, and
-#: the player then catches up with its absolute schedule), and on a loaded shared host it
-#: exceeds a few milliseconds while the player itself keeps to its schedule.
-#: The player starts once it sees this test's reader; this side may match the player's
-#: writer later (DDS discovery is not symmetric, and a loaded host stretches it), and what
-#: was sent meanwhile arrives in one burst at the match. The timing is judged on what
-#: arrived after the match (and PLAY_SETTLE_S), at least PLAY_MIN_JUDGED samples.
+#: Stated tolerance of playback timing, judged on the time each message was written by the
+#: player (its DDS source timestamp, which this subscriber receives with the message): the
+#: rate against the schedule within 1 % (robust line fit, Theil-Sen: a wrong rate or a
+#: drift fails it), the median distance from that line 20 ms (no batches), and the
+#: player's own median lateness (publish time against its deadline) 2 ms. Checked to fail
+#: with the player's rate off by 1.5 % or 3 % and with a player sending in batches of 0.1
+#: s. Receive times are not judged: a stall of this test's process on a loaded host
+#: (seen: 250 ms) delays what it receives, not what the player sent.
 PLAY_RATE_TOL, PLAY_SPREAD_S, PLAY_LATE_MS = 0.01, 0.02, 2.0
-PLAY_SETTLE_S, PLAY_MIN_JUDGED = 0.02, 100
 
 
 def test_play_republishes_with_original_timing(tmp_path, ros_env, ros_node):
@@ -552,27 +546,37 @@ def test_play_republishes_with_original_timing(tmp_path, ros_env, ros_node):
             if k % 10 == 0:
                 w.write(topics.ACTUATOR_FORCES, serialize_message(convert.forces_to_command(
                     np.full(4, float(k)))), T0_LOG + k * 5_000_000 + 1000)
-    got, matched = [], []
-    sub = ros_node.node.create_subscription(
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    got = []
+    # a node of its own with rclpy's standard executor: it hands a callback of two
+    # arguments the message info (the source timestamp), which the events executor does not
+    node = rclpy.create_node('play_probe', context=ros_node.context)
+    executor = SingleThreadedExecutor(context=ros_node.context)
+    executor.add_node(node)
+    node.create_subscription(
         JointState, topics.MEASUREMENTS,
-        lambda m: got.append((time.monotonic(), convert.msg_to_measurements(m))),
+        lambda m, info: got.append((info['source_timestamp'] * 1e-9,
+                                    convert.msg_to_measurements(m))),
         qos.LOCKSTEP_QOS)
 
-    def done():
-        if not matched and sub.get_publisher_count() >= 1:
-            matched.append(time.monotonic())
-        return len(got) >= N_PLAY or proc.poll() is not None
+    def spin_until(cond, timeout_s):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not cond():
+            executor.spin_once(timeout_sec=0.02)
     proc = subprocess.Popen([sys.executable, '-m', 'rail_core.cli', 'bag', 'play', str(p),
                              '--rate', str(PLAY_RATE), '--topics', topics.MEASUREMENTS,
                              '--wait-subscribers', '1', '--json'],
                             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
-        ros_node.spin_until(done, 30.0)
-        ros_node.spin_until(lambda: len(got) >= N_PLAY, 2.0)
+        spin_until(lambda: len(got) >= N_PLAY or proc.poll() is not None, 30.0)
+        spin_until(lambda: len(got) >= N_PLAY, 2.0)
         out, err = proc.communicate(timeout=20)
     finally:
         if proc.poll() is None:
             proc.kill()
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
     assert proc.returncode == 0, err.decode()
     stats = json.loads(out)
     assert stats['published'] == {topics.MEASUREMENTS: N_PLAY}
@@ -580,17 +584,13 @@ def test_play_republishes_with_original_timing(tmp_path, ros_env, ros_node):
     stamps = np.array([g[1][0] for g in got])
     assert np.array_equal(stamps, np.arange(N_PLAY) * 5_000_000)          # order, content
     assert np.array_equal([g[1][1][0] for g in got], np.arange(N_PLAY, dtype=float))
-    arrival = np.array([g[0] for g in got])
+    sent = np.array([g[0] for g in got])              # when the player wrote each one
+    assert np.all(sent > 0)
     expected = stamps / 1e9 / PLAY_RATE
-    assert matched
-    judged = arrival > max(matched[0], arrival[0]) + PLAY_SETTLE_S
-    assert judged.sum() >= PLAY_MIN_JUDGED, (judged.sum(), matched[0] - arrival[0])
-    arrival, expected = arrival[judged], expected[judged]
     from scipy.stats import theilslopes
-    slope, offset, _, _ = theilslopes(arrival - arrival[0], expected)
-    resid = (arrival - arrival[0]) - (offset + slope * expected)
-    why = (slope, np.percentile(np.abs(resid), [50, 99, 100]), stats['lateness_ms'],
-           judged.sum())
+    slope, offset, _, _ = theilslopes(sent - sent[0], expected)
+    resid = (sent - sent[0]) - (offset + slope * expected)
+    why = (slope, np.percentile(np.abs(resid), [50, 99, 100]), stats['lateness_ms'])
     assert abs(slope - 1.0) < PLAY_RATE_TOL, why                     # rate, no drift
     assert np.median(np.abs(resid)) < PLAY_SPREAD_S, why             # no batches
     assert 0.0 <= stats['lateness_ms']['median'] < PLAY_LATE_MS, why  # the player's own

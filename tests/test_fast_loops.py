@@ -67,22 +67,28 @@ def test_simulate_with_a_factored_disturbance_matrix_is_the_loop(monkeypatch, sc
 
 @needs_numba
 def test_modal_scan_kernel_is_its_numpy_twin():
+    """Both run real modes (one column) and complex pairs (re, im columns) and equal the
+    complex recursion z <- lam z + g."""
     fast, ref = compiled.get('modal_scan'), compiled.REFERENCE['modal_scan']
     rng = np.random.default_rng(2)
-    lam = 0.99 * np.exp(1j * rng.uniform(0, np.pi, 6))
-    G = rng.standard_normal((50, 6)) + 1j * rng.standard_normal((50, 6))
-    z = rng.standard_normal(6) + 0j
+    nr, nc, T = 3, 6, 50
+    lr = rng.uniform(-0.9, 0.99, nr)
+    lc = 0.99 * np.exp(1j * rng.uniform(0, np.pi, nc))
+    G = rng.standard_normal((T, nr + 2 * nc))
+    z = rng.standard_normal(nr + 2 * nc)
     out = []
     for fn in (fast, ref):
         Gk, zk = G.copy(), z.copy()
-        fn(lam, Gk, zk)
+        fn(lr, lc.real.copy(), lc.imag.copy(), Gk, zk)
         out.append((Gk, zk))
     np.testing.assert_allclose(out[0][0], out[1][0], rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-13, atol=1e-13)
-    zz = z.copy()
-    for t in range(50):
-        zz = lam * zz + G[t]
-    np.testing.assert_allclose(out[1][1], zz, rtol=1e-13)
+    zr, zc = z[:nr].copy(), z[nr::2] + 1j * z[nr + 1::2]
+    for t in range(T):
+        zr = lr * zr + G[t, :nr]
+        zc = lc * zc + (G[t, nr::2] + 1j * G[t, nr + 1::2])
+    np.testing.assert_allclose(out[1][1][:nr], zr, rtol=1e-13)
+    np.testing.assert_allclose(out[1][1][nr::2] + 1j * out[1][1][nr + 1::2], zc, rtol=1e-13)
 
 
 def test_the_factored_disturbance_of_the_limited_loop_is_its_matrix():

@@ -59,11 +59,14 @@ Kernels
     ``xc`` and ``u_prev`` carry the state in and out (a long run goes chunk by chunk);
     returns the number of samples at which a limit was active. Not part of
     :func:`warm_up`: no node calls it.
-``modal_scan(lam, G, z) -> None``
+``modal_scan(lr, cr, ci, G, z) -> None``
     The decoupled first-order recursions of a modal simulation over a chunk, in place:
-    ``z <- lam * z + G[t]; G[t] = z`` for ``t = 0 .. len(G) - 1`` (complex ``lam`` and
-    ``z`` of the modes, ``G`` (T, modes) complex: the projected inputs in, the states
-    ``z_1 .. z_T`` out). Offline, like ``limited_loop``.
+    ``z <- lam * z + G[t]; G[t] = z`` for ``t = 0 .. len(G) - 1``, in real numbers: the
+    ``nr`` real modes (eigenvalues ``lr``) first, one column each, then the ``nc`` complex
+    ones (eigenvalues ``cr + i ci``), two columns each (re, im). ``G`` (T, nr + 2 nc)
+    float: the projected inputs in, the states ``z_1 .. z_T`` out; ``z`` (nr + 2 nc) the
+    state carried in and out. No column is spent on the zero imaginary part of a real
+    mode. Offline, like ``limited_loop``.
 ``weighting_filter(x, pad, reflect, ex, b0, b1, wt, d, y) -> None``
     A filter in modal form over the columns of ``x`` (n, channels) into ``y`` (n,
     channels): the record padded by ``pad`` samples at each end (reflected, as numpy's
@@ -161,9 +164,13 @@ def _limited_loop_np(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev
     return n_sat
 
 
-def _modal_scan_np(lam, G, z):
+def _modal_scan_np(lr, cr, ci, G, z):
+    nr = lr.shape[0]
     for t in range(G.shape[0]):
-        z[:] = lam * z + G[t]
+        re, im = z[nr::2].copy(), z[nr + 1::2].copy()
+        z[:nr] = lr * z[:nr] + G[t, :nr]
+        z[nr::2] = cr * re - ci * im + G[t, nr::2]
+        z[nr + 1::2] = cr * im + ci * re + G[t, nr + 1::2]
         G[t] = z
 
 
@@ -457,15 +464,22 @@ def _nb_limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev
     return n_sat
 
 
-def _nb_modal_scan(lam, G, z):
+def _nb_modal_scan(lr, cr, ci, G, z):
     # one pass over the chunk: every mode's recursion advanced a sample at a time, the
-    # modes elementwise (independent: vectorised), in place
-    k = z.shape[0]
+    # modes elementwise (independent), in place; real modes, then complex pairs (re, im)
+    nr, nc = lr.shape[0], cr.shape[0]
     for t in range(G.shape[0]):
-        for i in range(k):
-            v = lam[i] * z[i] + G[t, i]
+        for i in range(nr):
+            v = lr[i] * z[i] + G[t, i]
             z[i] = v
             G[t, i] = v
+        for j in range(nc):
+            a = nr + 2 * j
+            re, im = z[a], z[a + 1]
+            vr = cr[j] * re - ci[j] * im + G[t, a]
+            vi = cr[j] * im + ci[j] * re + G[t, a + 1]
+            z[a], z[a + 1] = vr, vi
+            G[t, a], G[t, a + 1] = vr, vi
 
 
 def _nb_padded_index(j, n, pad, reflect):

@@ -18,7 +18,8 @@ same numbers as the textbook loop :func:`step_loop_reference` but run the recurs
 
 * ``'modal'``: eigen-decomposition ``A_d = V diag(lambda) V^-1``; the ``n`` decoupled
   first-order recursions ``z_{k+1} = lambda z_k + g_k`` (one per real mode or per
-  conjugate pair) are run by the compiled kernel ``modal_scan`` (:mod:`rail_core.compiled`)
+  conjugate pair, held as n real numbers: a real mode one, a pair its re and im) are run
+  by the compiled kernel ``modal_scan`` (:mod:`rail_core.compiled`)
   or, without numba or for a short run before numba is loaded, with a block-parallel
   scan (sqrt(T) vectorised numpy steps per chunk of ``T`` samples instead of ``T``); the
   input projection ``g = V^-1 [B_d N_d] v`` (over the inputs that reach a state, the
@@ -227,52 +228,77 @@ class SimulationResult:
 
 # ====================================================================== plan (engine)
 class _ModalPart:
-    """``z`` in complex modal coordinates of one sub-block; float views interleave re/im."""
+    """The states of one sub-block in real modal coordinates ``zf``: its ``nr`` real modes
+    first, one float each, then its ``nc`` complex pairs, two floats each (re, im of the
+    mode with Im > 0): ``nr + 2 nc`` floats for as many states, none spent on the zero
+    imaginary part of a real mode (the vehicle model's series dampers give 22 of its 61
+    modes)."""
 
     kind = 'modal'
 
-    def __init__(self, lam, Gin_u, Gin_w, Cout, Xout, Win):
-        self.lam = lam                  # (k,) complex: real modes and Im > 0 of each pair
-        self.Gin_u, self.Gin_w = Gin_u, Gin_w   # (n_u, 2k), (n_w, 2k) real
+    def __init__(self, lam, nr, Gin_u, Gin_w, Cout, Xout, Win):
+        self.lam = lam                  # (k,) complex: real modes, then Im > 0 of each pair
+        self.nr = nr
+        self.lr = np.ascontiguousarray(lam[:nr].real)
+        self.cr = np.ascontiguousarray(lam[nr:].real)
+        self.ci = np.ascontiguousarray(lam[nr:].imag)
+        self.Gin_u, self.Gin_w = Gin_u, Gin_w   # (n_u, m), (n_w, m) real, m = nr + 2 nc
         self.inputs = _InputMap(Gin_u, Gin_w)
-        self.Cout = Cout                # (2k, p) real
+        self.Cout = Cout                # (m, p) real
         self.outputs = _OutputMap(Cout)
-        self.Xout = Xout                # (2k, n) real: x = zf @ Xout
-        self.Win = Win                  # (k, n) complex: z0 = Win @ x0
+        self.Xout = Xout                # (m, n) real: x = zf @ Xout
+        self.Win = Win                  # (k, n) complex: the modes' z0 = Win @ x0
+
+    @property
+    def width(self) -> int:
+        return self.nr + 2 * (self.lam.size - self.nr)
 
     def z0(self, x0):
-        return self.Win @ x0
+        return self._to_float(self.Win @ x0)
 
     def x_of(self, z):
-        return z.view(float) @ self.Xout if z.size else np.zeros(self.Xout.shape[1])
+        return z @ self.Xout if z.size else np.zeros(self.Xout.shape[1])
+
+    def _to_float(self, zc):
+        """Complex mode states -> ``zf``."""
+        zf = np.empty(self.width)
+        zf[:self.nr] = zc[:self.nr].real
+        zf[self.nr::2], zf[self.nr + 1::2] = zc[self.nr:].real, zc[self.nr:].imag
+        return zf
 
     def run(self, z, gu, gw, T, L, Y, work, first=False):
         """Advance ``T`` samples from ``z``; outputs into ``Y`` (T, p), added unless
         ``first``; return z_T."""
-        k = self.lam.size
+        m, nr = self.width, self.nr
         zstart = z
         scan = work.get('scan')
         if scan is not None:                    # compiled: one pass, no padding
-            buf = _work_buffer(work, id(self), T, 2 * k)
+            buf = _work_buffer(work, id(self), T, m)
             self.inputs.project(buf, T, gu, gw, work)
-            z = np.array(z, dtype=complex)
-            scan(self.lam, buf.view(complex), z)
-            zT = z
+            zT = np.array(z, dtype=float)
+            scan(self.lr, self.cr, self.ci, buf, zT)
         else:                                   # numpy: the block-parallel scan
             nb = -(-T // L)
             Tp = nb * L
-            buf = _work_buffer(work, id(self), Tp, 2 * k)
+            buf = _work_buffer(work, id(self), Tp, m)
             self.inputs.project(buf, T, gu, gw, work)
-            X = buf.view(complex).reshape(nb, L, k)
+            Zc = np.empty((Tp, self.lam.size), dtype=complex)     # in complex numbers
+            Zc[:, :nr] = buf[:, :nr]
+            Zc[:, nr:].real, Zc[:, nr:].imag = buf[:, nr::2], buf[:, nr + 1::2]
+            X = Zc.reshape(nb, L, self.lam.size)
             lam = self.lam
+            zc = np.empty(self.lam.size, dtype=complex)
+            zc[:nr], zc[nr:] = z[:nr], z[nr::2] + 1j * z[nr + 1::2]
             for i in range(1, L):                   # local scans, all blocks at once
                 X[:, i] += lam * X[:, i - 1]
             pw = self._powers(L)
             for b in range(nb):                     # carry the block start states
-                X[b] += pw * z
-                z = X[b, L - 1].copy()
-            zT = buf[T - 1].view(complex).copy()
-        self.outputs.apply(Y, self._z_float(zstart), buf, T, work, first)
+                X[b] += pw * zc
+                zc = X[b, L - 1].copy()
+            buf[:, :nr] = Zc[:, :nr].real
+            buf[:, nr::2], buf[:, nr + 1::2] = Zc[:, nr:].real, Zc[:, nr:].imag
+            zT = buf[T - 1].copy()
+        self.outputs.apply(Y, zstart, buf, T, work, first)
         return zT
 
     def _powers(self, L):
@@ -283,10 +309,6 @@ class _ModalPart:
             pw[np.abs(pw) < 1e-280] = 0.0           # no subnormals in the hot loop
             self._pw, self._pw_L = pw, L
         return self._pw
-
-    @staticmethod
-    def _z_float(z):
-        return np.ascontiguousarray(z).view(float)
 
 
 class _BlockPart:
@@ -423,15 +445,15 @@ class _Plan:
         PV = P @ Vsel                                   # x = Re(PV z)
         Win_z = Wsel @ Win                              # z = Win_z x
         Win_z[:nr] = Win_z[:nr].real
-        Xout = _interleave_rows(PV.T)                   # (2k, n)
+        # real coordinates: real modes one row / column each, complex pairs two
+        Xout = np.vstack([PV[:, :nr].real.T, _interleave_rows(PV[:, nr:].T)])   # (m, n)
         Cout = Xout @ self.C.T
         Gu = Win_z @ (self.Bd if B is None else B)
         Gw = Win_z @ self.Nd
-        Gu[:nr] = Gu[:nr].real
-        Gw[:nr] = Gw[:nr].real
-        part = _ModalPart(lam_sel, _interleave_cols(Gu.T), _interleave_cols(Gw.T),
-                          Cout, Xout, Win_z)
-        return part
+
+        def cols(G):                                    # (k, c) -> (c, m)
+            return np.hstack([G[:nr].real.T, _interleave_cols(G[nr:].T)])
+        return _ModalPart(lam_sel, nr, cols(Gu), cols(Gw), Cout, Xout, Win_z)
 
     def _block(self, Ab, P, Win):
         Xout = np.ascontiguousarray(P.T)
