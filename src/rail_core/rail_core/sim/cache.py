@@ -1,5 +1,5 @@
-"""On-disk cache of the work a sweep repeats: track inputs, discretised plants, passive
-references.
+"""On-disk cache of the work a sweep repeats: vehicle models, track inputs, discretised
+plants, passive references.
 
 An entry is keyed by the SHA-256 of the content it is computed from (the numbers of the
 track parameters and the run-in, a track file's bytes, a model's matrices, names and
