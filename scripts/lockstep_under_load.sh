@@ -17,20 +17,9 @@ DURATION="${3:-10}"
 source "$ROOT/ros2_ws/env.sh"
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-61}"
 out="$(mktemp -d /tmp/rail_lockstep_load_XXXXXX)"
-pids=()
-trap 'kill "${pids[@]}" 2>/dev/null' EXIT
-for _ in $(seq "$N"); do
-  python3 -c 'while True: pass' &
-  pids+=($!)
-done
-python3 -c '
-import time
-while True:
-    t = time.monotonic()
-    while time.monotonic() - t < 0.2:
-        pass
-    time.sleep(0.3)' &
-pids+=($!)
+# shellcheck source=/dev/null
+source "$ROOT/scripts/busy_load.sh"
+start_load "$N"
 echo "[load] $N busy processes and one bursting; $RUNS lock-step runs of ${DURATION} s; bags in $out"
 # every stamped topic (those with a sample grid) holds every sample of the grid
 CHECK='

@@ -9,19 +9,8 @@ set -uo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 N="${1:-3}"
 shift || true
-pids=()
-trap 'kill "${pids[@]}" 2>/dev/null' EXIT
-for _ in $(seq "$N"); do
-  python3 -c 'while True: pass' &
-  pids+=($!)
-done
-python3 -c '
-import time
-while True:
-    t = time.monotonic()
-    while time.monotonic() - t < 0.2:
-        pass
-    time.sleep(0.3)' &
-pids+=($!)
-echo "[load] $N busy processes and one bursting (pids ${pids[*]})" >&2
+# shellcheck source=/dev/null
+source "$ROOT/scripts/busy_load.sh"
+start_load "$N"
+echo "[load] $N busy processes and one bursting (pids ${_load_pids[*]})" >&2
 "$ROOT/ros2_ws/test.sh" "$@"
