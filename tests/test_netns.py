@@ -358,7 +358,7 @@ def test_launcher_netns_run_with_a_link_outage(tmp_path):
     downs = [d for d in link if d[5]['state'] == 'down']
     assert len(downs) == 1, link
     t_down, s_down = downs[0][0], downs[0][1]
-    t_up, s_up = next((d[0], d[1]) for d in link if d[5]['state'] == 'up' and d[0] > t_down)
+    s_up = next(d[1] for d in link if d[5]['state'] == 'up' and d[0] > t_down)
     # (the fault process acts at the first stamp it sees at or past each time)
     assert 4e9 <= s_down < 5e9 <= s_up
 
@@ -370,16 +370,19 @@ def test_launcher_netns_run_with_a_link_outage(tmp_path):
         assert np.array_equal(np.unique(k), np.arange(k[0], k[-1] + 1)), \
             f'{topic}: {k[-1] - k[0] + 1 - np.unique(k).size} samples missing'
 
-    # commands: before, none while down, stale ones only for the outage, resumed after
+    # commands: before, none answering a sample taken while down, resumed after. Judged by
+    # their stamps: the recorder's receive times of the link's own diagnostics lag the
+    # link on a loaded host (seen: commands for samples after the link came back received
+    # before its 'up' report), so a window of receive times is no bound
     cmd = rows['/rail/actuator_forces_stamped']
     assert sum(1 for c in cmd if c[1] < s_down) > 100
-    assert [c[1] for c in cmd if t_down < c[0] < t_up] == [], 'a command crossed the cut link'
     y = rows['/rail/measurements']
     crossed = next(r[1] for r in y if r[0] > t_down)      # the newest one that could cross
     in_outage = [c for c in cmd if s_down <= c[1] < s_up]
-    assert all(c[1] <= crossed for c in in_outage), (crossed, [c[1] for c in in_outage][-5:])
+    assert all(c[1] <= crossed for c in in_outage), \
+        ('a command crossed the cut link', crossed, [c[1] for c in in_outage][-5:])
     resumed = [c for c in cmd if c[1] >= s_up]
-    assert len(resumed) > 100 and all(c[0] > t_up for c in resumed)
+    assert len(resumed) > 100
     assert max(np.max(np.abs(c[2])) for c in resumed) > 0         # active again
 
     # the actuators passive: zero force in the outage's second half, the simulator's word
