@@ -35,7 +35,7 @@ import numpy as np
 
 from bench_realtime import _controller_file, _cpu_s, _env, _pct, _require_logs, _stop
 
-from rail_bringup.live import CHANNELS
+from rail_bringup.live import CHANNELS, process_env
 from rail_bringup.live_client import FoxgloveClient
 
 PY = sys.executable
@@ -74,10 +74,12 @@ class Drain(threading.Thread):
         self.client.close()
 
 
-def _start_live(env, out, forward_hz: float, rate: float):
-    """The live view, once it listens, and a draining client subscribed to everything."""
+def _start_live(env, out, forward_hz: float, rate: float, tmp: Path):
+    """The live view (in the launcher's environment for it), once it listens, and a
+    draining client subscribed to everything."""
     p = subprocess.Popen([PY, '-m', 'rail_bringup.live', '--port', '0', '--rate-hz',
-                          str(rate), '--forward-hz', str(forward_hz)], env=env,
+                          str(rate), '--forward-hz', str(forward_hz)],
+                         env=process_env(env, tmp),
                          stdout=subprocess.PIPE, stderr=out, text=True)
     port = None
     t_end = time.monotonic() + 120
@@ -106,7 +108,7 @@ def run_phase(tmp: Path, duration: float, ctl: str, rate: float, with_live: bool
     out = open(tmp / f'phase_{tag}.log', 'w')
     live = drain = None
     if with_live:
-        live, drain = _start_live(env, out, forward_hz, rate)
+        live, drain = _start_live(env, out, forward_hz, rate, tmp)
     ps = [subprocess.Popen([PY, '-m', 'rail_controller_node.controller_node', '--ros-args',
                             '-p', f'controller_file:={ctl}', '-p', 'mode:=realtime'],
                            env=env, stdout=out, stderr=subprocess.STDOUT),

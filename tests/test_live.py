@@ -106,6 +106,26 @@ def test_every_data_topic_is_read_best_effort_in_either_mode():
         live.live_qos('/not/a/rail/topic')
 
 
+def test_the_live_view_talks_udp_only_and_stays_on_this_host(tmp_path):
+    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_STATIC_PEERS': '10.0.0.9',
+           'FASTDDS_DEFAULT_PROFILES_FILE': '/elsewhere.xml', 'ROS_DOMAIN_ID': '7'}
+    out = live.process_env(env, tmp_path)
+    xml = Path(out['FASTDDS_DEFAULT_PROFILES_FILE']).read_text()
+    assert out['FASTRTPS_DEFAULT_PROFILES_FILE'] == out['FASTDDS_DEFAULT_PROFILES_FILE']
+    assert Path(out['FASTDDS_DEFAULT_PROFILES_FILE']).parent == tmp_path
+    # the profile is only taken as it is with SUBNET; it alone keeps the traffic local
+    assert out['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET' and 'ROS_STATIC_PEERS' not in out
+    assert out['ROS_DOMAIN_ID'] == '7'
+    assert '<type>UDPv4</type>' in xml and 'SHM' not in xml
+    assert '<useBuiltinTransports>false</useBuiltinTransports>' in xml
+    addresses = set(re.findall(r'<address>([^<]*)</address>', xml))
+    assert addresses == {'127.0.0.1'}, addresses
+    assert 'multicast' not in xml.lower()
+    other = live.process_env({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}, tmp_path)
+    assert other == {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
+                     'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
+
+
 def _panels(node):
     if node.get('type') == 'panel':
         yield node
@@ -346,7 +366,9 @@ def test_a_stopped_live_view_never_paces_the_lockstep_loop(ros_env, tmp_path):
     reader, so a simulator's writer can only fill up (a publish refused, the simulator
     waiting and saying so) or end unacknowledged on the live view's account. A reliable
     keep-all live reader does both (checked: 'a reader is a full writer history behind',
-    'not acknowledged'); a best-effort one neither."""
+    'not acknowledged'); a best-effort one neither. Nor may a writer wait on the stopped
+    process's transport: over shared memory the controller's publish waited 1 s, twice,
+    and its watchdog tripped (checked: a CI run); the live view talks UDP only."""
     n = 6000                   # more samples than a keep-all writer holds for a reader
     run = Launch(['--mode', 'lockstep', '--duration', str(n / 1000), '--run-in', '0',
                   '--no-record',
@@ -358,6 +380,11 @@ def test_a_stopped_live_view_never_paces_the_lockstep_loop(ros_env, tmp_path):
         assert m, run.output()
         pid = int(m.group(1))
         assert run.find(r'lock-step start: 2 measurement subscriber'), run.output()
+        # the live view's participant has no shared memory (a writer's shared-memory port
+        # health check waits 1 s per publish on a reader stopped like this)
+        shm = {ln.split()[-1] for ln in Path(f'/proc/{pid}/maps').read_text().splitlines()
+               if '/dev/shm/fastrtps' in ln}
+        assert not shm, shm
         os.kill(pid, signal.SIGSTOP)
         done = run.find(r'\[rail_sim\]: done: (\d+) steps', 240)
         os.kill(pid, signal.SIGCONT)

@@ -417,6 +417,8 @@ def _run(args, sections: dict, tmp: Path) -> tuple[int, str]:
                 _log('controller configured and active')
             elif name in cmds:
                 cmd, penv = hosts.wrap(name, cmds[name], env)
+                if name == 'live':
+                    penv = live.process_env(penv, tmp)
                 procs[name] = subprocess.Popen(cmd, env=penv, start_new_session=True)
                 _log(f'started {name} (pid {procs[name].pid})')
         if 'sim' in procs:

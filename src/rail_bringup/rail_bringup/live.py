@@ -37,8 +37,10 @@ Not disturbing the loop. Every data topic is read best effort, keep last
 :data:`DEPTH` (:func:`live_qos`), in both clock modes: a best-effort reader matches the
 reliable writers of lock-step (:func:`rail_msgs_py.qos.qos_for` gives
 :data:`~rail_msgs_py.qos.LOCKSTEP_QOS` there) and realtime's reliable command writer,
-sends no acknowledgements and is never waited for, so a live view that falls behind, is
-stopped or dies loses samples of its own and nothing else: a reliable keep-all reader
+sends no acknowledgements and is never waited for, and the process talks UDP only
+(:func:`process_env`: no shared memory, whose writers wait on a reader that stopped), so
+a live view that falls behind, is stopped or dies loses samples of its own and nothing
+else: a reliable keep-all reader
 would pace the lock-step loop on itself (``publish_waiting``) and hold the simulator at
 the end of the run. ``/diagnostics`` (2 Hz) is read with its own reliable keep-last
 profile, which never blocks a writer. The process lowers its priority (``--nice``), reads
@@ -74,6 +76,7 @@ from rail_msgs_py.convert import JointStateParser, MessageError
 from rail_msgs_py.executor import (StopRequests, freeze_heap, make_executor, set_niceness,
                                    spin_until)
 from rail_msgs_py.qos import qos_for
+from rail_bringup.dds_profile import udp_only_env
 from rail_recorder.recorder_node import _detach     # a subscription kept out of executors
 
 __all__ = ['LIVE_WZ', 'LIVE_HEALTH', 'SIGNAL_TOPICS', 'CHANNELS', 'DEFAULT_PORT', 'DEPTH',
@@ -471,6 +474,25 @@ def command(args, rate_hz: float) -> Optional[list]:
         return None
     return [sys.executable, '-m', 'rail_bringup.live', '--port', str(args.live_port),
             '--rate-hz', repr(float(rate_hz))]
+
+
+#: Participants on this host the live view's discovery announcements reach (Fast DDS's
+#: port range on 127.0.0.1): the launcher's five and as many of other processes.
+LOOPBACK_PARTICIPANTS = 16
+
+
+def process_env(env: Dict[str, str], directory: Path) -> Dict[str, str]:
+    """The live view's environment: its participant talks UDPv4 only, never shared
+    memory (:mod:`rail_bringup.dds_profile`: a stopped live view would make each writer
+    wait 1 s per publish for shared memory's port health check). With the launcher's
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (its default) a profile on 127.0.0.1 with
+    unicast discovery there keeps the traffic on this host, as LOCALHOST does; with
+    another range, that range's discovery over UDPv4 only
+    (``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``)."""
+    if env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST') == 'LOCALHOST':
+        return udp_only_env(env, '127.0.0.1', ['127.0.0.1'],
+                            Path(directory) / 'fastdds_live.xml', LOOPBACK_PARTICIPANTS)
+    return {**env, 'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
 
 
 def lockstep_subscribers(args) -> int:

@@ -14,8 +14,8 @@ A process enters its side with ``ip netns exec NS ...`` (:meth:`Link.command`; `
 execs the command, so the pid is the node's own).
 
 DDS: each side's processes get a Fast DDS XML profile (:func:`profile_xml`, through
-``FASTRTPS_DEFAULT_PROFILES_FILE`` / ``FASTDDS_DEFAULT_PROFILES_FILE``) with UDPv4 as the
-only transport (no shared memory: ``/dev/shm`` is the same in both namespaces and would
+``FASTRTPS_DEFAULT_PROFILES_FILE`` / ``FASTDDS_DEFAULT_PROFILES_FILE``;
+:mod:`rail_bringup.dds_profile`) with UDPv4 as the only transport (no shared memory: ``/dev/shm`` is the same in both namespaces and would
 carry the traffic past the link), the interface white list holding that side's veth
 address only, unicast discovery to static initial peers (both ends' addresses: the other
 host, and the processes of the same host, which reach each other through the kernel's
@@ -50,6 +50,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
+from rail_bringup.dds_profile import udp_only_env, udp_only_xml
+
 __all__ = ['Link', 'Hosts', 'Outage', 'NetnsError', 'unavailable_reason', 'profile_xml',
            'remove_stale', 'parse_outage', 'check_outages', 'SIDES', 'NODE_SIDE',
            'LINK_STATUS_NAME']
@@ -62,15 +64,6 @@ NODE_SIDE = {'sim': 'plant', 'recorder': 'plant', 'live': 'plant', 'controller':
 _NS_RE = re.compile(r'^rail-(\d+)(?:x\d+)?-(plant|controller)$')
 #: Participants per side the discovery announcements reach (Fast DDS's port range).
 MAX_PARTICIPANTS_PER_SIDE = 8
-#: UDP socket buffers asked for (the kernel caps them at net.core.rmem_max/wmem_max): with
-#: shared memory gone, a reader's socket buffer is all that holds the 1 kHz streams while
-#: it is descheduled; the default (~208 KiB, a fifth of a second of the recorder's four
-#: streams) lost samples at the recorder on a loaded host.
-SOCKET_BUFFER_BYTES = 4 * 1024 * 1024
-#: Environment that would change the DDS set-up of the profile (removed for the nodes).
-_DDS_ENV_OVERRIDES = ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS', 'FASTDDS_BUILTIN_TRANSPORTS',
-                      'RMW_FASTRTPS_USE_QOS_FROM_XML', 'ROS_DISCOVERY_SERVER',
-                      'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
 
 
 class NetnsError(RuntimeError):
@@ -218,15 +211,9 @@ class Link:
         """``env`` for a process on ``side``: that side's Fast DDS profile (written to
         ``directory``), discovery range SUBNET, Fast DDS, and none of the variables that
         would change the profile's set-up."""
-        path = Path(directory) / f'fastdds_{_side(side)}.xml'
-        if not path.is_file():
-            path.write_text(profile_xml(self.address(side), [self.address(s) for s in SIDES]))
-        out = {k: v for k, v in env.items() if k not in _DDS_ENV_OVERRIDES}
-        out.update({'FASTRTPS_DEFAULT_PROFILES_FILE': str(path),
-                    'FASTDDS_DEFAULT_PROFILES_FILE': str(path),
-                    'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
-                    'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'})
-        return out
+        return udp_only_env(env, self.address(side), [self.address(s) for s in SIDES],
+                            Path(directory) / f'fastdds_{_side(side)}.xml',
+                            MAX_PARTICIPANTS_PER_SIDE)
 
 
 def _side(side: str) -> str:
@@ -284,38 +271,11 @@ def remove_stale() -> List[str]:
 
 
 def profile_xml(own: str, peers: Sequence[str]) -> str:
-    """A Fast DDS profile for a participant with address ``own``: UDPv4 only on that
-    interface, unicast discovery to ``peers`` (ports of the first
-    :data:`MAX_PARTICIPANTS_PER_SIDE` participants at each), no multicast, socket buffers of
-    :data:`SOCKET_BUFFER_BYTES`."""
-    def locator(address):
-        return f'<locator><udpv4><address>{address}</address></udpv4></locator>'
-    peer_list = ''.join(locator(p) for p in peers)
-    return f'''<?xml version="1.0" encoding="UTF-8"?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <transport_descriptors>
-    <transport_descriptor>
-      <transport_id>rail_veth_udp</transport_id>
-      <type>UDPv4</type>
-      <interfaceWhiteList><address>{own}</address></interfaceWhiteList>
-      <maxInitialPeersRange>{MAX_PARTICIPANTS_PER_SIDE}</maxInitialPeersRange>
-      <sendBufferSize>{SOCKET_BUFFER_BYTES}</sendBufferSize>
-      <receiveBufferSize>{SOCKET_BUFFER_BYTES}</receiveBufferSize>
-    </transport_descriptor>
-  </transport_descriptors>
-  <participant profile_name="rail_veth" is_default_profile="true">
-    <rtps>
-      <useBuiltinTransports>false</useBuiltinTransports>
-      <userTransports><transport_id>rail_veth_udp</transport_id></userTransports>
-      <defaultUnicastLocatorList>{locator(own)}</defaultUnicastLocatorList>
-      <builtin>
-        <metatrafficUnicastLocatorList>{locator(own)}</metatrafficUnicastLocatorList>
-        <initialPeersList>{peer_list}</initialPeersList>
-      </builtin>
-    </rtps>
-  </participant>
-</profiles>
-'''
+    """The Fast DDS profile of a side with address ``own``
+    (:func:`rail_bringup.dds_profile.udp_only_xml`): UDPv4 only on that interface, unicast
+    discovery to ``peers``, the first :data:`MAX_PARTICIPANTS_PER_SIDE` participants at
+    each."""
+    return udp_only_xml(own, peers, MAX_PARTICIPANTS_PER_SIDE)
 
 
 # ---------------------------------------------------------------------- link faults
