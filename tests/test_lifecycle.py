@@ -450,7 +450,11 @@ def test_the_launcher_brings_the_controller_up_and_the_bag_holds_its_transitions
     assert seen in (expected, expected[1:]), seen
     cmds, meas = got[tp.ACTUATOR_FORCES_STAMPED], got[tp.MEASUREMENTS]
     t = [k * DT_NS for k in range(300)]
-    assert sorted(cmds) == t and sorted(meas) == t
+    for name, stamps in (('commands', cmds), ('measurements', meas)):
+        missing, extra = sorted(set(t) - set(stamps)), sorted(set(stamps) - set(t))
+        assert not missing and not extra, (
+            f'{name}: {len(missing)} missing (ms: {[s // DT_NS for s in missing[:20]]}), '
+            f'{len(extra)} extra (ns: {extra[:20]})\n' + r.stdout[-4000:] + r.stderr[-2000:])
     # the law answers from the first sample on (rate-limited from zero)
     U = np.array([np.zeros(4)] + [cmds[s] for s in t])
     Y = np.array([np.zeros(8)] + [meas[s] for s in t])
