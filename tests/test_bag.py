@@ -530,7 +530,7 @@ N_PLAY = 400          # 2 s at 200 Hz, played in 1 s
 #: player's own median lateness (publish time against its deadline) 2 ms. Checked to fail
 #: with the player's rate off by 1.5 % or 3 % and with a player sending in batches of 0.1
 #: s. Receive times are not judged: a stall of this test's process on a loaded host
-#: (seen: 250 ms) delays what it receives, not what the player sent.
+#: (hundreds of ms) delays what it receives, not what the player sent.
 PLAY_RATE_TOL, PLAY_SPREAD_S, PLAY_LATE_MS = 0.01, 0.02, 2.0
 
 

@@ -372,7 +372,7 @@ def test_launcher_netns_run_with_a_link_outage(tmp_path):
 
     # commands: before, none answering a sample taken while down, resumed after. Judged by
     # their stamps: the recorder's receive times of the link's own diagnostics lag the
-    # link on a loaded host (seen: commands for samples after the link came back received
+    # link on a loaded host (commands for samples after the link came back can be received
     # before its 'up' report), so a window of receive times is no bound
     cmd = rows['/rail/actuator_forces_stamped']
     assert sum(1 for c in cmd if c[1] < s_down) > 100

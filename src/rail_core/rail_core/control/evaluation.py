@@ -358,8 +358,8 @@ def _controller_statespace(controller: Controller, measured, preview) -> NamedSt
 @functools.lru_cache(maxsize=1)
 def secondary_stroke_m() -> float:
     """The secondary vertical stroke to the bump stop, per side (m), of the default vehicle
-    (``secondary.air_spring_bump_stop_stroke`` of vehicle_default.toml; read once: parsing
-    the file costs about as much as a short run's statistics)."""
+    (``secondary.air_spring_bump_stop_stroke`` of vehicle_default.toml), read once per
+    process: every evaluated run asks for it."""
     return float(load_parameters()['secondary.air_spring_bump_stop_stroke'])
 
 

@@ -180,17 +180,17 @@ class Executor:
             return
         # dask's nannies start workers with MALLOC_TRIM_THRESHOLD_=65536, which switches
         # off glibc's adaptive mmap threshold: every large array of a run is then mapped
-        # and unmapped afresh, and a run took 1.7x the CPU time of the same run in this
-        # process (measured: 0.26 s against 0.15 s of thread time, 1 km at 120 km/h).
+        # and unmapped afresh, and a run in a worker takes much more CPU time than the
+        # same run in this process.
         # None unsets it (dask's documented way); the worker's malloc is then the default.
         # The scheduler's HTTP server (no dashboard) binds 127.0.0.1:8787, or another free
         # port when that one is taken, with a warning that is not the user's business.
         # The cluster's own logs are silenced below CRITICAL: what goes wrong in a sweep
         # reaches the user from here (a call's exception, or a SweepError naming the calls
         # a lost worker left without a result), and at close a worker whose heartbeat meets
-        # the closing scheduler logs an ERROR with a traceback after a sweep that succeeded
-        # (seen in 1 of 8 closes beside two busy processes; retiring the workers first did
-        # not prevent it).
+        # the closing scheduler can log an ERROR with a traceback after a sweep that
+        # succeeded (more often on a loaded host; retiring the workers first does not
+        # prevent it).
         with dask.config.set({f'{_SPAWN_ENV}.MALLOC_TRIM_THRESHOLD_': None}), \
                 warnings.catch_warnings():
             warnings.filterwarnings('ignore', message=r'Port \d+ is already in use')

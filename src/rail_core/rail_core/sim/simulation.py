@@ -231,8 +231,8 @@ class _ModalPart:
     """The states of one sub-block in real modal coordinates ``zf``: its ``nr`` real modes
     first, one float each, then its ``nc`` complex pairs, two floats each (re, im of the
     mode with Im > 0): ``nr + 2 nc`` floats for as many states, none spent on the zero
-    imaginary part of a real mode (the vehicle model's series dampers give 22 of its 61
-    modes)."""
+    imaginary part of a real mode (the series dampers of the vehicle model give it many
+    real modes)."""
 
     kind = 'modal'
 
@@ -677,8 +677,9 @@ class _OutputMap:
     (columns scaled: outputs of mixed units) makes ``r (s + p)`` under 0.8 of ``s p``, the
     product runs through r of its columns: ``C_out = C_out[:, basis] F`` with ``F`` the
     identity on the basis (column-pivoted QR picks it, so ``F`` stays small), and
-    ``y = (z C_out[:, basis]) F``: the vehicle's 82 outputs of the 300-state model span 48
-    directions of its state."""
+    ``y = (z C_out[:, basis]) F``: a vehicle's outputs (accelerations, deflections, forces
+    of the same few bodies) span far fewer directions of its state than there are
+    outputs."""
 
     def __init__(self, Cout):
         self.C, self.E, self.F, self.basis = Cout, None, None, None
@@ -701,7 +702,7 @@ class _OutputMap:
         if np.abs(Cs[:, basis] @ Ks - Cs).max() > 64 * np.finfo(float).eps * max(s, p):
             return
         K = Ks / scale[basis][:, None] * scale[None, :]
-        K[:, basis] = np.eye(r)
+        K[:, basis] = np.eye(r)                         # exactly, after the rescaling
         self.E, self.F = np.ascontiguousarray(Cout[:, basis]), np.ascontiguousarray(K)
         self.basis = basis
 
