@@ -717,6 +717,50 @@ def test_lockstep_through_ros_equals_offline_closed_loop(ros_ctx, procs, tmp_pat
 
 
 @ros
+def test_lockstep_waits_for_its_named_readers_not_for_a_count(ros_ctx, procs, tmp_path):
+    """The reader count is met by any reader: this test's own subscriber and the controller
+    make two at once, before the simulator's named reader (the recorder, in a launcher run)
+    subscribed. The simulator does not start until a node of that name subscribes, and
+    that node then gets every sample from sample 0."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from rail_msgs_py.qos import qos_for
+    node, spin_until = ros_ctx
+    ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')
+    ys, s1 = _collector(node, tp.MEASUREMENTS, 'lockstep', 'position')  # a stray reader
+    procs(CTL + _args(controller_file=ctl_file, mode='lockstep'), 'ctl')
+    assert spin_until(lambda: node.count_publishers(tp.ACTUATOR_FORCES_STAMPED) >= 1, 20)
+    n = 50
+    sim = procs(SIM + _args(mode='lockstep', duration_s=n / 1000.0, run_in_s=0.0,
+                            min_subscribers=2, start_settle_s=0.3,
+                            lockstep_readers="['/rail_late_reader']"), 'sim')
+    late = None
+    try:
+        assert spin_until(lambda: node.count_publishers(tp.MEASUREMENTS) >= 1, 60), \
+            sim.output()
+        assert spin_until(lambda: node.count_subscribers(tp.MEASUREMENTS) >= 2, 20)
+        spin_until(lambda: False, 1.5)          # count met for 1.5 s: still no sample
+        assert not ys and sim.p.poll() is None, sim.output()
+        got = []
+        late = rclpy.create_node('rail_late_reader', context=node.context)
+        late.create_subscription(
+            JointState, tp.MEASUREMENTS,
+            lambda m: got.append(m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec),
+            qos_for(tp.MEASUREMENTS, 'lockstep'))
+        node.executor.add_node(late)
+        assert spin_until(lambda: sim.p.poll() is not None and len(set(got)) >= n, 60), \
+            f'{len(set(got))} samples\n{sim.output()}'
+    finally:
+        node.destroy_subscription(s1)
+        if late is not None:
+            node.executor.remove_node(late)
+            late.destroy_node()
+    assert sim.p.returncode == 0, sim.output()
+    assert sorted(set(got)) == [k * 10 ** 6 for k in range(n)]
+    assert 'lock-step start: 3 measurement subscriber(s)' in sim.output(), sim.output()
+
+
+@ros
 def test_a_scheduled_controller_runs_the_design_for_the_published_speed(ros_ctx, procs,
                                                                         tmp_path):
     """A speed-scheduled controller file (gains -800 at 80 km/h, -2400 at 200 km/h) with the

@@ -185,8 +185,12 @@ def build_commands(args, controller_file: str, bag: str | None,
     if getattr(args, 'run_in', None) is not None:
         sim += ['-p', f'run_in_s:={float(args.run_in)}']
     if args.mode == 'lockstep':
-        n_sub = (2 if bag else 1) + live.lockstep_subscribers(args)
-        sim += ['-p', f'min_subscribers:={n_sub}']
+        # by name: a count of readers is met by any other reader of the domain before the
+        # recorder subscribed (its bag would then lack samples)
+        readers = ['/rail_controller'] + (['/rail_recorder'] if bag else []) + \
+            live.lockstep_readers(args)
+        sim += ['-p', f'min_subscribers:={len(readers)}',
+                '-p', f'lockstep_readers:={readers!r}']
     cmds['sim'] = sim
     ctl = [py, '-m', 'rail_controller_node.controller_node', '--ros-args', *pf,
            '-p', f'controller_file:={controller_file}']

@@ -80,9 +80,9 @@ from rail_bringup.dds_profile import udp_only_env
 from rail_recorder.recorder_node import _detach     # a subscription kept out of executors
 
 __all__ = ['LIVE_WZ', 'LIVE_HEALTH', 'SIGNAL_TOPICS', 'CHANNELS', 'DEFAULT_PORT', 'DEPTH',
-           'MIN_WZ_S', 'live_qos', 'RollingWz', 'health_entry', 'LiveNode', 'layout',
-           'layout_json', 'check_port', 'add_arguments', 'check_arguments', 'command',
-           'lockstep_subscribers', 'main']
+           'MIN_WZ_S', 'NODE_NAME', 'live_qos', 'RollingWz', 'health_entry', 'LiveNode',
+           'layout', 'layout_json', 'check_port', 'add_arguments', 'check_arguments',
+           'command', 'lockstep_readers', 'process_env', 'main']
 
 #: Foxglove channels the live view derives (not ROS topics).
 LIVE_WZ = '/rail/live/wz'
@@ -263,7 +263,7 @@ class LiveNode:
         self.rate_hz = float(rate_hz)
         self.wz_rolling = RollingWz(rate_hz, window_s)
         self.forward_every = int(forward_every)
-        self.node = rclpy.create_node('rail_live_view', context=context)
+        self.node = rclpy.create_node(NODE_NAME[1:], context=context)
         self.channels = self._make_channels()
         self.health: Dict[str, dict] = {}
         self.last_ns = 0
@@ -495,10 +495,14 @@ def process_env(env: Dict[str, str], directory: Path) -> Dict[str, str]:
     return {**env, 'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
 
 
-def lockstep_subscribers(args) -> int:
-    """Measurement subscribers the live view adds (the lock-step simulator waits for its
-    ``min_subscribers`` before the first sample)."""
-    return 1 if getattr(args, 'live', False) else 0
+#: The live view's node (fully qualified).
+NODE_NAME = '/rail_live_view'
+
+
+def lockstep_readers(args) -> list:
+    """The measurement readers the live view adds (the lock-step simulator waits for its
+    ``lockstep_readers`` before the first sample)."""
+    return [NODE_NAME] if getattr(args, 'live', False) else []
 
 
 # ---------------------------------------------------------------------------- main

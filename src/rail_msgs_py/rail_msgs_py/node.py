@@ -89,6 +89,12 @@ class RailNode(Node):
                        for i in self.get_publishers_info_by_topic(topic))
         return [n for n in names if not (others_only and n == me)]
 
+    def subscribers_of(self, topic: str) -> List[str]:
+        """The fully qualified names of the nodes subscribed to ``topic`` in the ROS graph
+        (sorted; a node with two subscriptions is named twice)."""
+        return sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                      for i in self.get_subscriptions_info_by_topic(topic))
+
     def declare_parameter(self, name: str, value: Any = None,
                           descriptor: Optional[ParameterDescriptor] = None,
                           ignore_override: bool = False) -> Parameter:

@@ -45,6 +45,15 @@ def _track_file_reason(value: str) -> str | None:
     return None
 
 
+def _node_names(value) -> str | None:
+    bad = [n for n in value if not (isinstance(n, str) and n.startswith('/') and len(n) > 1
+                                    and ' ' not in n)]
+    if bad:
+        return ('lockstep_readers: fully qualified node names (/name or /namespace/name) '
+                f'expected, got {bad!r}')
+    return None
+
+
 SCHEMA = Schema(
     Param('mode', 'realtime', "clock mode: 'realtime' (wall timer) or 'lockstep' (one step "
           'per command, deterministic)', choices=('realtime', 'lockstep')),
@@ -95,6 +104,11 @@ SCHEMA = Schema(
           read_only=False),
     Param('min_subscribers', 1, 'lockstep: measurement subscribers to wait for before the '
           'first step (controller, plus the recorder if recording)', range=(0, 100)),
+    Param('lockstep_readers', (), 'lockstep: the nodes (fully qualified names, e.g. '
+          '/rail_recorder) whose subscriptions to /rail/measurements must be in the ROS graph '
+          'before the first step, besides min_subscribers: a count alone is met by any other '
+          "reader (a second viewer, a test tool) before the recorder subscribed, and the bag "
+          'then lacks the first samples or all of them', check=_node_names),
     Param('start_timeout_s', 60.0, 'lockstep: give up waiting for subscribers after this (s)',
           range=(0.1, 3600.0)),
     Param('start_settle_s', 0.5, 'lockstep: pause after the subscribers appeared (s), so '

@@ -387,6 +387,14 @@ class SimNode(RailNode):
                     break
             self._publish_sample()
 
+    def _absent_readers(self) -> list:
+        """Of ``lockstep_readers``, those with no subscription to the measurements in the
+        ROS graph yet."""
+        if not self.p['lockstep_readers']:
+            return []
+        there = set(self.subscribers_of(tp.MEASUREMENTS))
+        return [n for n in self.p['lockstep_readers'] if n not in there]
+
     def _supervise(self) -> None:
         """Lock-step start-up, resend and timeout (20 ms wall timer)."""
         if self.done or self.freerun:
@@ -396,7 +404,8 @@ class SimNode(RailNode):
             n_sub = self.pub_y.get_subscription_count()
             n_cmd = self.count_publishers(tp.ACTUATOR_FORCES_STAMPED)
             need = self.p['min_subscribers']
-            if n_sub >= need and (need == 0 or n_cmd >= 1):
+            absent = self._absent_readers()
+            if n_sub >= need and (need == 0 or n_cmd >= 1) and not absent:
                 if self._ready_since is None:
                     self._ready_since = now
                 if now - self._ready_since >= self.p['start_settle_s']:
@@ -409,7 +418,9 @@ class SimNode(RailNode):
             elif now - self._wait_started > self.p['start_timeout_s']:
                 self.get_logger().error(
                     f'lock-step: only {n_sub} of {need} measurement subscribers and {n_cmd} '
-                    f"command publishers after {self.p['start_timeout_s']:g} s: giving up")
+                    f"command publishers after {self.p['start_timeout_s']:g} s"
+                    + (f" ({', '.join(absent)} not subscribed)" if absent else '')
+                    + ': giving up')
                 self.exit_code = 1
                 self.done = True
             return
