@@ -1,7 +1,7 @@
 """Shared helpers for tests that run real rclpy nodes over DDS on loopback.
 
-Each test module gets its own ``ROS_DOMAIN_ID`` (derived from the pid and the module
-name, in 110..209) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, so parallel test
+Each test module gets its own ``ROS_DOMAIN_ID`` (:func:`domain_for`: distinct within
+the process, offset by the pid, in 110..209) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, so parallel test
 runs and other users of the machine do not see each other's topics. Nodes under test run
 as subprocesses (the real entry points); the test side uses its own rclpy context.
 
@@ -18,7 +18,6 @@ import signal
 import subprocess
 import sys
 import time
-import zlib
 from pathlib import Path
 from typing import Callable, Dict, List, Optional
 
@@ -28,9 +27,19 @@ DOMAIN_BASE = 110
 DOMAIN_SPAN = 100
 
 
+_DOMAINS: Dict[str, int] = {}
+
+
 def domain_for(module_name: str) -> int:
-    """A domain id in 110..209 unique enough per (process, module)."""
-    return DOMAIN_BASE + (os.getpid() * 31 + zlib.crc32(module_name.encode())) % DOMAIN_SPAN
+    """A domain id in 110..209 for a test module: a different one for every module of this
+    process (in the order they ask; a hash of the name gave two modules of one run the same
+    domain often, and a process one module left behind then talked into the other's run),
+    offset by the pid so that parallel runs mostly differ too."""
+    if module_name not in _DOMAINS:
+        if len(_DOMAINS) >= DOMAIN_SPAN:
+            raise RuntimeError(f'more than {DOMAIN_SPAN} test modules ask for a DDS domain')
+        _DOMAINS[module_name] = DOMAIN_BASE + (os.getpid() * 31 + len(_DOMAINS)) % DOMAIN_SPAN
+    return _DOMAINS[module_name]
 
 
 @pytest.fixture(scope='module')

@@ -36,7 +36,7 @@ from rail_sim_node.params import build_plant, defaults, validate, validate_all
 from rail_sim_node.plant import MEASURED, ActuatorConfig, Plant, augment_with_actuators
 
 sys.path.insert(0, str(Path(__file__).parent))
-from ros_helpers import RUNNING, wait_for  # noqa: E402
+from ros_helpers import RUNNING, domain_for, wait_for  # noqa: E402
 
 ACTS = ('act_front_right', 'act_front_left', 'act_rear_right', 'act_rear_left')
 
@@ -544,7 +544,7 @@ def test_cpu_affinity_pins_every_thread_and_those_started_later():
 
 # ============================================================== real nodes over DDS
 ros = pytest.mark.ros
-DOMAIN = str(10 + os.getpid() % 200)
+DOMAIN = str(domain_for(__name__))
 ENV = dict(os.environ, ROS_DOMAIN_ID=DOMAIN, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
            RMW_IMPLEMENTATION=os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp'),
            PYTHONUNBUFFERED='1')
