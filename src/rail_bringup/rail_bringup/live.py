@@ -73,11 +73,10 @@ from rail_core.comfort import check_sample_rate, ride_index_wz
 from rail_msgs_py import channels as ch
 from rail_msgs_py import topics as tp
 from rail_msgs_py.convert import JointStateParser, MessageError
-from rail_msgs_py.executor import (StopRequests, freeze_heap, make_executor, set_niceness,
-                                   spin_until)
+from rail_msgs_py.executor import (StopRequests, detach_from_executors, freeze_heap,
+                                   make_executor, set_niceness, spin_until)
 from rail_msgs_py.qos import qos_for
 from rail_bringup.dds_profile import udp_only_env
-from rail_recorder.recorder_node import _detach     # a subscription kept out of executors
 
 __all__ = ['LIVE_WZ', 'LIVE_HEALTH', 'SIGNAL_TOPICS', 'CHANNELS', 'DEFAULT_PORT', 'DEPTH',
            'MIN_WZ_S', 'NODE_NAME', 'live_qos', 'RollingWz', 'health_entry', 'LiveNode',
@@ -277,7 +276,7 @@ class LiveNode:
             read = self._signal_reader(topic, tp.topic_spec(topic))   # every one a JointState
             sub = self.node.create_subscription(JointState, topic, read, live_qos(topic),
                                                 raw=True)
-            self._readers.append((_detach(self.node, sub), read))
+            self._readers.append((detach_from_executors(self.node, sub), read))
         self.node.create_timer(TAKE_PERIOD_S, self._take)
         self.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, self._on_diagnostics,
                                       live_qos(tp.DIAGNOSTICS))

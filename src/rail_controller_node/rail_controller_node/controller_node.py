@@ -449,10 +449,8 @@ class ControllerNode(LifecycleNodeMixin, RailNode):
         """The ROS graph: every publisher on the measurement topic and every other node's
         on the command topic, by node name; more than one source is a WARN on
         /diagnostics, with ``exclusive_source`` a fault of the runtime."""
-        me = self.get_fully_qualified_name()
-        meas = sorted(_qualified(i) for i in self.get_publishers_info_by_topic(tp.MEASUREMENTS))
-        cmd = sorted(n for n in (_qualified(i) for i in self.get_publishers_info_by_topic(
-            tp.ACTUATOR_FORCES_STAMPED)) if n != me)
+        meas = self.publishers_of(tp.MEASUREMENTS)
+        cmd = self.publishers_of(tp.ACTUATOR_FORCES_STAMPED, others_only=True)
         extra = []
         if len(meas) > 1:
             extra.append(f"{len(meas)} publishers on {tp.MEASUREMENTS} ({', '.join(meas)})")
@@ -732,11 +730,6 @@ class ControllerNode(LifecycleNodeMixin, RailNode):
                      read_s=np.asarray(self._read_log),
                      publish_s=np.asarray(self._publish_log),
                      answer_log=np.asarray(self._answer_log, dtype=float).reshape(-1, 3))
-
-
-def _qualified(info) -> str:
-    """The fully qualified node name of a graph endpoint."""
-    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
 
 
 def main(args: Optional[List[str]] = None) -> int:

@@ -152,6 +152,17 @@ def set_niceness(nice: int, logger=None) -> bool:
     return True
 
 
+def detach_from_executors(node, subscription):
+    """Keep ``subscription`` (created by ``node.create_subscription``) out of every
+    executor, for a node that takes its messages itself (``take_message`` in a timer):
+    executors dispatch what ``node.subscriptions`` lists, so it is taken off that list
+    (rclpy has no public call for it; checked with rclpy 7.1.6's EventsExecutor and
+    SingleThreadedExecutor, see the recorder tests). It stays the node's in the ROS graph,
+    and the node destroys it with itself. Returns ``subscription``."""
+    node._subscriptions.remove(subscription)
+    return subscription
+
+
 def spin_until(executor: Executor, stop: Callable[[], bool] = lambda: False,
                timeout_s: float = 0.05, context=None, freeze: bool = True) -> None:
     """Spin ``executor`` (``spin_once`` in a loop) until ``stop()`` or rclpy shuts down;

@@ -47,7 +47,7 @@ bag is closed cleanly (metadata, summary, footer) and its path printed. SIGKILL:
 chunk flushed so far stays readable (see :mod:`rail_recorder.recover`).
 
 Taking messages: in batches, not one callback per message. The subscriptions are kept out
-of the executor (:func:`_detach`); a timer takes everything each holds every
+of the executor (:func:`rail_msgs_py.executor.detach_from_executors`); a timer takes everything each holds every
 ``take_period_s`` and writes it in receive order, with DDS's receive time stamp as the
 message's ``log_time`` (what a callback would have read from the clock, less the wait).
 A message taken so costs the recorder process less CPU than a callback per message
@@ -90,12 +90,11 @@ import rclpy
 from rclpy.exceptions import InvalidHandle, ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-from rclpy.node import Node
 
 from rail_core.signals import CONTROLLER_TRANSITION_EVENT, SPARSE_TOPICS, TRANSITION_EVENT_TYPE
 from rail_msgs_py import schemas as _schemas
-from rail_msgs_py.executor import (StopRequests, init_rclpy, make_executor, set_niceness,
-                                   spin_until)
+from rail_msgs_py.executor import (StopRequests, detach_from_executors, init_rclpy,
+                                   make_executor, set_niceness, spin_until)
 from rail_msgs_py.node import RailNode
 from rail_msgs_py.params import Param, Schema
 from rail_msgs_py.qos import adapt_request_to_offers
@@ -166,16 +165,6 @@ def _receive_time(item) -> int:
     return item[0]
 
 
-def _detach(node: Node, subscription):
-    """Keep ``subscription`` (created by ``node.create_subscription``) out of every
-    executor: executors dispatch what ``node.subscriptions`` lists, so it is taken off that
-    list (rclpy has no public call for it; checked with rclpy 7.1.6's EventsExecutor and
-    SingleThreadedExecutor, see the recorder tests). It stays the node's in the ROS graph,
-    and :meth:`RecorderNode.destroy_node` destroys it."""
-    node._subscriptions.remove(subscription)
-    return subscription
-
-
 def _import_message(type_name: str):
     pkg, _, name = _schemas.normalise_type(type_name).split('/')
     return getattr(importlib.import_module(f'{pkg}.msg'), name)
@@ -231,7 +220,7 @@ class RecorderNode(RailNode):
         self._lost: Dict[str, Optional[int]] = {}
         self._superseded: Dict[str, int] = {}
         #: messages a callback wrote (the executor dispatched a subscription: 0 unless
-        #: :func:`_detach` stopped working with an rclpy version)
+        #: :func:`~rail_msgs_py.executor.detach_from_executors` stopped working with an rclpy version)
         self.dispatched = 0
         self._started = time.monotonic()
         self._warned_waiting = False
@@ -281,12 +270,12 @@ class RecorderNode(RailNode):
         self._writer.add_topic(topic, msg_type, [qos_to_dict(q) for q in offered], type_hash)
 
         def on_message(data: bytes, _topic=topic) -> None:
-            # only if an executor dispatches the subscription after all (see _detach)
+            # only if an executor dispatches the subscription after all (see detach_from_executors)
             self.dispatched += 1
             self._writer.write(_topic, data, time.time_ns())
 
         qos = adapt_request_to_offers(offered, depth=self._queue_depth)
-        self._recording_subs[topic] = _detach(self, self.create_subscription(
+        self._recording_subs[topic] = detach_from_executors(self, self.create_subscription(
             _import_message(msg_type), topic, on_message, qos, raw=True))
         self.get_logger().info(f'{topic} [{msg_type}] subscribed '
                                f'({qos.reliability.name.lower()}, '
