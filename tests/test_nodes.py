@@ -1113,7 +1113,10 @@ def test_nodes_declare_exactly_their_schema_and_check_every_value(ros_ctx, procs
         ranges = [(r.from_value, r.to_value) for r in (*d.integer_range,
                                                         *d.floating_point_range)]
         assert ranges == ([p.range] if p.range else []), p.name
-        assert value == want[p.name] and type(value) is type(p.default), (p.name, value)
+        if p.kind == 'string_array':                    # a list over the services
+            assert value == list(want[p.name]) and type(value) is list, (p.name, value)
+        else:
+            assert value == want[p.name] and type(value) is type(p.default), (p.name, value)
     assert f"parameter '{typo[0]}' is given but {name} has no such parameter: ignored " \
         f"(did you mean '{typo[1]}'?)" in proc.output()
 

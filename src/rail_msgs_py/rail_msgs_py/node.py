@@ -75,7 +75,11 @@ class RailNode(Node):
     docstring)."""
 
     def __init__(self, node_name: str, **kwargs):
-        super().__init__(node_name, **kwargs)
+        # the parameter services start once the schema is declared: a client that finds
+        # them (they are in the graph at once) could otherwise list the node while it has
+        # declared none or part of its parameters
+        self._start_parameter_services = kwargs.pop('start_parameter_services', True)
+        super().__init__(node_name, start_parameter_services=False, **kwargs)
         self.add_pre_set_parameters_callback(self._integers_as_declared)
         self._schema: Optional[Schema] = None
         self._on_change: Optional[Callable[[Dict[str, Any]], None]] = None
@@ -132,9 +136,18 @@ class RailNode(Node):
                 value = list(p.default) if p.default else Parameter.Type.STRING_ARRAY
             else:
                 value = p.default
-            self.declare_parameter(p.name, value, descriptor(p))
+            declared = self.declare_parameter(p.name, value, descriptor(p))
+            if declared.type_ == Parameter.Type.NOT_SET:
+                # declared by type and given no value: rclpy leaves it unset, and the
+                # node's parameter services then answer a get or describe of all its
+                # parameters with nothing; it holds the empty list (rclpy keeps the values
+                # here, by name: no public call sets a read-only parameter's first value)
+                self._parameters[p.name] = Parameter(p.name, Parameter.Type.STRING_ARRAY, [])
         self.warn_undeclared_overrides()
         self._on_change = on_change
+        if self._start_parameter_services:
+            from rclpy.parameter_service import ParameterService
+            self._parameter_service = ParameterService(self)
         return {p.name: self._value_of(p) for p in schema}
 
     def _check_override(self, p: Param) -> None:
