@@ -684,19 +684,25 @@ def test_lockstep_run_under_load_with_a_stalled_recorder_records_every_sample(
                 pass
         _end_busy_loops(busy)
         log.close()
-    stamps = {}
+    stamps, copies = {}, {}
     with open(bag, 'rb') as f:
         for _, channel, message in make_reader(f).iter_messages():
-            stamps.setdefault(channel.topic, []).append(header_stamp_ns(message.data))
+            stamp = header_stamp_ns(message.data)
+            stamps.setdefault(channel.topic, []).append(stamp)
+            copies.setdefault((channel.topic, stamp), set()).add(bytes(message.data))
     grid = [int(round(k * 1e9 / rate)) for k in range(n)]
     for topic in (topics.MEASUREMENTS, topics.ACTUATOR_FORCES_STAMPED, topics.PLANT_FORCES,
                   topics.COMFORT_ACCELERATIONS):
         got = stamps.get(topic, [])
         assert sorted(set(got)) == grid, (topic, len(got), len(set(got)), log_path.read_text())
-    # one each (the measurements may hold a re-sent sample twice)
-    for topic in (topics.ACTUATOR_FORCES_STAMPED, topics.PLANT_FORCES,
-                  topics.COMFORT_ACCELERATIONS):
+    # the simulator's own outputs once each; a sample it re-sent (its command late) is in
+    # the bag twice, and so is the controller's answer to it when both copies reached the
+    # controller: the same message again, never a second, different one
+    for topic in (topics.PLANT_FORCES, topics.COMFORT_ACCELERATIONS):
         assert len(stamps[topic]) == n, topic
+    for topic in (topics.MEASUREMENTS, topics.ACTUATOR_FORCES_STAMPED):
+        differing = [s for s in grid if len(copies[(topic, s)]) > 1]
+        assert not differing, (topic, differing[:10])
     info = bag_info(bag)
     assert info['complete'] and info['mode'] == 'lockstep', info['warnings']
     assert info['duration_s'] == pytest.approx((n - 1) / rate)
