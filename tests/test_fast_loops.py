@@ -67,8 +67,8 @@ def test_simulate_with_a_factored_disturbance_matrix_is_the_loop(monkeypatch, sc
 
 @needs_numba
 def test_modal_scan_kernel_is_its_numpy_twin():
-    """Both run real modes (one column) and complex pairs (re, im columns) and equal the
-    complex recursion z <- lam z + g."""
+    """Both run real modes (one column) and complex pairs (their re columns, then their im
+    columns) and equal the complex recursion z <- lam z + g."""
     fast, ref = compiled.get('modal_scan'), compiled.REFERENCE['modal_scan']
     rng = np.random.default_rng(2)
     nr, nc, T = 3, 6, 50
@@ -83,12 +83,14 @@ def test_modal_scan_kernel_is_its_numpy_twin():
         out.append((Gk, zk))
     np.testing.assert_allclose(out[0][0], out[1][0], rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-13, atol=1e-13)
-    zr, zc = z[:nr].copy(), z[nr::2] + 1j * z[nr + 1::2]
+    a, b = slice(nr, nr + nc), slice(nr + nc, nr + 2 * nc)
+    zr, zc = z[:nr].copy(), z[a] + 1j * z[b]
     for t in range(T):
         zr = lr * zr + G[t, :nr]
-        zc = lc * zc + (G[t, nr::2] + 1j * G[t, nr + 1::2])
-    np.testing.assert_allclose(out[1][1][:nr], zr, rtol=1e-13)
-    np.testing.assert_allclose(out[1][1][nr::2] + 1j * out[1][1][nr + 1::2], zc, rtol=1e-13)
+        zc = lc * zc + (G[t, a] + 1j * G[t, b])
+    for got in (out[0][1], out[1][1]):
+        np.testing.assert_allclose(got[:nr], zr, rtol=1e-13)
+        np.testing.assert_allclose(got[a] + 1j * got[b], zc, rtol=1e-13)
 
 
 def test_the_factored_disturbance_of_the_limited_loop_is_its_matrix():

@@ -297,6 +297,22 @@ def test_simulate_rejects_nan_in_w():
         simulate(discretize(msd(), DT), w=w)
 
 
+def test_the_finiteness_check_tells_an_overflowing_sum_from_a_non_finite_value():
+    """The check sums the input first: a sum past the largest float is no fault of the
+    input, an infinity and a NaN of opposite signs' infinities are."""
+    d = discretize(msd(), DT)
+    big = np.full((20, 1), 1e308)                     # finite; its sum overflows
+    with np.errstate(all='ignore'):                   # (the run overflows too)
+        r = simulate(d, w=big)
+    assert r.y.shape == (20, d.n_outputs)
+    for bad in (np.inf, -np.inf, np.nan):
+        w = big.copy()
+        w[7, 0] = bad
+        with pytest.raises(ValueError, match=r'^w contains non-finite values \(first at '
+                                             r'sample 7'):
+            simulate(d, w=w)
+
+
 def test_simulate_rejects_nan_from_w_callable():
     d = discretize(msd(), DT)
     with pytest.raises(ValueError, match='w contains non-finite'):

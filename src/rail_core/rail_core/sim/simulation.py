@@ -229,10 +229,10 @@ class SimulationResult:
 # ====================================================================== plan (engine)
 class _ModalPart:
     """The states of one sub-block in real modal coordinates ``zf``: its ``nr`` real modes
-    first, one float each, then its ``nc`` complex pairs, two floats each (re, im of the
-    mode with Im > 0): ``nr + 2 nc`` floats for as many states, none spent on the zero
-    imaginary part of a real mode (the series dampers of the vehicle model give it many
-    real modes)."""
+    first, one float each, then the real parts of its ``nc`` complex pairs (of the mode
+    with Im > 0), then their imaginary parts: ``nr + 2 nc`` floats for as many states,
+    none spent on the zero imaginary part of a real mode (the series dampers of the
+    vehicle model give it many real modes)."""
 
     kind = 'modal'
 
@@ -261,9 +261,10 @@ class _ModalPart:
 
     def _to_float(self, zc):
         """Complex mode states -> ``zf``."""
+        nr, nc = self.nr, self.lam.size - self.nr
         zf = np.empty(self.width)
-        zf[:self.nr] = zc[:self.nr].real
-        zf[self.nr::2], zf[self.nr + 1::2] = zc[self.nr:].real, zc[self.nr:].imag
+        zf[:nr] = zc[:nr].real
+        zf[nr:nr + nc], zf[nr + nc:] = zc[nr:].real, zc[nr:].imag
         return zf
 
     def run(self, z, gu, gw, T, L, Y, work, first=False):
@@ -282,13 +283,14 @@ class _ModalPart:
             Tp = nb * L
             buf = _work_buffer(work, id(self), Tp, m)
             self.inputs.project(buf, T, gu, gw, work)
+            re_, im_ = slice(nr, nr + (m - nr) // 2), slice(nr + (m - nr) // 2, m)
             Zc = np.empty((Tp, self.lam.size), dtype=complex)     # in complex numbers
             Zc[:, :nr] = buf[:, :nr]
-            Zc[:, nr:].real, Zc[:, nr:].imag = buf[:, nr::2], buf[:, nr + 1::2]
+            Zc[:, nr:].real, Zc[:, nr:].imag = buf[:, re_], buf[:, im_]
             X = Zc.reshape(nb, L, self.lam.size)
             lam = self.lam
             zc = np.empty(self.lam.size, dtype=complex)
-            zc[:nr], zc[nr:] = z[:nr], z[nr::2] + 1j * z[nr + 1::2]
+            zc[:nr], zc[nr:] = z[:nr], z[re_] + 1j * z[im_]
             for i in range(1, L):                   # local scans, all blocks at once
                 X[:, i] += lam * X[:, i - 1]
             pw = self._powers(L)
@@ -296,7 +298,7 @@ class _ModalPart:
                 X[b] += pw * zc
                 zc = X[b, L - 1].copy()
             buf[:, :nr] = Zc[:, :nr].real
-            buf[:, nr::2], buf[:, nr + 1::2] = Zc[:, nr:].real, Zc[:, nr:].imag
+            buf[:, re_], buf[:, im_] = Zc[:, nr:].real, Zc[:, nr:].imag
             zT = buf[T - 1].copy()
         self.outputs.apply(Y, zstart, buf, T, work, first)
         return zT
@@ -388,6 +390,7 @@ class _Plan:
         self.jM = np.flatnonzero(np.any(self.M != 0, axis=0))
         self.DT = np.ascontiguousarray(self.D[:, self.jD].T)
         self.MT = np.ascontiguousarray(self.M[:, self.jM].T)
+        self.FT = np.ascontiguousarray(np.vstack([self.MT, self.DT]))   # [w_jM, u_jD] -> y
         self.method = method
         self.info: dict = {'n_states': self.n}
         self.parts: list = []
@@ -445,14 +448,15 @@ class _Plan:
         PV = P @ Vsel                                   # x = Re(PV z)
         Win_z = Wsel @ Win                              # z = Win_z x
         Win_z[:nr] = Win_z[:nr].real
-        # real coordinates: real modes one row / column each, complex pairs two
-        Xout = np.vstack([PV[:, :nr].real.T, _interleave_rows(PV[:, nr:].T)])   # (m, n)
+        # real coordinates: real modes one row / column each, complex pairs two (their re
+        # parts, then their im parts): x = Re(PV z) = PVr zr + Re(PVc) a - Im(PVc) b
+        Xout = np.vstack([PV[:, :nr].real.T, PV[:, nr:].T.real, -PV[:, nr:].T.imag])
         Cout = Xout @ self.C.T
         Gu = Win_z @ (self.Bd if B is None else B)
         Gw = Win_z @ self.Nd
 
         def cols(G):                                    # (k, c) -> (c, m)
-            return np.hstack([G[:nr].real.T, _interleave_cols(G[nr:].T)])
+            return np.hstack([G[:nr].real.T, G[nr:].T.real, G[nr:].T.imag])
         return _ModalPart(lam_sel, nr, cols(Gu), cols(Gw), Cout, Xout, Win_z)
 
     def _block(self, Ab, P, Win):
@@ -491,7 +495,8 @@ class _Plan:
         head_part = self._modal(Sh * sc[None, :], (1.0 / sc)[:, None] * Sh.T, lam, V, cond,
                                 B=np.hstack([self.Bd, A[:, tail]]))
         self.info.update(cascade_tail_size=int(tail.size))
-        self._ux_out = np.ascontiguousarray(np.vstack([self.D.T, tail_part.Cout]))
+        # [u_k, x_t,k, w_jM,k] -> y: the input feed-through and the tail's outputs
+        self._ux_out = np.ascontiguousarray(np.vstack([self.D.T, tail_part.Cout, self.MT]))
         return [tail_part, head_part]
 
     def _hybrid(self):
@@ -591,24 +596,35 @@ class _Plan:
         tail, head = self.parts
         zt, zh = zs
         r, nu = tail.Ab.shape[0], self.Bd.shape[1]
+        nm = self.jM.size if w is not None else 0
         ztT = tail.run(zt, u if tail.Gin_u.size else None, w if tail.Gin_w.size else None,
                        T, L, None, work)
-        ux = _work_buffer(work, 'cascade_inputs', T, nu + r)   # [u_k, x_t,k]
+        ux = _work_buffer(work, 'cascade_inputs', T, nu + r + nm)   # [u_k, x_t,k, w_jM,k]
         ux[:, :nu] = 0.0 if u is None else u
-        ux[0, nu:] = zt
-        ux[1:, nu:] = tail.states(work, T)[:T - 1]
+        ux[0, nu:nu + r] = zt
+        ux[1:, nu:nu + r] = tail.states(work, T)[:T - 1]
+        if nm:
+            ux[:, nu + r:] = w[:, self.jM]
         # the head's large output product writes Y; the tail's outputs and the input
-        # feed-through add to it as one product: [u_k, x_t,k] [D'; C_t']
-        zhT = head.run(zh, ux, w if head.Gin_w.size else None, T, L, Y, work, True)
-        _addmul(Y, ux, self._ux_out, work)
-        self._feedthrough(Y, None, w, work)
+        # feed-through add to it as one product: [u_k, x_t,k, w_jM,k] [D'; C_t'; M']
+        zhT = head.run(zh, ux[:, :nu + r], w if head.Gin_w.size else None, T, L, Y, work,
+                       True)
+        _addmul(Y, ux, self._ux_out if nm else self._ux_out[:nu + r], work)
         return Y, [ztT, zhT]
 
     def _feedthrough(self, Y, u, w, work):
-        """``Y += w M' + u D'`` over the input columns that reach an output."""
-        if w is not None and self.jM.size:
+        """``Y += w M' + u D'`` over the input columns that reach an output, as one
+        product ``[w_jM, u_jD] [M'; D']`` when both reach one."""
+        nm = self.jM.size if w is not None else 0
+        nd = self.jD.size if u is not None else 0
+        if nm and nd:
+            f = _work_buffer(work, 'feedthrough', Y.shape[0], nm + nd)
+            f[:, :nm] = w[:, self.jM]
+            f[:, nm:] = u[:, self.jD]
+            _addmul(Y, f, self.FT, work)
+        elif nm:
             _addmul(Y, w[:, self.jM], self.MT, work)
-        if u is not None and self.jD.size:
+        elif nd:
             _addmul(Y, u[:, self.jD], self.DT, work)
 
 
@@ -774,22 +790,6 @@ def _block_length(T: int) -> int:
     return int(min(max(4, round(np.sqrt(T))), max(T, 1)))
 
 
-def _interleave_rows(Z: np.ndarray) -> np.ndarray:
-    """Complex (k, c) -> real (2k, c) with rows re0, -im0, re1, -im1 ... (Re(z^T Z))."""
-    out = np.empty((2 * Z.shape[0], Z.shape[1]))
-    out[0::2] = Z.real
-    out[1::2] = -Z.imag
-    return out
-
-
-def _interleave_cols(G: np.ndarray) -> np.ndarray:
-    """Complex (c, k) -> real (c, 2k) with columns re0, im0, re1, im1 ..."""
-    out = np.empty((G.shape[0], 2 * G.shape[1]))
-    out[:, 0::2] = G.real
-    out[:, 1::2] = G.imag
-    return out
-
-
 _PLAN_CACHE: dict = {}
 
 
@@ -910,6 +910,17 @@ def _check_discrete(dmodel, fn):
                          'model; call discretize(model, dt) first')
 
 
+def _all_finite(arr: np.ndarray) -> bool:
+    """Whether every element of the float array ``arr`` is finite. Its sum is finite only
+    then (a NaN or an infinity makes it NaN or infinite), and summing needs no temporary
+    array; the elementwise test runs only when the sum is not finite, which a sum of
+    finite values past the largest float also makes."""
+    with np.errstate(over='ignore', invalid='ignore'):
+        if np.isfinite(np.sum(arr)):
+            return True
+    return bool(np.all(np.isfinite(arr)))
+
+
 def _as_signal(name, value, n_cols, n_rows=None):
     if value is None:
         return None
@@ -925,7 +936,7 @@ def _as_signal(name, value, n_cols, n_rows=None):
                          f'{"disturbances" if name == "w" else "inputs"}')
     if n_rows is not None and arr.shape[0] != n_rows:
         raise ValueError(f'{name} has {arr.shape[0]} samples, expected {n_rows}')
-    if not isinstance(arr, np.memmap) and not np.all(np.isfinite(arr)):
+    if not isinstance(arr, np.memmap) and not _all_finite(arr):
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise ValueError(f'{name} contains non-finite values (first at sample {bad[0]}, '
                          f'column {bad[1]})')
@@ -942,7 +953,7 @@ def _rows(name, sig, k0, k1, n_cols):
                              f'{(k1 - k0, n_cols)}')
     else:
         arr = np.asarray(sig[k0:k1], dtype=float)
-    if (callable(sig) or isinstance(sig, np.memmap)) and not np.all(np.isfinite(arr)):
+    if (callable(sig) or isinstance(sig, np.memmap)) and not _all_finite(arr):
         raise ValueError(f'{name} contains non-finite values in samples {k0}..{k1 - 1}')
     return arr
 
@@ -1014,11 +1025,10 @@ def simulate_iter(dmodel: NamedStateSpace, w=None, u=None, x0=None, outputs=None
     return _iterate(dmodel, w, u, x0, out_idx, T, int(chunk_samples), method)
 
 
-def _iterate(dmodel, w, u, x0, out_idx, T, chunk, method, out=None):
+def _chunks(dmodel, w, u, x0, out_idx, T, chunk, method, out=None):
+    """``(plan, k0, k1, Y, zs)`` of each chunk run, ``Y`` a view of ``out`` if given."""
     plan = _get_plan(dmodel, out_idx, method)
     work: dict = {'scan': _scan_kernel(T, dmodel.n_states)}
-    names = tuple(dmodel.output_names[i] for i in out_idx)
-    units = tuple(dmodel.output_units[i] for i in out_idx)
     zs = plan.start(x0)
     nw, nu = dmodel.n_disturbances, dmodel.n_inputs
     for k0 in range(0, T, chunk):
@@ -1028,6 +1038,13 @@ def _iterate(dmodel, w, u, x0, out_idx, T, chunk, method, out=None):
         if wc is None and uc is None:
             wc = np.zeros((k1 - k0, nw))
         Y, zs = plan.run_chunk(zs, uc, wc, None if out is None else out[k0:k1], work)
+        yield plan, k0, k1, Y, zs
+
+
+def _iterate(dmodel, w, u, x0, out_idx, T, chunk, method):
+    names = tuple(dmodel.output_names[i] for i in out_idx)
+    units = tuple(dmodel.output_units[i] for i in out_idx)
+    for plan, k0, k1, Y, zs in _chunks(dmodel, w, u, x0, out_idx, T, chunk, method):
         yield SimulationResult(t=np.arange(k0, k1) * dmodel.dt, y=Y, output_names=names,
                                output_units=units, x_final=plan.state(zs),
                                method=plan.method, info=dict(plan.info))
@@ -1074,12 +1091,13 @@ def simulate(dmodel: NamedStateSpace, w=None, u=None, x0=None, outputs=None,
     w, u, x0, out_idx, T = _prepare(dmodel, w, u, x0, outputs, chunk_samples, n_samples,
                                     'simulate')
     Y = np.empty((T, len(out_idx)))
-    last = None
-    for last in _iterate(dmodel, w, u, x0, out_idx, T, int(chunk_samples), method, Y):
+    for plan, _, _, _, zs in _chunks(dmodel, w, u, x0, out_idx, T, int(chunk_samples), method,
+                                     Y):
         pass
     return SimulationResult(t=np.arange(T) * dmodel.dt, y=Y,
-                            output_names=last.output_names, output_units=last.output_units,
-                            x_final=last.x_final, method=last.method, info=last.info)
+                            output_names=tuple(dmodel.output_names[i] for i in out_idx),
+                            output_units=tuple(dmodel.output_units[i] for i in out_idx),
+                            x_final=plan.state(zs), method=plan.method, info=dict(plan.info))
 
 
 def step_loop_reference(dmodel: NamedStateSpace, w=None, u=None, x0=None,
