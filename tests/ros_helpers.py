@@ -32,9 +32,8 @@ _DOMAINS: Dict[str, int] = {}
 
 def domain_for(module_name: str) -> int:
     """A domain id in 110..209 for a test module: a different one for every module of this
-    process (in the order they ask; a hash of the name gave two modules of one run the same
-    domain often, and a process one module left behind then talked into the other's run),
-    offset by the pid so that parallel runs mostly differ too."""
+    process (in the order they ask: a process one module leaves behind cannot talk into
+    another module's run), offset by the pid so that parallel runs mostly differ too."""
     if module_name not in _DOMAINS:
         if len(_DOMAINS) >= DOMAIN_SPAN:
             raise RuntimeError(f'more than {DOMAIN_SPAN} test modules ask for a DDS domain')

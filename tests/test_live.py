@@ -368,7 +368,7 @@ def test_a_stopped_live_view_never_paces_the_lockstep_loop(ros_env, tmp_path):
     keep-all live reader does both (checked: 'a reader is a full writer history behind',
     'not acknowledged'); a best-effort one neither. Nor may a writer wait on the stopped
     process's transport: over shared memory the controller's publish waited 1 s, twice,
-    and its watchdog tripped (checked: a CI run); the live view talks UDP only."""
+    and its watchdog tripped; the live view talks UDP only."""
     n = 6000                   # more samples than a keep-all writer holds for a reader
     run = Launch(['--mode', 'lockstep', '--duration', str(n / 1000), '--run-in', '0',
                   '--no-record',

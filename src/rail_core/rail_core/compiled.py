@@ -471,7 +471,7 @@ def _nb_modal_scan(lr, cr, ci, G, z):
     # modes elementwise (independent), in place; real modes, then the complex pairs' re
     # and im parts. The eigenvalues and states in local copies and the row's three
     # column ranges as separate views: no two arrays of a loop may alias, so the loops
-    # over the modes are vectorised (about 1.4x the loop over the arrays themselves)
+    # over the modes are vectorised
     nr, nc = lr.shape[0], cr.shape[0]
     lr, cr, ci = lr.copy(), cr.copy(), ci.copy()
     zr, zre, zim = z[:nr].copy(), z[nr:nr + nc].copy(), z[nr + nc:nr + 2 * nc].copy()

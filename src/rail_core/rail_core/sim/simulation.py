@@ -238,7 +238,10 @@ class _ModalPart:
 
     def __init__(self, lam, nr, Gin_u, Gin_w, Cout, Xout, Win):
         self.lam = lam                  # (k,) complex: real modes, then Im > 0 of each pair
-        self.nr = nr
+        self.nr, self.nc = nr, lam.size - nr
+        self.width = nr + 2 * self.nc
+        self._re = slice(nr, nr + self.nc)               # columns of the pairs' re parts
+        self._im = slice(nr + self.nc, self.width)       # and of their im parts
         self.lr = np.ascontiguousarray(lam[:nr].real)
         self.cr = np.ascontiguousarray(lam[nr:].real)
         self.ci = np.ascontiguousarray(lam[nr:].imag)
@@ -249,10 +252,6 @@ class _ModalPart:
         self.Xout = Xout                # (m, n) real: x = zf @ Xout
         self.Win = Win                  # (k, n) complex: the modes' z0 = Win @ x0
 
-    @property
-    def width(self) -> int:
-        return self.nr + 2 * (self.lam.size - self.nr)
-
     def z0(self, x0):
         return self._to_float(self.Win @ x0)
 
@@ -261,10 +260,9 @@ class _ModalPart:
 
     def _to_float(self, zc):
         """Complex mode states -> ``zf``."""
-        nr, nc = self.nr, self.lam.size - self.nr
         zf = np.empty(self.width)
-        zf[:nr] = zc[:nr].real
-        zf[nr:nr + nc], zf[nr + nc:] = zc[nr:].real, zc[nr:].imag
+        zf[:self.nr] = zc[:self.nr].real
+        zf[self._re], zf[self._im] = zc[self.nr:].real, zc[self.nr:].imag
         return zf
 
     def run(self, z, gu, gw, T, L, Y, work, first=False):
@@ -283,7 +281,7 @@ class _ModalPart:
             Tp = nb * L
             buf = _work_buffer(work, id(self), Tp, m)
             self.inputs.project(buf, T, gu, gw, work)
-            re_, im_ = slice(nr, nr + (m - nr) // 2), slice(nr + (m - nr) // 2, m)
+            re_, im_ = self._re, self._im
             Zc = np.empty((Tp, self.lam.size), dtype=complex)     # in complex numbers
             Zc[:, :nr] = buf[:, :nr]
             Zc[:, nr:].real, Zc[:, nr:].imag = buf[:, re_], buf[:, im_]
@@ -388,9 +386,8 @@ class _Plan:
         # feed-through of the input columns that reach a selected output (the others add 0)
         self.jD = np.flatnonzero(np.any(self.D != 0, axis=0))
         self.jM = np.flatnonzero(np.any(self.M != 0, axis=0))
-        self.DT = np.ascontiguousarray(self.D[:, self.jD].T)
-        self.MT = np.ascontiguousarray(self.M[:, self.jM].T)
-        self.FT = np.ascontiguousarray(np.vstack([self.MT, self.DT]))   # [w_jM, u_jD] -> y
+        # [w_jM, u_jD] -> y; its first jM.size rows are M' (w alone), the rest D' (u alone)
+        self.FT = np.ascontiguousarray(np.vstack([self.M[:, self.jM].T, self.D[:, self.jD].T]))
         self.method = method
         self.info: dict = {'n_states': self.n}
         self.parts: list = []
@@ -496,7 +493,8 @@ class _Plan:
                                 B=np.hstack([self.Bd, A[:, tail]]))
         self.info.update(cascade_tail_size=int(tail.size))
         # [u_k, x_t,k, w_jM,k] -> y: the input feed-through and the tail's outputs
-        self._ux_out = np.ascontiguousarray(np.vstack([self.D.T, tail_part.Cout, self.MT]))
+        self._ux_out = np.ascontiguousarray(np.vstack([self.D.T, tail_part.Cout,
+                                                       self.FT[:self.jM.size]]))
         return [tail_part, head_part]
 
     def _hybrid(self):
@@ -623,9 +621,9 @@ class _Plan:
             f[:, nm:] = u[:, self.jD]
             _addmul(Y, f, self.FT, work)
         elif nm:
-            _addmul(Y, w[:, self.jM], self.MT, work)
+            _addmul(Y, w[:, self.jM], self.FT[:nm], work)
         elif nd:
-            _addmul(Y, u[:, self.jD], self.DT, work)
+            _addmul(Y, u[:, self.jD], self.FT[self.jM.size:], work)
 
 
 def _work_buffer(work: dict, key, rows: int, cols: int) -> np.ndarray:
@@ -1041,9 +1039,13 @@ def _chunks(dmodel, w, u, x0, out_idx, T, chunk, method, out=None):
         yield plan, k0, k1, Y, zs
 
 
+def _names_units(dmodel, out_idx):
+    return (tuple(dmodel.output_names[i] for i in out_idx),
+            tuple(dmodel.output_units[i] for i in out_idx))
+
+
 def _iterate(dmodel, w, u, x0, out_idx, T, chunk, method):
-    names = tuple(dmodel.output_names[i] for i in out_idx)
-    units = tuple(dmodel.output_units[i] for i in out_idx)
+    names, units = _names_units(dmodel, out_idx)
     for plan, k0, k1, Y, zs in _chunks(dmodel, w, u, x0, out_idx, T, chunk, method):
         yield SimulationResult(t=np.arange(k0, k1) * dmodel.dt, y=Y, output_names=names,
                                output_units=units, x_final=plan.state(zs),
@@ -1094,10 +1096,9 @@ def simulate(dmodel: NamedStateSpace, w=None, u=None, x0=None, outputs=None,
     for plan, _, _, _, zs in _chunks(dmodel, w, u, x0, out_idx, T, int(chunk_samples), method,
                                      Y):
         pass
-    return SimulationResult(t=np.arange(T) * dmodel.dt, y=Y,
-                            output_names=tuple(dmodel.output_names[i] for i in out_idx),
-                            output_units=tuple(dmodel.output_units[i] for i in out_idx),
-                            x_final=plan.state(zs), method=plan.method, info=dict(plan.info))
+    names, units = _names_units(dmodel, out_idx)
+    return SimulationResult(t=np.arange(T) * dmodel.dt, y=Y, output_names=names,
+                            output_units=units, x_final=plan.state(zs), method=plan.method, info=dict(plan.info))
 
 
 def step_loop_reference(dmodel: NamedStateSpace, w=None, u=None, x0=None,
