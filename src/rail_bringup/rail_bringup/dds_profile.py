@@ -7,10 +7,9 @@ Two kinds of launcher process need it:
 - the live view (:mod:`rail_bringup.live`) on one host: Fast DDS's shared-memory
   transport takes a reader's process that stops serving its port (stopped by SIGSTOP,
   descheduled for long, or dead) for a dead one, and the writer then waits 1 s in the
-  publish call for the port's health check, more than once: the lock-step loop stalled
-  for 2 s and the controller's watchdog tripped (a live view stopped with SIGSTOP, seen
-  in a CI run). Over UDP a datagram for a reader that does not read is dropped at its
-  socket and the writer never waits.
+  publish call for the port's health check, more than once, enough to trip the
+  controller's watchdog. Over UDP a datagram for a reader that does not read is dropped
+  at its socket and the writer never waits.
 
 The profile (:func:`udp_only_xml`) has UDPv4 as the only transport, on the interface of
 address ``own`` only, unicast discovery to static initial peers, no multicast locator, and
@@ -23,7 +22,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Dict, Sequence
 
-__all__ = ['SOCKET_BUFFER_BYTES', 'ENV_OVERRIDES', 'udp_only_xml', 'udp_only_env']
+__all__ = ['SOCKET_BUFFER_BYTES', 'ENV_OVERRIDES', 'LOOPBACK_PARTICIPANTS', 'udp_only_xml',
+           'udp_only_env', 'local_udp_env']
 
 #: UDP socket buffers asked for (the kernel caps them at net.core.rmem_max/wmem_max): with
 #: shared memory gone, a reader's socket buffer is all that holds the 1 kHz streams while
@@ -88,3 +88,21 @@ def udp_only_env(env: Dict[str, str], own: str, peers: Sequence[str], path: Path
                 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
                 'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'})
     return out
+
+
+#: Participants on this host a loopback profile's discovery announcements reach (Fast DDS's
+#: port range on 127.0.0.1): the launcher's five and as many of other processes.
+LOOPBACK_PARTICIPANTS = 16
+
+
+def local_udp_env(env: Dict[str, str], directory: Path) -> Dict[str, str]:
+    """``env`` for a process on this host whose participant talks UDPv4 only, never shared
+    memory: a reader that may stall (the live view, the recorder). With
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (the launcher's default) a profile on
+    127.0.0.1 with unicast discovery there keeps the traffic on this host, as LOCALHOST
+    does; with another range, that range's discovery over UDPv4 only
+    (``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``)."""
+    if env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST') == 'LOCALHOST':
+        return udp_only_env(env, '127.0.0.1', ['127.0.0.1'],
+                            Path(directory) / 'fastdds_loopback.xml', LOOPBACK_PARTICIPANTS)
+    return {**env, 'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}

@@ -55,7 +55,7 @@ from rail_controller_node.controller_node import EXIT_DEGRADED
 from rail_controller_node.params import SCHEMA as CONTROLLER_SCHEMA
 from rail_core.control.controller_file import save_controller, zero_controller
 from rail_core.signals import CONTROLLER_TRANSITION_EVENT
-from rail_bringup import live
+from rail_bringup import dds_profile, live
 from rail_bringup import netns
 from rail_msgs_py.params import ParamsFileError, check_params_files
 from rail_recorder.recorder_node import SCHEMA as RECORDER_SCHEMA
@@ -421,8 +421,10 @@ def _run(args, sections: dict, tmp: Path) -> tuple[int, str]:
                 _log('controller configured and active')
             elif name in cmds:
                 cmd, penv = hosts.wrap(name, cmds[name], env)
-                if name == 'live':
-                    penv = live.process_env(penv, tmp)
+                if name in ('live', 'recorder') and not hosts.enabled:
+                    # the readers that may stall (a recorder stopped by SIGSTOP lost the
+                    # controller's commands from then on over shared memory)
+                    penv = dds_profile.local_udp_env(penv, tmp)
                 procs[name] = subprocess.Popen(cmd, env=penv, start_new_session=True)
                 _log(f'started {name} (pid {procs[name].pid})')
         if 'sim' in procs:

@@ -76,7 +76,7 @@ from rail_msgs_py.convert import JointStateParser, MessageError
 from rail_msgs_py.executor import (StopRequests, detach_from_executors, freeze_heap,
                                    make_executor, set_niceness, spin_until)
 from rail_msgs_py.qos import qos_for
-from rail_bringup.dds_profile import udp_only_env
+from rail_bringup.dds_profile import local_udp_env
 
 __all__ = ['LIVE_WZ', 'LIVE_HEALTH', 'SIGNAL_TOPICS', 'CHANNELS', 'DEFAULT_PORT', 'DEPTH',
            'MIN_WZ_S', 'NODE_NAME', 'live_qos', 'RollingWz', 'health_entry', 'LiveNode',
@@ -475,23 +475,11 @@ def command(args, rate_hz: float) -> Optional[list]:
             '--rate-hz', repr(float(rate_hz))]
 
 
-#: Participants on this host the live view's discovery announcements reach (Fast DDS's
-#: port range on 127.0.0.1): the launcher's five and as many of other processes.
-LOOPBACK_PARTICIPANTS = 16
-
-
 def process_env(env: Dict[str, str], directory: Path) -> Dict[str, str]:
-    """The live view's environment: its participant talks UDPv4 only, never shared
-    memory (:mod:`rail_bringup.dds_profile`: a stopped live view would make each writer
-    wait 1 s per publish for shared memory's port health check). With the launcher's
-    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (its default) a profile on 127.0.0.1 with
-    unicast discovery there keeps the traffic on this host, as LOCALHOST does; with
-    another range, that range's discovery over UDPv4 only
-    (``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``)."""
-    if env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST') == 'LOCALHOST':
-        return udp_only_env(env, '127.0.0.1', ['127.0.0.1'],
-                            Path(directory) / 'fastdds_live.xml', LOOPBACK_PARTICIPANTS)
-    return {**env, 'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
+    """The live view's environment (:func:`rail_bringup.dds_profile.local_udp_env`): its
+    participant talks UDPv4 only, never shared memory, whose writers wait 1 s per publish
+    for the port health check of a reader that stopped."""
+    return local_udp_env(env, directory)
 
 
 #: The live view's node (fully qualified).
