@@ -15,8 +15,12 @@ Therefore, no observer has been used") and named the observer as the missing pie
   (second order; its states are the position and the velocity of the irregularity).  The
   cross-level spectrum ``(2b)^2 (A/b^2) Omega_c^2 Omega^2 / ((Omega^2+Omega_r^2)
   (Omega^2+Omega_c^2)(Omega^2+Omega_s^2))`` gives a third-order filter with a zero at
-  ``s = 0`` (moved to ``-ROLL_ZERO_RAD_S``, see there); the roll input is cross level / (2 b0).  Lateral inputs are not modelled (the
-  eight measured signals are vertical; the lateral model does not couple into them).
+  ``s = 0`` (moved to ``-ROLL_ZERO_RAD_S``, see there); the roll input is cross level /
+  (2 b0).  The alignment (lateral) has the vertical form with its own ``A``; it is in the
+  model only with ``lateral=True``: it rolls the car body, and the vertical accelerations
+  at the actuator positions, off the centre line, feel that roll (without it the passive
+  Wz there is 11 % below a simulation on a generated track at 250 km/h; with it, within
+  1 %).
 - :func:`track_disturbance_model` -- the filters for the four wheelsets, either independent
   (``preview=False``) or, with ``preview=True``, ONE filter pair driven by the front
   wheelset's white noise, whose copies for wheelsets 2-4 are driven by the same noise delayed
@@ -107,8 +111,9 @@ def shaping_filter(spectrum: str = 'erri-high', channel: str = 'vertical_m', *,
     ----------
     spectrum : str
         ``'erri-low'`` or ``'erri-high'`` (ERRI B176 / ORE B176).
-    channel : {'vertical_m', 'cross_level_m', 'roll'}
-        ``'roll'`` is the cross level divided by 2 b0 (rad), the wheelset roll input.
+    channel : {'vertical_m', 'lateral_m', 'cross_level_m', 'roll'}
+        ``'roll'`` is the cross level divided by 2 b0 (rad), the wheelset roll input;
+        ``'lateral_m'`` the alignment.
     speed_mps : float
     irregularity_factor : float
         Amplitude scale of the track (as ``EvalSpec.irregularity_factor``).
@@ -130,14 +135,15 @@ def shaping_filter(spectrum: str = 'erri-high', channel: str = 'vertical_m', *,
     scale = 1.0
     if channel == 'roll':
         channel, scale = 'cross_level_m', 1.0 / TWO_B0_M
-    if channel not in ('vertical_m', 'cross_level_m'):
-        raise ValueError(f"channel must be 'vertical_m', 'cross_level_m' or 'roll', got "
-                         f'{channel!r}')
+    if channel not in ('vertical_m', 'cross_level_m', 'lateral_m'):
+        raise ValueError(f"channel must be 'vertical_m', 'lateral_m', 'cross_level_m' or "
+                         f"'roll', got {channel!r}")
     par = track_spectrum(spectrum, channel).params
     v = float(speed_mps)
     wc, wr = par['omega_c'] * v, par['omega_r'] * v
     a = par['A_m_rad']
-    if channel == 'vertical_m':
+    if channel in ('vertical_m', 'lateral_m'):
+        # alignment has the vertical profile's form with its own A (A_a)
         g = math.sqrt(math.pi * a * par['omega_c'] ** 2 * v ** 3)
         den = _poly_from_roots([-wr, -wc])
         zero = None
@@ -151,29 +157,51 @@ def shaping_filter(spectrum: str = 'erri-high', channel: str = 'vertical_m', *,
     return A, B, Cp, Cv
 
 
-def _pade_chain(n_sections: int, section_s: float, prefix: str):
-    """Cascade of first-order all-pass sections: states, input column, output row, D."""
-    k = 2.0 / section_s
-    A = np.zeros((n_sections, n_sections))
-    B = np.zeros((n_sections, 1))
-    # section j: x_j' = -k x_j + in_j; out_j = 2k x_j - in_j; in_0 = xi, in_{j+1} = out_j
-    # out_j = sum_i c_ji x_i + d_j xi
-    c_prev = np.zeros(n_sections)
+def _pade_section(section_s: float, order: int):
+    """One all-pass Pade section of ``section_s`` seconds: ``(A, b, c, d)``.
+
+    Order 1: ``(1 - s h/2) / (1 + s h/2)``; order 2: ``(1 - s h/2 + (s h)^2/12) /
+    (1 + s h/2 + (s h)^2/12)``, written ``1 - (12/h) s / den`` (states ``x1' = x2``).  The
+    phase error of order 2 is of order ``(omega h)^5`` against ``(omega h)^3``: for one
+    delay and the same number of states, about ``(omega tau / n)^2`` times smaller.
+    """
+    h = float(section_s)
+    if order == 1:
+        k = 2.0 / h
+        return np.array([[-k]]), np.array([1.0]), np.array([2 * k]), -1.0
+    if order == 2:
+        A = np.array([[0.0, 1.0], [-12.0 / h ** 2, -6.0 / h]])
+        return A, np.array([0.0, 1.0]), np.array([0.0, -12.0 / h]), 1.0
+    raise ValueError(f'pade_order must be 1 or 2, got {order!r}')
+
+
+def _pade_chain(n_sections: int, section_s: float, prefix: str, order: int = 1):
+    """Cascade of all-pass sections (:func:`_pade_section`): states, input column, output
+    row, D.  Section j: ``x_j' = A_s x_j + b_s in_j``, ``out_j = c_s x_j + d_s in_j``,
+    ``in_0 = xi``, ``in_{j+1} = out_j``; ``out_j = c_j x + d_j xi`` over the chain."""
+    As, bs, cs, ds = _pade_section(section_s, order)
+    q = As.shape[0]
+    n = n_sections * q
+    A = np.zeros((n, n))
+    B = np.zeros((n, 1))
+    c_prev = np.zeros(n)
     d_prev = 1.0
     for j in range(n_sections):
-        A[j] += c_prev
-        B[j, 0] = d_prev
-        A[j, j] += -k
-        c_new = -c_prev
-        c_new[j] += 2 * k
-        c_prev, d_prev = c_new, -d_prev
-    return A, B, c_prev, d_prev, [f'{prefix}.pade{j + 1}' for j in range(n_sections)]
+        sl = slice(j * q, (j + 1) * q)
+        A[sl] += np.outer(bs, c_prev)
+        B[sl, 0] = bs * d_prev
+        A[sl, sl] += As
+        c_new = ds * c_prev
+        c_new[sl] += cs
+        c_prev, d_prev = c_new, ds * d_prev
+    return A, B, c_prev, d_prev, [f'{prefix}.pade{j + 1}' for j in range(n)]
 
 
 def track_disturbance_model(speed_mps: float, spectrum: str = 'erri-high', *,
                             delays_s=None, preview: bool = False, pade_section_s: float = 0.01,
+                            pade_order: int = 1,
                             irregularity_factor: float = 1.0,
-                            disturbance_names=None) -> NamedStateSpace:
+                            disturbance_names=None, lateral: bool = False) -> NamedStateSpace:
     """Shaping filters producing the eq. 4.3 track inputs of the four wheelsets.
 
     Parameters
@@ -189,10 +217,16 @@ def track_disturbance_model(speed_mps: float, spectrum: str = 'erri-high', *,
         ``xi_ws{k}_roll``).  ``True``: one pair of white inputs ``xi_vert``, ``xi_roll`` at
         the front wheelset, delayed to the others by Pade all-pass chains of sections of
         ``pade_section_s`` seconds each (the delay line is in the state).
+    pade_order : {1, 2}
+        Order of each Pade section (:func:`_pade_section`; order 2 has two states).
     disturbance_names : sequence of str
         The plant's disturbance names (default: eq. 4.3 with ``qs_lateral_acc``); the model's
-        outputs are exactly these, the ones not modelled (lateral, accelerations, quasi-static)
-        are identically zero.
+        outputs are exactly these, the ones not modelled (lateral unless ``lateral``,
+        accelerations, quasi-static) are identically zero.
+    lateral : bool
+        Also the alignment (``ws{k}_lat_pos``, ``ws{k}_lat_vel``; white input ``xi_lat`` or
+        ``xi_ws{k}_lat``): it rolls the car body, which the vertical accelerations at the
+        actuator positions (off the centre line) feel.
 
     Returns
     -------
@@ -205,15 +239,17 @@ def track_disturbance_model(speed_mps: float, spectrum: str = 'erri-high', *,
     disturbance_names = list(disturbance_names)
     if preview:
         _check_delays(delays_s, pade_section_s)
-    xi_names = ([f'xi_ws{k}_{kind}' for k in range(1, 5) for kind in ('vert', 'roll')]
-                if not preview else ['xi_vert', 'xi_roll'])
+    kinds = ('vert', 'roll') + (('lat',) if lateral else ())
+    channel = dict(vert='vertical_m', roll='roll', lat='lateral_m')
+    xi_names = ([f'xi_ws{k}_{kind}' for k in range(1, 5) for kind in kinds]
+                if not preview else [f'xi_{kind}' for kind in kinds])
     pieces = []
-    for kind in ('vert', 'roll'):
-        filt = shaping_filter(spectrum, 'vertical_m' if kind == 'vert' else 'roll',
+    for kind in kinds:
+        filt = shaping_filter(spectrum, channel[kind],
                               speed_mps=speed_mps, irregularity_factor=irregularity_factor)
         if preview:
             pieces += _preview_pieces(kind, filt, xi_names, delays_s, pade_section_s,
-                                      chain_index=len(pieces))
+                                      chain_index=len(pieces), order=pade_order)
         else:
             pieces += _independent_pieces(kind, filt, xi_names)
     A, Bxi, C, state_names = _assemble(pieces, disturbance_names, len(xi_names))
@@ -222,10 +258,12 @@ def track_disturbance_model(speed_mps: float, spectrum: str = 'erri-high', *,
         output_names=disturbance_names,
         meta=dict(kind='track_disturbance_model', spectrum=spectrum, speed_mps=speed_mps,
                   preview=bool(preview), pade_section_s=pade_section_s if preview else None,
+                  pade_order=int(pade_order) if preview else None,
                   delays_s=None if delays_s is None else [float(x) for x in delays_s],
-                  irregularity_factor=irregularity_factor,
-                  note='ERRI shaping filters (vertical 2nd order, roll 3rd order); lateral '
-                       'inputs not modelled; white-noise intensity 1'))
+                  irregularity_factor=irregularity_factor, lateral=bool(lateral),
+                  note='ERRI shaping filters (vertical 2nd order, roll 3rd order'
+                       + (', alignment 2nd order' if lateral else '; lateral inputs not '
+                          'modelled') + '); white-noise intensity 1'))
 
 
 def _check_delays(delays_s, pade_section_s) -> None:
@@ -262,7 +300,7 @@ def _independent_pieces(kind: str, filt, xi_names) -> list[tuple]:
     return pieces
 
 
-def _delay_chain(delays_s, pade_section_s):
+def _delay_chain(delays_s, pade_section_s, order: int = 1):
     """The delay line xi -> pade(tau2) -> pade(tau3 - tau2) -> pade(tau4 - tau3) as one block.
 
     Returns ``(A, B, taps)``: the chain's state matrices and, per wheelset 1..4, the
@@ -271,7 +309,7 @@ def _delay_chain(delays_s, pade_section_s):
     nsec = [int(math.ceil(round((delays_s[k] - delays_s[k - 1]) / pade_section_s, 9)))
             for k in (1, 2, 3)]
     secs = [((delays_s[k + 1] - delays_s[k]) / n if n else 0.0) for k, n in enumerate(nsec)]
-    nchain = sum(nsec)
+    nchain = sum(nsec) * int(order)
     Ach = np.zeros((nchain, nchain))
     Bch = np.zeros((nchain, 1))
     taps = []
@@ -280,8 +318,8 @@ def _delay_chain(delays_s, pade_section_s):
     pos = 0
     for n, h in zip(nsec, secs):
         if n:
-            As, Bs, cs, ds, _ = _pade_chain(n, h, 'x')
-            sl = slice(pos, pos + n)
+            As, Bs, cs, ds, _ = _pade_chain(n, h, 'x', order)
+            sl = slice(pos, pos + As.shape[0])
             Ach[sl, sl] = As
             Ach[sl] += Bs @ c_in[None, :]
             Bch[sl] += Bs * d_in
@@ -289,13 +327,13 @@ def _delay_chain(delays_s, pade_section_s):
             c_out[sl] = cs
             c_out += ds * c_in
             c_in, d_in = c_out, ds * d_in
-            pos += n
+            pos += As.shape[0]
         taps.append((c_in.copy(), d_in))
     return Ach, Bch, taps
 
 
 def _preview_pieces(kind: str, filt, xi_names, delays_s, pade_section_s,
-                    chain_index: int) -> list[tuple]:
+                    chain_index: int, order: int = 1) -> list[tuple]:
     """The delay line of the front wheelset's noise and the four filters it feeds.
 
     ``chain_index`` is the index the delay line's piece gets in the list of all pieces.
@@ -304,7 +342,7 @@ def _preview_pieces(kind: str, filt, xi_names, delays_s, pade_section_s,
     nf = A.shape[0]
     n_xi = len(xi_names)
     kind_i = xi_names.index(f'xi_{kind}')
-    Ach, Bch, taps = _delay_chain(delays_s, pade_section_s)
+    Ach, Bch, taps = _delay_chain(delays_s, pade_section_s, order)
     nchain = Ach.shape[0]
     Bb = np.zeros((nchain, n_xi))
     Bb[:, kind_i] = Bch[:, 0]

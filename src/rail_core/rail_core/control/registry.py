@@ -21,6 +21,7 @@ from rail_core.control.lq import (LQ_KALMAN_DEFAULTS, THESIS_WEIGHTS_3ACT, THESI
                                   design_lq_kalman, design_lq_thesis)
 from rail_core.control.preview import design_perfect_ff_bound, design_preview
 from rail_core.control.skyhook import SkyhookGains, design_skyhook_from_options
+from rail_core.control.target_lqg import TARGET_LQG_DEFAULTS, design_target_lqg
 
 __all__ = ['DesignMethod', 'METHODS', 'get_method', 'method_names', 'check_options',
            'options_help']
@@ -56,6 +57,28 @@ _H2_OPTIONS = {
 
 #: What each skyhook gain is (rail_core.control.skyhook); 4-lists are per mode (bounce,
 #: pitch, roll, warp), a single number is taken for all four.
+#: What each target-LQG option is (rail_core.control.target_lqg); it designs on the full
+#: vehicle model, so it takes none of the reduced design model's options.
+_TARGET_LQG_OPTIONS = {
+    'speed_kmh': 'design speed, km/h', 'scenario': "'parallel' or '1'",
+    'payload': "'empty' or 'full'", 'spectrum': 'ERRI track spectrum of the design',
+    'wz_positions': 'Wz ratio target at the four actuator positions',
+    'wz_comfort_points': 'Wz ratio target at B1_C, C_C, B2_C',
+    'deflection': 'deflection ratio target (rms, every point)',
+    'force_limit_n': 'force limit, N', 'rate_limit_n_per_s': 'force rate limit, N/s',
+    'force_peak_factor': 'force limit / rms force target',
+    'rate_peak_factor': 'rate limit / rms rate target',
+    'actuator_bandwidth_hz': 'actuator bandwidth, Hz',
+    'pade_section_m': 'track length per Pade section of the delay line, m',
+    'pade_order': 'order of each Pade section, 1 or 2',
+    'preview': 'delay line from the front wheelset (true) or independent wheelsets',
+    'input_noise_n': 'fictitious force noise at the commands in the Kalman filter, N '
+                     '(robustness to model error; 0: none)',
+    'measurement_noise_scale': 'Kalman measurement noise factor',
+    'vehicle': 'further vehicle model settings, e.g. {"flex_vertical": 4}',
+    'iterations': 'dual ascent iterations', 'step': 'dual ascent step',
+}
+
 _SKYHOOK_MEANING = {
     'c_sky': 'skyhook damping per mode, N s/m', 'c_rel': 'relative damping per mode, N s/m',
     'k_rel': 'relative stiffness per mode, N/m', 'hp_hz': 'high-pass of the velocity '
@@ -137,6 +160,13 @@ _TABLE = (
                  'fed forward to the trailing wheelsets after (x1-xk)/v through a Pade delay '
                  'line in the controller state (realisable)',
                  options={**_with_defaults(_H2_OPTIONS, H2_DEFAULTS), **_MODEL_OPTIONS}),
+    DesignMethod('target-lqg', design_target_lqg,
+                 'LQG on the full vehicle model whose criterion weights are the dual '
+                 'multipliers of the comfort, deflection, force and rate targets (found by '
+                 'ascent; a positive dual proves the targets out of reach); preview delay '
+                 'line and alignment in the track model; Kalman filter on the 8 '
+                 'measurements (realisable)',
+                 options=_with_defaults(_TARGET_LQG_OPTIONS, TARGET_LQG_DEFAULTS)),
     DesignMethod('perfect-ff-bound', design_perfect_ff_bound,
                  'NOT REALISABLE upper bound: preview H2 that reads the TRUE track inputs at '
                  'every wheelset (thesis Section 9.3.3)', bound=True,
@@ -219,9 +249,9 @@ def options_help() -> str:
     for m in _TABLE:
         lines.append(f'{m.name}:')
         lines += [f'  {k}: {v}' for k, v in m.options.items()
-                  if m.name == 'skyhook' or k not in _MODEL_OPTIONS]
-        if m.name != 'skyhook':
+                  if not set(_MODEL_OPTIONS) <= set(m.options) or k not in _MODEL_OPTIONS]
+        if set(_MODEL_OPTIONS) <= set(m.options):
             lines.append('  + the design-model options below')
-    lines.append('design-model options (every method but skyhook):')
+    lines.append('design-model options (the reduced-model methods):')
     lines += [f'  {k}: {v}' for k, v in _MODEL_OPTIONS.items()]
     return '\n'.join(lines)

@@ -1,0 +1,415 @@
+"""LQG whose criterion weights are set by the targets themselves (a dual ascent).
+
+The envelope judges a controller by many criteria at once: the Wz ratio at each actuator
+position and comfort point, the deflection ratio at every point, the force.  A weighted
+LQ/H2 criterion trades them through its weights, and weights tuned by hand or by a search
+over a few scalars leave most criteria with margin and one without.  Here the weights are
+the Lagrange multipliers of the targets:
+
+    minimise  sum_i lambda_i v_i(K)     v_i = E[z_i^2] / (E[z_i,passive^2] t_i)
+
+over every causal controller ``K`` from the eight measured signals (thesis eq. 4.2, with
+their sensor noise), for the track spectrum as white noise through its shaping filters.
+``v_i <= 1`` is criterion ``i`` met in the mean-square sense: for a Wz ratio target ``t``
+(Wz = (100 sigma_w)^0.3, thesis eq. 2.1) ``t_i = t^(2/0.3)`` on the comfort-filtered
+acceleration's variance; for a deflection ratio ``t`` on the deflection's variance,
+``t_i = t^2``; the force command and its rate have absolute rms targets (the force limit
+and rate limit over a peak factor, :data:`PEAK_FACTOR`).  For fixed ``lambda`` the optimum
+is an LQG controller (separation principle), and ``g(lambda) = min_K sum lambda_i v_i(K) -
+sum lambda_i`` is concave in ``lambda``: :func:`target_weights` climbs it by exponentiated
+gradient (the gradient is ``v_i - 1`` at the current optimum), keeping the LQG with the
+smallest worst ``v``.  Two facts follow and are reported:
+
+- a controller with every ``v_i <= 1`` meets every target in the mean-square sense;
+- ``g(lambda) > 0`` for some ``lambda`` would prove that NO causal controller from these
+  measurements meets them all (weak duality): the certificate of a target out of reach.
+
+The model is the FULL vehicle model (not reduced) with the actuator lag, driven by the
+track model of :mod:`rail_core.control.observer` (independent wheelsets: the same states
+at every speed, so designs at several speeds interpolate as a schedule).  The command is
+the integral of the LQ input ``v`` (the controller holds ``u`` as a state), so its rate is
+a criterion and the sensor noise is not fed through to the force.  The continuous-time
+problem chooses the weights; the controller is the discrete LQG with those weights at the
+controller rate (:func:`design_target_lqg`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rail_core.control.controller_file import DEFAULT_OUTPUTS, Controller, scheduled_controller
+from rail_core.control.h2 import weighted_plant
+from rail_core.control.lq import dlqr
+from rail_core.control.observer import (augment_with_disturbance_model, kalman_filter,
+                                        track_disturbance_model, van_loan_noise)
+from rail_core.model.actuator import ActuatorModel, SensorNoise, with_actuator_dynamics
+from rail_core.model.vehicle import MEASURED_OUTPUTS, build_vehicle_model
+from rail_core.signals import POSITIONS
+from rail_core.sim.simulation import discretize
+from rail_core.statespace import NamedStateSpace
+
+__all__ = ['ACC_CHANNELS', 'DEFL_CHANNELS', 'PEAK_FACTOR', 'RATE_PEAK_FACTOR',
+           'TARGET_LQG_DEFAULTS',
+           'TargetProblem', 'check_target_options', 'target_problem', 'lqg_variances', 'target_weights',
+           'design_target_lqg', 'design_target_lqg_schedule']
+
+#: comfort-filtered accelerations with a Wz target: the four positions, then B1_C, C_C, B2_C
+ACC_CHANNELS = tuple(f'acc_{p}' for p in POSITIONS) + ('acc_z_B1_C', 'acc_z_C_C',
+                                                        'acc_z_B2_C')
+#: deflections with a ratio target (the points of the envelope's deflection criterion)
+DEFL_CHANNELS = tuple(f'defl_{p}' for p in POSITIONS) + (
+    'defl_b1_centre', 'defl_b2_centre', 'defl_airspring_b1_right', 'defl_airspring_b1_left')
+#: rms target of the force = force limit / PEAK_FACTOR (a Gaussian signal exceeds 3 sigma in
+#: 0.27 % of samples)
+PEAK_FACTOR = 3.0
+#: rms target of the command rate = rate limit / RATE_PEAK_FACTOR: the rate limit acts on
+#: the sampled command, whose sensor-noise part the continuous design does not see, and a
+#: command held at its rate limit leaves the controller's own copy of the command behind
+RATE_PEAK_FACTOR = 6.0
+#: design options (``rail design --method target-lqg --weights``).  The delay line: second
+#: order Pade sections of 1.11 m of track (40 states per channel for the 21.6 m from the
+#: first to the last wheelset, phase error at 5 Hz and 160 km/h 0.006 rad); the Kalman
+#: filter's fictitious force noise of 300 N keeps the loop stable on the high-fidelity
+#: model and with full payload, which the exact-model filter does not.
+TARGET_LQG_DEFAULTS = dict(speed_kmh=200.0, scenario='parallel', payload='empty',
+                           spectrum='erri-high', wz_positions=0.75, wz_comfort_points=0.85,
+                           deflection=1.0, force_limit_n=37e3, rate_limit_n_per_s=2e6,
+                           force_peak_factor=PEAK_FACTOR, rate_peak_factor=RATE_PEAK_FACTOR,
+                           actuator_bandwidth_hz=20.0, pade_section_m=1.11, pade_order=2,
+                           preview=True, input_noise_n=300.0, measurement_noise_scale=1.0,
+                           vehicle={}, iterations=30, step=1.0)
+
+
+@dataclass
+class TargetProblem:
+    """The continuous model of :func:`target_problem` and what the criteria need.
+
+    The state is SCALED: ``x = S x~`` with ``S`` (``state_scale``) the rms of each state when
+    the passive track and a white force of the rms force target drive the open loop, and the
+    command is ``u = force_rms u~``, its rate ``u' = rate_rms v~``.  Without it the Riccati
+    solutions of this model (track states of metres, Pade states, forces of kN) have
+    condition numbers near 1e25 and lose the optimality of the LQ gain.
+
+    ``A, B, N``: the plant (vehicle, actuator lag, track model, comfort-filter states) from
+    ``u~``; ``Cz``: the criteria rows (:data:`ACC_CHANNELS` filtered, then
+    :data:`DEFL_CHANNELS`); ``Cm``: the measured outputs and ``V`` their noise intensity;
+    ``scale``: the passive variance times the target of each row; ``model``: the plant
+    (physical coordinates) as a NamedStateSpace.
+    """
+    model: NamedStateSpace
+    A: np.ndarray
+    B: np.ndarray
+    N: np.ndarray
+    Cz: np.ndarray
+    Cm: np.ndarray
+    V: np.ndarray
+    scale: np.ndarray
+    passive_var: np.ndarray
+    force_rms: float
+    rate_rms: float
+    names: tuple
+    state_scale: np.ndarray
+    #: Kalman filter robustness: fictitious white force noise at the commands (N, its
+    #: intensity's square root) and a factor on the sensor noise (neither is in the
+    #: predicted variances, which have the real noises only)
+    input_noise: float = 0.0
+    measurement_noise_scale: float = 1.0
+
+    @property
+    def n_criteria(self) -> int:
+        """Rows of ``Cz`` plus the force and its rate."""
+        return self.Cz.shape[0] + 2
+
+    @property
+    def n_inputs(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def kalman_noise(self) -> np.ndarray:
+        """The process noise intensity the Kalman filter assumes (scaled states)."""
+        G = _noise_factor(self)
+        return G @ G.T
+
+
+def _scenario(name: str) -> str:
+    return {'parallel': 'passive', 'passive': 'passive', '1': 'scenario1',
+            'scenario1': 'scenario1'}[name]
+
+
+def _plant(scenario: str, opts: dict) -> tuple[NamedStateSpace, np.ndarray, np.ndarray]:
+    speed = float(opts['speed_kmh'])
+    veh = build_vehicle_model(scenario=_scenario(scenario), payload=opts['payload'],
+                              speed_kmh=speed, form='eq43', **dict(opts['vehicle']))
+    pl = with_actuator_dynamics(veh, ActuatorModel(
+        bandwidth_hz=float(opts['actuator_bandwidth_hz'])))
+    keep = list(dict.fromkeys(list(MEASURED_OUTPUTS) + list(ACC_CHANNELS) +
+                              list(DEFL_CHANNELS)))
+    pl = pl.select(outputs=keep)
+    # the rear wheelsets see the front's track later: a Pade delay line with a fixed number
+    # of sections (their length scales with 1/speed, so the states mean the same track
+    # positions at every speed and designs at several speeds interpolate)
+    section = float(opts['pade_section_m']) / (speed / 3.6)
+    dist = track_disturbance_model(speed / 3.6, opts['spectrum'], preview=bool(opts['preview']),
+                                   delays_s=veh.meta['wheelset_delays_s'],
+                                   pade_section_s=section, lateral=True,
+                                   pade_order=int(opts['pade_order']),
+                                   disturbance_names=pl.disturbance_names)
+    aug = augment_with_disturbance_model(pl, dist, track_outputs=False)
+    mw, Cz, _ = weighted_plant(aug, [(a, 'comfort', 1.0) for a in ACC_CHANNELS])
+    Cd = mw.C[mw.output_index(list(DEFL_CHANNELS))]
+    return mw, np.vstack([Cz, Cd]), mw.C[mw.output_index(list(MEASURED_OUTPUTS))]
+
+
+_POSITIVE = ('speed_kmh', 'wz_positions', 'wz_comfort_points', 'deflection', 'force_limit_n',
+             'rate_limit_n_per_s', 'force_peak_factor', 'rate_peak_factor',
+             'actuator_bandwidth_hz', 'pade_section_m', 'measurement_noise_scale', 'step')
+
+
+def check_target_options(options: dict | None) -> dict:
+    """``options`` over :data:`TARGET_LQG_DEFAULTS`, checked: ValueError naming the first
+    key that is unknown or out of range."""
+    options = dict(options or {})
+    unknown = sorted(set(options) - set(TARGET_LQG_DEFAULTS))
+    if unknown:
+        raise ValueError(f'unknown target-lqg option(s) {unknown}; known: '
+                         f'{sorted(TARGET_LQG_DEFAULTS)}')
+    opts = dict(TARGET_LQG_DEFAULTS, **options)
+    for k in _POSITIVE:
+        v = opts[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or v <= 0:
+            raise ValueError(f'option {k} must be a positive number, got {v!r}')
+    v = opts['input_noise_n']
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+        raise ValueError(f'option input_noise_n must be a number >= 0, got {v!r}')
+    for k in ('iterations',):
+        if isinstance(opts[k], bool) or not isinstance(opts[k], int) or opts[k] < 1:
+            raise ValueError(f'option {k} must be a positive integer, got {opts[k]!r}')
+    if opts['pade_order'] not in (1, 2) or isinstance(opts['pade_order'], bool):
+        raise ValueError(f"option pade_order must be 1 or 2, got {opts['pade_order']!r}")
+    if not isinstance(opts['preview'], bool):
+        raise ValueError(f"option preview must be true or false, got {opts['preview']!r}")
+    if opts['scenario'] not in ('parallel', '1', 'scenario1'):
+        raise ValueError(f"option scenario must be 'parallel' or '1', got "
+                         f"{opts['scenario']!r}")
+    if opts['payload'] not in ('empty', 'full'):
+        raise ValueError(f"option payload must be 'empty' or 'full', got {opts['payload']!r}")
+    if not str(opts['spectrum']).startswith('erri-'):
+        raise ValueError(f"option spectrum must be an ERRI spectrum (erri-low, erri-high), got "
+                         f"{opts['spectrum']!r}")
+    if not isinstance(opts['vehicle'], dict):
+        raise ValueError(f"option vehicle must be a mapping of vehicle model settings, got "
+                         f"{opts['vehicle']!r}")
+    return opts
+
+
+def target_problem(options: dict | None = None, rate_hz: float = 1000.0) -> TargetProblem:
+    """The problem of ``options`` (:data:`TARGET_LQG_DEFAULTS`); the passive reference is the
+    original passive vehicle on the same track model (as in the evaluation)."""
+    import scipy.linalg as sla
+    opts = check_target_options(options)
+    passive, Czp, _ = _plant('passive', opts)
+    P = sla.solve_continuous_lyapunov(passive.A, -passive.N @ passive.N.T)
+    var_p = np.einsum('ij,jk,ik->i', Czp, P, Czp)
+    mw, Cz, Cm = _plant(str(opts['scenario']), opts)
+    t_acc = [float(opts['wz_positions'])] * 4 + [float(opts['wz_comfort_points'])] * 3
+    t = np.array([x ** (2 / 0.3) for x in t_acc] + [float(opts['deflection']) ** 2] *
+                 len(DEFL_CHANNELS))
+    noise = SensorNoise()
+    V = np.diag([noise.std_of(m) ** 2 / rate_hz for m in MEASURED_OUTPUTS])
+    f_rms = float(opts['force_limit_n']) / float(opts['force_peak_factor'])
+    r_rms = float(opts['rate_limit_n_per_s']) / float(opts['rate_peak_factor'])
+    Bf = mw.B * f_rms
+    P = sla.solve_continuous_lyapunov(mw.A, -(mw.N @ mw.N.T + Bf @ Bf.T))
+    S = np.sqrt(np.clip(np.diag(P), 0.0, None))
+    S = np.where(S > 0, S, 1.0)
+    return TargetProblem(mw, mw.A / S[:, None] * S[None, :], Bf / S[:, None],
+                         mw.N / S[:, None], Cz * S[None, :], Cm * S[None, :], V, var_p * t,
+                         var_p, f_rms, r_rms,
+                         ACC_CHANNELS + DEFL_CHANNELS + ('force', 'force_rate'), S,
+                         float(opts['input_noise_n']), float(opts['measurement_noise_scale']))
+
+
+def _augmented(p: TargetProblem):
+    """States ``[x~; u~]``, input ``v~`` (``u~' = (rate_rms / force_rms) v~``)."""
+    n, m = p.A.shape[0], p.n_inputs
+    A = np.block([[p.A, p.B], [np.zeros((m, n + m))]])
+    B = np.vstack([np.zeros((n, m)), np.eye(m) * (p.rate_rms / p.force_rms)])
+    return A, B
+
+
+def _lq_weights(p: TargetProblem, lam: np.ndarray):
+    """``(Q, R)`` on ``[x~; u~]`` and ``v~`` of the multipliers ``lam``: the criteria
+    ``v_i`` with the mean square of the four forces and of their rates over their targets."""
+    nz, m = p.Cz.shape[0], p.n_inputs
+    w = lam[:nz] / p.scale
+    Q = np.zeros((p.A.shape[0] + m,) * 2)
+    Q[:-m, :-m] = p.Cz.T @ (w[:, None] * p.Cz)
+    Q[-m:, -m:] = lam[nz] / m * np.eye(m)
+    R = lam[nz + 1] / m * np.eye(m)
+    return Q, R
+
+
+def _kalman_continuous(p: TargetProblem) -> np.ndarray:
+    import scipy.linalg as sla
+    V = p.V * p.measurement_noise_scale
+    Y = sla.solve_continuous_are(p.A.T, p.Cm.T, p.kalman_noise, V)
+    return Y @ p.Cm.T @ np.linalg.inv(V)
+
+
+def lqg_variances(p: TargetProblem, lam: np.ndarray, L: np.ndarray | None = None):
+    """``(v, K)``: the normalised criteria (``v_i <= 1`` met) of the continuous LQG of
+    multipliers ``lam``, and its state feedback on ``[x~^; u~]``.  ``L``: the Kalman gain
+    (:func:`_kalman_continuous`, computed when not given)."""
+    import scipy.linalg as sla
+    Aa, Ba = _augmented(p)
+    Q, R = _lq_weights(p, lam)
+    X = sla.solve_continuous_are(Aa, Ba, Q, R)
+    K = np.linalg.solve(R, Ba.T @ X)
+    L = _kalman_continuous(p) if L is None else L
+    n, m, q = p.A.shape[0], p.n_inputs, p.Cm.shape[0]
+    Kx, Ku = K[:, :n], K[:, n:]
+    g = p.rate_rms / p.force_rms
+    # closed loop on [x; e; u], e = x - x^:  v = -Kx (x - e) - Ku u,  u' = g v
+    Acl = np.block([[p.A, np.zeros((n, n)), p.B],
+                    [np.zeros((n, n)), p.A - L @ p.Cm, np.zeros((n, m))],
+                    [-g * Kx, g * Kx, -g * Ku]])
+    G = np.block([[p.N, np.zeros((n, q))], [p.N, -L], [np.zeros((m, p.N.shape[1] + q))]])
+    W = sla.block_diag(np.eye(p.N.shape[1]), p.V)
+    P = sla.solve_continuous_lyapunov(Acl, -G @ W @ G.T)
+    P = 0.5 * (P + P.T)
+    Px, Pu = P[:n, :n], P[-m:, -m:]
+    Cv = np.hstack([-Kx, Kx, -Ku])
+    v = np.concatenate([np.einsum('ij,jk,ik->i', p.Cz, Px, p.Cz) / p.scale,
+                        [np.trace(Pu) / m, np.trace(Cv @ P @ Cv.T) / m]])
+    return v, K
+
+
+def target_weights(p: TargetProblem, iterations: int = 40, step: float = 1.0,
+                   progress=None) -> dict:
+    """The multipliers of the LQG with the smallest worst criterion found by exponentiated
+    gradient ascent of the dual ``g``; returns ``lam``, its criteria ``v``, ``worst``
+    (max v), ``dual`` (the largest ``g`` seen: > 0 proves the targets out of reach) and the
+    iteration history of ``worst``."""
+    if not (isinstance(iterations, int) and iterations >= 1):
+        raise ValueError(f'iterations must be a positive integer, got {iterations!r}')
+    if not (math.isfinite(step) and step > 0):
+        raise ValueError(f'step must be positive, got {step!r}')
+    L = _kalman_continuous(p)
+    lam = np.full(p.n_criteria, 1.0 / p.n_criteria)
+    best, dual, history = None, -math.inf, []
+    for it in range(iterations):
+        v, _ = lqg_variances(p, lam, L)
+        dual = max(dual, float(lam @ v) - 1.0)
+        worst = float(v.max())
+        history.append(worst)
+        if best is None or worst < best[0]:
+            best = (worst, lam.copy(), v)
+        if progress:
+            progress(it + 1, iterations, worst)
+        lam = lam * np.exp(step * np.clip(v - 1.0, -5.0, 5.0))
+        lam /= lam.sum()
+    worst, lam, v = best
+    return dict(lam=lam, v=v, worst=worst, dual=dual, history=history)
+
+
+def _discrete_controller(p: TargetProblem, lam: np.ndarray, rate_hz: float, provenance: dict,
+                         force_limit_n: float, rate_limit_n_per_s: float) -> Controller:
+    """The discrete LQG of ``lam``: current-form Kalman filter of the plant (the command is
+    known to it) and ``v = -Kx x^[k|k] - Ku u[k-1]``, ``u[k] = u[k-1] + dt v``; designed in
+    the scaled coordinates, returned in physical ones (state ``[x^; u]``, forces in N)."""
+    import scipy.linalg as sla
+    dt = 1.0 / rate_hz
+    n, m = p.A.shape[0], p.n_inputs
+    # ZOH of the scaled plant and Van Loan of the Kalman filter's noise
+    E = sla.expm(np.block([[p.A, p.B], [np.zeros((m, n + m))]]) * dt)
+    Ad, Bd = E[:n, :n], E[:n, n:]
+    G = _noise_factor(p)
+    Qn = van_loan_noise(p.A, G, np.eye(G.shape[1]), dt)
+    dmodel = NamedStateSpace.build(Ad, Bd, None, p.Cm, None, None,
+                                   output_names=list(MEASURED_OUTPUTS), dt=dt,
+                                   meta=dict(process_noise_Qd=Qn))
+    R = np.diag([SensorNoise().std_of(x) ** 2 for x in MEASURED_OUTPUTS])
+    kf = kalman_filter(dmodel, list(MEASURED_OUTPUTS), measurement_noise=R,
+                       measurement_noise_scale=p.measurement_noise_scale)
+    g = p.rate_rms / p.force_rms
+    # [x~; u~_prev] from v~: u~ = u~_prev + dt g v~
+    Aa = np.block([[Ad, Bd], [np.zeros((m, n)), np.eye(m)]])
+    Ba = np.vstack([Bd * dt * g, np.eye(m) * dt * g])
+    Q, Rv = _lq_weights(p, lam)
+    K, _, _ = dlqr(Aa, Ba, Q * dt, Rv * dt)
+    Kx, Ku = K[:, :n], K[:, n:]
+    Kf, C = kf.K_f, kf.C
+    Ef = np.eye(n) - Kf @ C
+    # controller state s = [x~^[k|k-1]; u~[k-1]],  x~^[k|k] = Ef x~^ + Kf y
+    Cc = np.hstack([-dt * g * Kx @ Ef, np.eye(m) - dt * g * Ku])
+    Dc = -dt * g * Kx @ Kf
+    Ac = np.block([[Ad @ Ef, np.zeros((n, m))], [np.zeros((m, n + m))]]) + \
+        np.vstack([Bd, np.eye(m)]) @ Cc
+    Bc = np.vstack([Ad @ Kf, np.zeros((m, len(MEASURED_OUTPUTS)))]) + \
+        np.vstack([Bd, np.eye(m)]) @ Dc
+    # physical coordinates: state [x^; u] = T s, u[k] = force_rms u~[k]
+    T = np.concatenate([p.state_scale, np.full(m, p.force_rms)])
+    Ac, Bc = Ac * T[:, None] / T[None, :], Bc * T[:, None]
+    Cc, Dc = p.force_rms * Cc / T[None, :], p.force_rms * Dc
+    prov = dict(provenance)
+    prov['controller_spectral_radius'] = float(np.max(np.abs(np.linalg.eigvals(Ac))))
+    if prov['controller_spectral_radius'] >= 1.0:
+        prov['allow_unstable_controller'] = True
+    return Controller(Ac, Bc, Cc, Dc, rate_hz, input_names=tuple(MEASURED_OUTPUTS),
+                      output_names=tuple(DEFAULT_OUTPUTS),
+                      output_units=('N',) * len(DEFAULT_OUTPUTS),
+                      force_limit_n=force_limit_n, rate_limit_n_per_s=rate_limit_n_per_s,
+                      provenance=prov)
+
+
+def _noise_factor(p: TargetProblem) -> np.ndarray:
+    """``G`` with ``G G' = `` :attr:`TargetProblem.kalman_noise`."""
+    return np.hstack([p.N, p.B * (p.input_noise / p.force_rms)])
+
+
+def _report(p: TargetProblem, res: dict) -> dict:
+    v = res['v']
+    nacc = len(ACC_CHANNELS)
+    ratio = [float(x) for x in np.sqrt(v[:p.Cz.shape[0]] * p.scale / p.passive_var)]
+    return dict(wz_ratio={c: r ** 0.3 for c, r in zip(ACC_CHANNELS, ratio[:nacc])},
+                rms_deflection_ratio=dict(zip(DEFL_CHANNELS, ratio[nacc:])),
+                force_rms_n=float(math.sqrt(v[-2]) * p.force_rms),
+                rate_rms_n_per_s=float(math.sqrt(v[-1]) * p.rate_rms),
+                worst_normalised=res['worst'], dual=res['dual'],
+                multipliers=dict(zip(p.names, (float(x) for x in res['lam']))))
+
+
+def design_target_lqg(options: dict, rate_hz: float = 1000.0, progress=None) -> Controller:
+    """The target-weighted LQG controller of ``options`` (:data:`TARGET_LQG_DEFAULTS`) at
+    ``rate_hz``; its provenance holds the predicted criteria (``predicted``)."""
+    opts = check_target_options(options)
+    p = target_problem(opts, rate_hz)
+    res = target_weights(p, int(opts['iterations']), float(opts['step']), progress)
+    prov = dict(method='target-lqg', options=opts, design_model_states=p.A.shape[0],
+                design_model='full vehicle model with the actuator lag, the ERRI track '
+                             'model (independent wheelsets) and the comfort filters',
+                criterion='LQG with the targets\' dual multipliers as weights: comfort-'
+                          'filtered accelerations at the positions and B1_C, C_C, B2_C, '
+                          'deflections, force and force rate',
+                predicted=_report(p, res))
+    return _discrete_controller(p, res['lam'], rate_hz, prov, float(opts['force_limit_n']),
+                                float(opts['rate_limit_n_per_s']))
+
+
+def design_target_lqg_schedule(options: dict, speeds_kmh, rate_hz: float = 1000.0,
+                               progress=None) -> Controller:
+    """Designs at ``speeds_kmh`` as one speed schedule: the states mean the same at every
+    speed (the full vehicle model, whose matrices do not depend on speed, and a delay line
+    of a fixed number of sections per metre of track), so the designs interpolate."""
+    speeds = sorted({float(s) for s in speeds_kmh})
+    if len(speeds) < 2:
+        raise ValueError(f'a schedule needs two or more speeds, got {list(speeds_kmh)!r}')
+    designs = {}
+    for v in speeds:
+        if progress:
+            progress(f'design at {v:g} km/h')
+        designs[v] = design_target_lqg(dict(options, speed_kmh=v), rate_hz)
+    return scheduled_controller(designs)

@@ -1,0 +1,194 @@
+"""The target-weighted LQG (rail_core.control.target_lqg) and the track model it needs:
+second-order Pade delay sections, the alignment shaping filter, the dual ascent's
+optimality and weak duality, and the discrete controller against its own prediction."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from rail_core.control.observer import (_delay_chain, _pade_section, shaping_filter,
+                                        track_disturbance_model)
+from rail_core.control.target_lqg import (ACC_CHANNELS, DEFL_CHANNELS, check_target_options,
+                                          design_target_lqg, lqg_variances, target_problem,
+                                          target_weights)
+from rail_core.track.irregularities import spectrum as track_spectrum
+
+EPS = np.finfo(float).eps
+
+
+def _response(A, b, c, d, s):
+    return c @ np.linalg.solve(s * np.eye(A.shape[0]) - A, b) + d
+
+
+@pytest.mark.parametrize('order', [1, 2])
+def test_a_pade_section_is_all_pass_with_the_pade_phase(order):
+    """|H(j w)| = 1 at every frequency; the phase is that of the Pade form."""
+    h = 0.02
+    A, b, c, d = _pade_section(h, order)
+    for f in (0.5, 3.0, 10.0, 40.0):
+        s = 2j * np.pi * f
+        H = _response(A, b, c, d, s)
+        x = s * h
+        exact = ((1 - x / 2) / (1 + x / 2) if order == 1 else
+                 (1 - x / 2 + x ** 2 / 12) / (1 + x / 2 + x ** 2 / 12))
+        assert abs(abs(H) - 1.0) < 1e3 * EPS
+        assert abs(H - exact) < 1e3 * EPS
+
+
+def test_second_order_sections_delay_better_for_fewer_states():
+    """The delay line to the last wheelset (21.55 m at 160 km/h): order 2 with 40 states
+    beats order 1 with 80 states at 2 and 5 Hz; the phase error of order 2 falls like
+    h^4 per unit delay (halving h: about 16 times)."""
+    v = 160 / 3.6
+    delays = [0.0, 2.56 / v, 18.99 / v, 21.55 / v]
+
+    def err(section, order, f):
+        A, B, taps = _delay_chain(delays, section, order)
+        c, d = taps[3]
+        s = 2j * np.pi * f
+        H = c @ np.linalg.solve(s * np.eye(A.shape[0]) - A, B[:, 0]) + d
+        assert abs(abs(H) - 1.0) < 1e-9
+        return abs(np.angle(H * np.exp(s * delays[3]))), A.shape[0]
+
+    for f in (2.0, 5.0):
+        e2, n2 = err(1.11 / v, 2, f)
+        e1, n1 = err(1.11 / v / 4, 1, f)
+        assert n2 < n1 and e2 < e1
+    e_h, _ = err(1.11 / v, 2, 5.0)
+    e_h2, _ = err(1.11 / v / 2, 2, 5.0)
+    assert 10 < e_h / e_h2 < 24
+
+
+def test_the_alignment_filter_has_the_erri_alignment_spectrum():
+    """|H(j w)|^2 / pi = S(w / v) / v for the alignment, as for the vertical profile."""
+    v = 50.0
+    A, B, Cp, _ = shaping_filter('erri-high', 'lateral_m', speed_mps=v)
+    S = track_spectrum('erri-high', 'lateral_m')
+    for om in (0.05, 0.5, 2.0):
+        w = om * v
+        H = (np.atleast_2d(Cp) @ np.linalg.solve(1j * w * np.eye(A.shape[0]) - A, B))[0, 0]
+        assert abs(abs(H) ** 2 / math.pi - S.psd_omega(np.array([om]))[0] / v) \
+            < 1e-9 * S.psd_omega(np.array([om]))[0] / v
+
+
+def test_the_track_model_with_alignment_feeds_the_lateral_inputs():
+    m = track_disturbance_model(50.0, 'erri-high', preview=True, lateral=True,
+                                delays_s=[0.0, 0.05, 0.38, 0.43], pade_order=2,
+                                pade_section_s=0.02)
+    assert m.disturbance_names == ('xi_vert', 'xi_roll', 'xi_lat')
+    i = m.output_names.index('ws4_lat_pos')
+    assert np.any(m.C[i]) and m.meta['lateral'] and m.meta['pade_order'] == 2
+    plain = track_disturbance_model(50.0, 'erri-high')
+    assert not np.any(plain.C[plain.output_names.index('ws1_lat_pos')])
+
+
+@pytest.fixture(scope='module')
+def problem():
+    return target_problem(dict(speed_kmh=160.0))
+
+
+def test_the_passive_reference_is_left_right_symmetric(problem):
+    """The vehicle and the track statistics are symmetric: the passive variance at a right
+    position equals the left one's to rounding."""
+    var = dict(zip(ACC_CHANNELS + DEFL_CHANNELS, problem.passive_var))
+    for a, b in (('acc_front_right', 'acc_front_left'), ('acc_rear_right', 'acc_rear_left'),
+                 ('defl_front_right', 'defl_front_left')):
+        assert abs(var[a] - var[b]) <= 1e-6 * var[a], (a, b)
+
+
+def test_each_lqg_is_optimal_for_its_own_multipliers():
+    """With the Kalman filter of the true noises (no fictitious force noise: its
+    innovations are white), the LQ gain of multipliers lam minimises sum lam_i v_i against
+    the gain of any other multipliers (the separation principle); and the dual value
+    lam . v(lam) - 1 is at most the worst v - 1 (weak duality with sum lam = 1)."""
+    problem = target_problem(dict(speed_kmh=160.0, input_noise_n=0.0))
+    n = problem.n_criteria
+    rng = np.random.default_rng(5)
+    lams = [np.full(n, 1.0 / n)] + [x / x.sum() for x in rng.uniform(0.2, 1.0, (2, n))]
+    vs = [lqg_variances(problem, lam)[0] for lam in lams]
+    for i, lam in enumerate(lams):
+        own = lam @ vs[i]
+        for j, v in enumerate(vs):
+            assert own <= lam @ v * (1 + 1e-6), (i, j)
+        assert own - 1.0 <= vs[i].max() - 1.0 + 1e-12
+
+
+def test_the_ascent_keeps_its_best_point_and_reports_a_dual_below_it(problem):
+    res = target_weights(problem, iterations=3)
+    assert res['worst'] == min(res['history'])
+    assert res['dual'] <= res['worst'] - 1.0 + 1e-9
+    assert abs(res['lam'].sum() - 1.0) < 1e3 * EPS and np.all(res['lam'] > 0)
+
+
+@pytest.mark.parametrize('bad, msg', [
+    ({'iterations': 0}, 'iterations'), ({'pade_order': 3}, 'pade_order'),
+    ({'deflection': float('nan')}, 'deflection'), ({'wz_positions': -0.7}, 'wz_positions'),
+    ({'input_noise_n': -1.0}, 'input_noise_n'), ({'scenario': 'both'}, 'scenario'),
+    ({'payload': 'half'}, 'payload'), ({'spectrum': 'fra-4'}, 'spectrum'),
+    ({'preview': 'yes'}, 'preview'), ({'vehicle': [1]}, 'vehicle'),
+    ({'speed': 200}, 'unknown'), ({'speed_kmh': True}, 'speed_kmh')])
+def test_bad_options_are_refused_by_name(bad, msg):
+    with pytest.raises(ValueError, match=msg):
+        check_target_options(bad)
+
+
+@pytest.fixture(scope='module')
+def design():
+    return design_target_lqg(dict(speed_kmh=160.0, iterations=2))
+
+
+def test_the_controller_reads_the_eight_measurements_and_holds_the_command(design):
+    from rail_core.model.vehicle import MEASURED_OUTPUTS
+    assert design.input_names == tuple(MEASURED_OUTPUTS)
+    assert design.n_states == design.provenance['design_model_states'] + 4
+    pred = design.provenance['predicted']
+    assert set(pred['wz_ratio']) == set(ACC_CHANNELS)
+    assert 0 < pred['force_rms_n'] < 37e3 / 3 * math.sqrt(pred['worst_normalised']) * 1.0001
+
+
+def test_the_discrete_controller_does_what_the_continuous_design_predicts(design):
+    """The designed controller in closed loop with the design's own plant (track model
+    driven by white noise, the sensor noise of the design), simulated at 1 kHz for 200 s:
+    the Wz ratios at the four positions and three comfort points agree with the
+    continuous-time prediction.  The tolerance is the sampling spread of a ratio of two
+    estimated rms values over about 200 s / 1 s of correlation (about 5 % on the variance,
+    1.5 % on Wz) plus the zero-order hold of a 1 kHz design (a fraction of that)."""
+    from rail_core.comfort import ride_indices_wz
+    from rail_core.control.target_lqg import _plant, check_target_options
+    from rail_core.model.actuator import SensorNoise, with_sensor_noise
+    from rail_core.model.vehicle import MEASURED_OUTPUTS
+    from rail_core.sim.simulation import closed_loop, discretize, simulate
+    opts = check_target_options(dict(speed_kmh=160.0))
+    dt, T = 1e-3, 200.0
+    n = int(T / dt)
+    rng = np.random.default_rng(11)
+    passive, _, _ = _plant('passive', opts)
+    active, _, _ = _plant('parallel', opts)
+    xi = rng.normal(size=(n, passive.n_disturbances)) / math.sqrt(dt)
+    outs = list(ACC_CHANNELS)
+    yp = simulate(discretize(passive, dt), w=xi, outputs=outs).y
+    plant = discretize(with_sensor_noise(active, list(MEASURED_OUTPUTS)), dt)
+    sn = SensorNoise()
+    noise = rng.normal(size=(n, 8)) * np.array([sn.std_of(m) for m in MEASURED_OUTPUTS])
+    cl = closed_loop(plant, design.as_statespace(), [f'noisy_{m}' for m in MEASURED_OUTPUTS])
+    ya = simulate(cl, w=np.hstack([xi, noise]), outputs=outs).y
+    k0 = int(10.0 / dt)
+    ratio = ride_indices_wz(ya[k0:], 1000.0) / ride_indices_wz(yp[k0:], 1000.0)
+    pred = np.array([design.provenance['predicted']['wz_ratio'][c] for c in outs])
+    assert np.all(np.abs(ratio - pred) < 0.03), dict(zip(outs, ratio - pred))
+
+
+def test_rail_design_writes_a_target_lqg_file(tmp_path, capsys):
+    from rail_core.cli import main as rail_main
+    w = tmp_path / 'w.json'
+    w.write_text(json.dumps(dict(speed_kmh=120.0, iterations=1)))
+    out = tmp_path / 'c.json'
+    assert rail_main(['design', '--method', 'target-lqg', '--weights', str(w),
+                      '--out', str(out)]) == 0
+    from rail_core.control.controller_file import load_controller
+    c = load_controller(out)
+    assert c.provenance['method'] == 'target-lqg'
+    assert c.provenance['options']['speed_kmh'] == 120.0
