@@ -192,3 +192,29 @@ def test_rail_design_writes_a_target_lqg_file(tmp_path, capsys):
     c = load_controller(out)
     assert c.provenance['method'] == 'target-lqg'
     assert c.provenance['options']['speed_kmh'] == 120.0
+
+
+def test_an_impossible_target_is_proven_out_of_reach_and_a_loose_one_is_met(capsys):
+    """A deflection 0.3 times the passive one with the comfort targets: the dual is
+    positive (weak duality: no controller from the eight measurements can); targets the
+    passive vehicle nearly meets already are met by the design, and the dual, a lower
+    bound of the worst criterion minus 1, stays below zero.  ``rail design`` says which."""
+    from rail_core.cli import main as rail_main
+    cert = dict(speed_kmh=120.0, iterations=2, input_noise_n=0.0, force_peak_factor=1.0,
+                rate_peak_factor=1.0)
+    p = target_problem(dict(cert, deflection=0.3))
+    assert p.dual_is_bound
+    assert target_weights(p, iterations=1)['dual'] > 0
+    loose = target_weights(target_problem(dict(cert, wz_positions=0.99,
+                                               wz_comfort_points=0.99, deflection=2.0)), 2)
+    assert loose['worst'] <= 1.0 and loose['dual'] <= loose['worst'] - 1.0 + 1e-9
+    assert not target_problem(dict(speed_kmh=120.0)).dual_is_bound     # detuned filter
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        w = f'{d}/w.json'
+        with open(w, 'w') as fh:
+            json.dump(dict(cert, deflection=0.3, iterations=1), fh)
+        assert rail_main(['design', '--method', 'target-lqg', '--weights', w,
+                          '--out', f'{d}/c.json']) == 0
+    out = capsys.readouterr().out
+    assert 'NO controller from the eight measurements meets these targets' in out, out

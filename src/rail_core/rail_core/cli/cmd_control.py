@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import re
@@ -162,7 +163,16 @@ def _design(args) -> int:
     except ValueError as exc:
         raise CliError(f'--weights: {exc}') from None
     try:
-        ctrl = method.design(options, args.rate)
+        if 'progress' in inspect.signature(method.design).parameters:
+            # a design that iterates (target-lqg's dual ascent) shows its progress
+            with Progress.auto(1, args.method, quiet=args.json) as bar:
+                def step(k, n, worst):
+                    if bar.total != n:
+                        bar.set_total(n)
+                    bar.advance(f'iteration {k}', postfix=f'worst criterion {worst:.3f}')
+                ctrl = method.design(options, args.rate, progress=step)
+        else:
+            ctrl = method.design(options, args.rate)
     except (TypeError, ValueError, ControllerFileError) as exc:
         raise CliError(f'{args.method}: {exc}')
     ctrl.provenance.setdefault('method', args.method)
@@ -171,12 +181,41 @@ def _design(args) -> int:
     path = save_controller(ctrl, args.out)
     info = dict(path=str(path), method=args.method, states=ctrl.n_states, rate_hz=ctrl.rate_hz,
                 inputs=list(ctrl.input_names), bound=method.bound)
+    pred = ctrl.provenance.get('predicted')
+    if pred:
+        info['predicted'] = pred
     if args.json:
         print_json(info)
-    else:
-        print(f'wrote {path}: {args.method}, {ctrl.n_states} states at {ctrl.rate_hz:g} Hz'
-              + ('  [UPPER BOUND, NOT REALISABLE]' if method.bound else ''))
+        return 0
+    print(f'wrote {path}: {args.method}, {ctrl.n_states} states at {ctrl.rate_hz:g} Hz'
+          + ('  [UPPER BOUND, NOT REALISABLE]' if method.bound else ''))
+    if pred:
+        _print_predicted(pred)
     return 0
+
+
+def _print_predicted(pred: dict) -> None:
+    """The continuous-time prediction of a target-weighted design, and what its dual says."""
+    wz = pred['wz_ratio']
+    print('predicted on the design model (Gaussian track, continuous time):')
+    print('  Wz ratio  ' + '  '.join(f'{k.replace("acc_z_", "").replace("acc_", "")} '
+                                     f'{v:.3f}' for k, v in wz.items()))
+    print(f'  rms deflection ratio, worst point {max(pred["rms_deflection_ratio"].values()):.3f}'
+          f'; rms force {pred["force_rms_n"] / 1e3:.2f} kN, rms force rate '
+          f'{pred["rate_rms_n_per_s"] / 1e6:.3f} MN/s')
+    worst, dual = pred['worst_normalised'], pred['dual']
+    print(f'  worst criterion over its target {worst:.3f} (<= 1: every target met in the mean '
+          f'square)')
+    if not pred.get('dual_is_bound'):
+        print(f'  dual {dual:+.3f}: not a bound (the Kalman filter is detuned: input_noise_n or '
+              f'measurement_noise_scale); set input_noise_n 0 for the certificate')
+    elif dual > 0:
+        print(f'  dual {dual:+.3f} > 0: NO controller from the eight measurements meets these '
+              f'targets together on this model (rms force <= '
+              f'{pred["force_rms_target_n"] / 1e3:.3g} kN, rms rate <= '
+              f'{pred["rate_rms_target_n_per_s"] / 1e6:.3g} MN/s)')
+    else:
+        print(f'  dual {dual:+.3f} <= 0: no proof that the targets are out of reach')
 
 
 def _numbers(text: str, flag: str, kind=float) -> list:

@@ -123,6 +123,12 @@ class TargetProblem:
         return self.Cz.shape[0] + 2
 
     @property
+    def dual_is_bound(self) -> bool:
+        """Whether the dual is a bound: only with the Kalman filter of the true noises is
+        each LQG optimal for its multipliers (a detuned filter gives a larger cost)."""
+        return self.input_noise == 0.0 and self.measurement_noise_scale == 1.0
+
+    @property
     def n_inputs(self) -> int:
         return self.B.shape[1]
 
@@ -291,8 +297,8 @@ def target_weights(p: TargetProblem, iterations: int = 40, step: float = 1.0,
                    progress=None) -> dict:
     """The multipliers of the LQG with the smallest worst criterion found by exponentiated
     gradient ascent of the dual ``g``; returns ``lam``, its criteria ``v``, ``worst``
-    (max v), ``dual`` (the largest ``g`` seen: > 0 proves the targets out of reach) and the
-    iteration history of ``worst``."""
+    (max v), ``dual`` (the largest ``g`` seen: > 0 proves the targets out of reach when
+    :attr:`TargetProblem.dual_is_bound`) and the iteration history of ``worst``."""
     if not (isinstance(iterations, int) and iterations >= 1):
         raise ValueError(f'iterations must be a positive integer, got {iterations!r}')
     if not (math.isfinite(step) and step > 0):
@@ -379,6 +385,8 @@ def _report(p: TargetProblem, res: dict) -> dict:
                 force_rms_n=float(math.sqrt(v[-2]) * p.force_rms),
                 rate_rms_n_per_s=float(math.sqrt(v[-1]) * p.rate_rms),
                 worst_normalised=res['worst'], dual=res['dual'],
+                dual_is_bound=p.dual_is_bound,
+                force_rms_target_n=p.force_rms, rate_rms_target_n_per_s=p.rate_rms,
                 multipliers=dict(zip(p.names, (float(x) for x in res['lam']))))
 
 
