@@ -14,23 +14,28 @@ their sensor noise), for the track spectrum as white noise through its shaping f
 (Wz = (100 sigma_w)^0.3, thesis eq. 2.1) ``t_i = t^(2/0.3)`` on the comfort-filtered
 acceleration's variance; for a deflection ratio ``t`` on the deflection's variance,
 ``t_i = t^2``; the force command and its rate have absolute rms targets (the force limit
-and rate limit over a peak factor, :data:`PEAK_FACTOR`).  For fixed ``lambda`` the optimum
-is an LQG controller (separation principle), and ``g(lambda) = min_K sum lambda_i v_i(K) -
-sum lambda_i`` is concave in ``lambda``: :func:`target_weights` climbs it by exponentiated
-gradient (the gradient is ``v_i - 1`` at the current optimum), keeping the LQG with the
-smallest worst ``v``.  Two facts follow and are reported:
+and rate limit over a peak factor, :data:`PEAK_FACTOR`, :data:`RATE_PEAK_FACTOR`).  For
+fixed ``lambda`` the optimum is an LQG controller (separation principle), and
+``g(lambda) = min_K sum lambda_i v_i(K) - sum lambda_i`` is concave in ``lambda``:
+:func:`target_weights` climbs it by exponentiated gradient (the gradient is ``v_i - 1`` at
+the current optimum), keeping the LQG with the smallest worst ``v``.  Two facts follow and
+are reported:
 
 - a controller with every ``v_i <= 1`` meets every target in the mean-square sense;
-- ``g(lambda) > 0`` for some ``lambda`` would prove that NO causal controller from these
+- ``g(lambda) > 0`` for some ``lambda`` proves that NO causal controller from these
   measurements meets them all (weak duality): the certificate of a target out of reach.
+  It needs the Kalman filter of the true noises (:attr:`TargetProblem.dual_is_bound`); with
+  peak factors 1 the rms bounds are implied by the limits themselves.
 
 The model is the FULL vehicle model (not reduced) with the actuator lag, driven by the
-track model of :mod:`rail_core.control.observer` (independent wheelsets: the same states
-at every speed, so designs at several speeds interpolate as a schedule).  The command is
-the integral of the LQ input ``v`` (the controller holds ``u`` as a state), so its rate is
-a criterion and the sensor noise is not fed through to the force.  The continuous-time
-problem chooses the weights; the controller is the discrete LQG with those weights at the
-controller rate (:func:`design_target_lqg`).
+track model of :mod:`rail_core.control.observer` with the alignment and the delay line from
+the front wheelset to the others.  The vehicle's matrices do not depend on speed and the
+delay line has a fixed number of sections per metre of track, so designs at several speeds
+have the same states and interpolate as a schedule (:func:`design_target_lqg_schedule`).
+The command is the integral of the LQ input (the controller holds ``u`` as a state), so
+its rate is a criterion and the sensor noise is not fed through to the force.  The
+continuous-time problem chooses the weights; the controller is the discrete LQG with those
+weights at the controller rate (:func:`design_target_lqg`).
 """
 from __future__ import annotations
 
@@ -47,13 +52,12 @@ from rail_core.control.observer import (augment_with_disturbance_model, kalman_f
 from rail_core.model.actuator import ActuatorModel, SensorNoise, with_actuator_dynamics
 from rail_core.model.vehicle import MEASURED_OUTPUTS, build_vehicle_model
 from rail_core.signals import POSITIONS
-from rail_core.sim.simulation import discretize
 from rail_core.statespace import NamedStateSpace
 
 __all__ = ['ACC_CHANNELS', 'DEFL_CHANNELS', 'PEAK_FACTOR', 'RATE_PEAK_FACTOR',
-           'TARGET_LQG_DEFAULTS',
-           'TargetProblem', 'check_target_options', 'target_problem', 'lqg_variances', 'target_weights',
-           'design_target_lqg', 'design_target_lqg_schedule']
+           'TARGET_LQG_DEFAULTS', 'TargetProblem', 'check_target_options', 'target_problem',
+           'lqg_variances', 'target_weights', 'design_target_lqg',
+           'design_target_lqg_schedule']
 
 #: comfort-filtered accelerations with a Wz target: the four positions, then B1_C, C_C, B2_C
 ACC_CHANNELS = tuple(f'acc_{p}' for p in POSITIONS) + ('acc_z_B1_C', 'acc_z_C_C',
@@ -190,9 +194,9 @@ def check_target_options(options: dict | None) -> dict:
     v = opts['input_noise_n']
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
         raise ValueError(f'option input_noise_n must be a number >= 0, got {v!r}')
-    for k in ('iterations',):
-        if isinstance(opts[k], bool) or not isinstance(opts[k], int) or opts[k] < 1:
-            raise ValueError(f'option {k} must be a positive integer, got {opts[k]!r}')
+    it = opts['iterations']
+    if isinstance(it, bool) or not isinstance(it, int) or it < 1:
+        raise ValueError(f'option iterations must be a positive integer, got {it!r}')
     if opts['pade_order'] not in (1, 2) or isinstance(opts['pade_order'], bool):
         raise ValueError(f"option pade_order must be 1 or 2, got {opts['pade_order']!r}")
     if not isinstance(opts['preview'], bool):
@@ -208,6 +212,10 @@ def check_target_options(options: dict | None) -> dict:
     if not isinstance(opts['vehicle'], dict):
         raise ValueError(f"option vehicle must be a mapping of vehicle model settings, got "
                          f"{opts['vehicle']!r}")
+    clash = sorted(set(opts['vehicle']) & {'scenario', 'payload', 'speed_kmh', 'form'})
+    if clash:
+        raise ValueError(f'option vehicle must not set {clash}: they are options of their own '
+                         f'(the form is eq43)')
     return opts
 
 
