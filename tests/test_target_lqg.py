@@ -39,7 +39,7 @@ def test_a_pade_section_is_all_pass_with_the_pade_phase(order):
 
 
 def test_second_order_sections_delay_better_for_fewer_states():
-    """The delay line to the last wheelset (21.55 m at 160 km/h): order 2 with 40 states
+    """The delay line to the last wheelset (21.55 m at 160 km/h): order 2 with 42 states
     beats order 1 with 80 states at 2 and 5 Hz; the phase error of order 2 falls like
     h^4 per unit delay (halving h: about 16 times)."""
     v = 160 / 3.6

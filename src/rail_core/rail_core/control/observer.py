@@ -162,8 +162,10 @@ def _pade_section(section_s: float, order: int):
 
     Order 1: ``(1 - s h/2) / (1 + s h/2)``; order 2: ``(1 - s h/2 + (s h)^2/12) /
     (1 + s h/2 + (s h)^2/12)``, written ``1 - (12/h) s / den`` (states ``x1' = x2``).  The
-    phase error of order 2 is of order ``(omega h)^5`` against ``(omega h)^3``: for one
-    delay and the same number of states, about ``(omega tau / n)^2`` times smaller.
+    phase error per section is ``(omega h)^3 / 12`` for order 1 and ``(omega h)^5 / 720``
+    for order 2: for a delay ``tau`` on ``n`` states, order 2's error is about
+    ``3.75 (n / (omega tau))^2`` times smaller (29 times at 5 Hz for the 0.49 s from the first
+    to the last wheelset at 160 km/h on 40 states).
     """
     h = float(section_s)
     if order == 1:

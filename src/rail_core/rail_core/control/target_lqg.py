@@ -29,10 +29,7 @@ are reported:
 
 The model is the FULL vehicle model (not reduced) with the actuator lag, driven by the
 track model of :mod:`rail_core.control.observer` with the alignment and the delay line from
-the front wheelset to the others.  The vehicle's matrices do not depend on speed and the
-delay line has a fixed number of sections per metre of track, so designs at several speeds
-have the same states and interpolate as a schedule (:func:`design_target_lqg_schedule`).
-The command is the integral of the LQ input (the controller holds ``u`` as a state), so
+the front wheelset to the others (sections of a fixed length of track).  The command is the integral of the LQ input (the controller holds ``u`` as a state), so
 its rate is a criterion and the sensor noise is not fed through to the force.  The
 continuous-time problem chooses the weights; the controller is the discrete LQG with those
 weights at the controller rate (:func:`design_target_lqg`).
@@ -44,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rail_core.control.controller_file import DEFAULT_OUTPUTS, Controller, scheduled_controller
+from rail_core.control.controller_file import DEFAULT_OUTPUTS, Controller
 from rail_core.control.h2 import weighted_plant
 from rail_core.control.lq import dlqr
 from rail_core.control.observer import (augment_with_disturbance_model, kalman_filter,
@@ -56,8 +53,7 @@ from rail_core.statespace import NamedStateSpace
 
 __all__ = ['ACC_CHANNELS', 'DEFL_CHANNELS', 'PEAK_FACTOR', 'RATE_PEAK_FACTOR',
            'TARGET_LQG_DEFAULTS', 'TargetProblem', 'check_target_options', 'target_problem',
-           'lqg_variances', 'target_weights', 'design_target_lqg',
-           'design_target_lqg_schedule']
+           'lqg_variances', 'target_weights', 'design_target_lqg']
 
 #: comfort-filtered accelerations with a Wz target: the four positions, then B1_C, C_C, B2_C
 ACC_CHANNELS = tuple(f'acc_{p}' for p in POSITIONS) + ('acc_z_B1_C', 'acc_z_C_C',
@@ -73,7 +69,7 @@ PEAK_FACTOR = 3.0
 #: command held at its rate limit leaves the controller's own copy of the command behind
 RATE_PEAK_FACTOR = 6.0
 #: design options (``rail design --method target-lqg --weights``).  The delay line: second
-#: order Pade sections of 1.11 m of track (40 states per channel for the 21.6 m from the
+#: order Pade sections of 1.11 m of track (42 states per channel for the 21.6 m from the
 #: first to the last wheelset, phase error at 5 Hz and 160 km/h 0.006 rad); the Kalman
 #: filter's fictitious force noise of 300 N keeps the loop stable on the high-fidelity
 #: model and with full payload, which the exact-model filter does not.
@@ -157,9 +153,8 @@ def _plant(scenario: str, opts: dict) -> tuple[NamedStateSpace, np.ndarray, np.n
     keep = list(dict.fromkeys(list(MEASURED_OUTPUTS) + list(ACC_CHANNELS) +
                               list(DEFL_CHANNELS)))
     pl = pl.select(outputs=keep)
-    # the rear wheelsets see the front's track later: a Pade delay line with a fixed number
-    # of sections (their length scales with 1/speed, so the states mean the same track
-    # positions at every speed and designs at several speeds interpolate)
+    # the rear wheelsets see the front's track later: a Pade delay line whose sections are
+    # a fixed length of track (the phase error depends on the wavelength, not the speed)
     section = float(opts['pade_section_m']) / (speed / 3.6)
     dist = track_disturbance_model(speed / 3.6, opts['spectrum'], preview=bool(opts['preview']),
                                    delays_s=veh.meta['wheelset_delays_s'],
@@ -406,26 +401,11 @@ def design_target_lqg(options: dict, rate_hz: float = 1000.0, progress=None) -> 
     res = target_weights(p, int(opts['iterations']), float(opts['step']), progress)
     prov = dict(method='target-lqg', options=opts, design_model_states=p.A.shape[0],
                 design_model='full vehicle model with the actuator lag, the ERRI track '
-                             'model (independent wheelsets) and the comfort filters',
+                             'model with the alignment and the delay line from the front '
+                             'wheelset, and the comfort filters',
                 criterion='LQG with the targets\' dual multipliers as weights: comfort-'
                           'filtered accelerations at the positions and B1_C, C_C, B2_C, '
                           'deflections, force and force rate',
                 predicted=_report(p, res))
     return _discrete_controller(p, res['lam'], rate_hz, prov, float(opts['force_limit_n']),
                                 float(opts['rate_limit_n_per_s']))
-
-
-def design_target_lqg_schedule(options: dict, speeds_kmh, rate_hz: float = 1000.0,
-                               progress=None) -> Controller:
-    """Designs at ``speeds_kmh`` as one speed schedule: the states mean the same at every
-    speed (the full vehicle model, whose matrices do not depend on speed, and a delay line
-    of a fixed number of sections per metre of track), so the designs interpolate."""
-    speeds = sorted({float(s) for s in speeds_kmh})
-    if len(speeds) < 2:
-        raise ValueError(f'a schedule needs two or more speeds, got {list(speeds_kmh)!r}')
-    designs = {}
-    for v in speeds:
-        if progress:
-            progress(f'design at {v:g} km/h')
-        designs[v] = design_target_lqg(dict(options, speed_kmh=v), rate_hz)
-    return scheduled_controller(designs)
