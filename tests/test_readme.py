@@ -20,6 +20,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: README commands not run here, by their start, with the reason.
 LONG = {
     'rail tune ': 'hundreds of closed-loop evaluations',
+    'rail bound': 'a dual ascent of 40 Riccati solutions on 318 states per target: about '
+                  '1.5 min each (tests/test_target_lqg.py runs it small)',
     'rail evaluate --envelope': '15 conditions x 3 seeds: about 1.5 min on two workers',
     'rail reduce --compare --model out/high.npz': 'every method at three orders on 300 states',
 }

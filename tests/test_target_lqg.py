@@ -218,3 +218,32 @@ def test_an_impossible_target_is_proven_out_of_reach_and_a_loose_one_is_met(caps
                           '--out', f'{d}/c.json']) == 0
     out = capsys.readouterr().out
     assert 'NO controller from the eight measurements meets these targets' in out, out
+
+
+def test_rail_bound_brackets_the_deflection_floor(capsys):
+    """``rail bound``: a deflection target of 0.3 is proven out of reach, a loose one is
+    met, and the bisection keeps out_of_reach < met with every run's verdict behind it."""
+    from rail_core.cli import main as rail_main
+    assert rail_main(['bound', '--speed', '120', '--wz-positions', '0.99',
+                      '--wz-comfort-points', '0.99', '--low', '0.3', '--high', '3.0',
+                      '--steps', '1', '--iterations', '2', '--json']) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res['out_of_reach'] == 0.3 and res['met'] is not None
+    assert res['out_of_reach'] < res['met'] <= 3.0
+    assert len(res['runs']) == 3 and res['options']['input_noise_n'] == 0.0
+    for r in res['runs']:
+        if r['deflection'] <= res['out_of_reach']:
+            assert r['dual'] > 0
+        if r['deflection'] == res['met']:
+            assert r['worst'] <= 1.0
+
+
+@pytest.mark.parametrize('argv, msg', [
+    (['--low', '1', '--high', '0.5'], 'must be below'), (['--steps', '-1'], '--steps'),
+    (['--iterations', '0'], '--iterations'), (['--speed', '-5'], '--speed'),
+    (['--wz-positions', 'nan'], '--wz-positions')])
+def test_rail_bound_refuses_bad_arguments(argv, msg, capsys):
+    from rail_core.cli import main as rail_main
+    assert rail_main(['bound'] + argv) == 2
+    err = capsys.readouterr().err
+    assert msg in err and 'Traceback' not in err

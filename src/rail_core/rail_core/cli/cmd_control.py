@@ -6,6 +6,7 @@ import inspect
 import json
 import math
 import re
+import sys
 from pathlib import Path
 
 from rail_core.cli import CliError, checks
@@ -16,6 +17,7 @@ from rail_core.control.envelope_tuning import start_gains
 from rail_core.control.evaluation import RUN_IN_S, EvalSpec, evaluate
 from rail_core.control.registry import check_options, get_method, method_names, options_help
 from rail_core.control.sweep import Call, Executor, Progress, SweepError
+from rail_core.control.target_lqg import deflection_floor
 from rail_core.control.tuning import skyhook_parameterisation, tune
 from rail_core.report import format_table, print_json
 from rail_core.track.irregularities import TrackFileError, spectrum_names
@@ -52,6 +54,28 @@ def register(sub) -> None:
     d.add_argument('--out', required=True, metavar='FILE.json')
     d.add_argument('--json', action='store_true')
     d.set_defaults(func=_design)
+
+    b = sub.add_parser('bound', help='how low the rms deflection ratio can go with the '
+                                     'comfort targets: a proof, not a search',
+                       description='Bisection on the rms deflection ratio target of the '
+                                   'target-weighted LQG with the Kalman filter of the true '
+                                   'noises: a target whose dual is positive is out of reach '
+                                   'for ANY controller from the eight measurements on the '
+                                   'model (weak duality); one whose design meets every '
+                                   'criterion is reachable. Takes about 1.5 min per target.')
+    b.add_argument('--speed', type=float, default=200.0, metavar='KMH')
+    b.add_argument('--scenario', default='parallel', choices=['parallel', '1'])
+    b.add_argument('--payload', default='empty', choices=['empty', 'full'])
+    b.add_argument('--wz-positions', type=float, default=0.75, metavar='RATIO')
+    b.add_argument('--wz-comfort-points', type=float, default=0.85, metavar='RATIO')
+    b.add_argument('--low', type=float, default=0.5, metavar='RATIO',
+                   help='lowest rms deflection ratio target tried')
+    b.add_argument('--high', type=float, default=1.2, metavar='RATIO',
+                   help='highest rms deflection ratio target tried')
+    b.add_argument('--steps', type=int, default=4, help='bisection steps after the ends')
+    b.add_argument('--iterations', type=int, default=40, help='dual ascent iterations each')
+    b.add_argument('--json', action='store_true')
+    b.set_defaults(func=_bound)
 
     e = sub.add_parser('evaluate', help='closed loop on the FULL model against the passive '
                                         'vehicle (thesis Table 9.2 layout)')
@@ -216,6 +240,50 @@ def _print_predicted(pred: dict) -> None:
               f'{pred["rate_rms_target_n_per_s"] / 1e6:.3g} MN/s)')
     else:
         print(f'  dual {dual:+.3f} <= 0: no proof that the targets are out of reach')
+
+
+def _bound(args) -> int:
+    checks.positive(args.speed, '--speed', 'km/h')
+    for flag in ('wz_positions', 'wz_comfort_points', 'low', 'high'):
+        checks.positive(getattr(args, flag), '--' + flag.replace('_', '-'))
+    checks.int_at_least(args.steps, '--steps', 0)
+    checks.int_at_least(args.iterations, '--iterations', 1)
+    if not args.low < args.high:
+        raise CliError(f'--low ({args.low:g}) must be below --high ({args.high:g})')
+    options = dict(speed_kmh=args.speed, scenario=args.scenario, payload=args.payload,
+                   wz_positions=args.wz_positions, wz_comfort_points=args.wz_comfort_points,
+                   iterations=args.iterations)
+    say = (lambda text: None) if args.json else \
+        (lambda text: print(f'[rail bound] {text}', file=sys.stderr, flush=True))
+    try:
+        res = deflection_floor(options, args.low, args.high, args.steps, progress=say)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    if args.json:
+        print_json(res)
+        return 0
+    rows = [[f'{r["deflection"]:.4g}', f'{r["dual"]:+.4f}', f'{r["worst"]:.4f}',
+             'out of reach (dual > 0)' if r['dual'] > 0 else
+             'met' if r['worst'] <= 1.0 else 'undecided'] for r in res['runs']]
+    print(format_table(['rms deflection target', 'dual', 'worst criterion', 'verdict'], rows))
+    where = (f'{args.speed:g} km/h, {args.scenario}, {args.payload}, Wz <= '
+             f'{args.wz_positions:g} / {args.wz_comfort_points:g}')
+    lo, hi = res['out_of_reach'], res['met']
+    if lo is not None and hi is not None:
+        print(f'rms deflection ratio floor ({where}): above {lo:.4g} (out of reach for any '
+              f'controller from the eight measurements), at most {hi:.4g} (met)')
+    elif hi is not None:
+        print(f'every target tried is met ({where}): the floor is at most {hi:.4g}')
+    elif lo is not None:
+        print(f'every target tried is out of reach ({where}): the floor is above {lo:.4g}')
+    else:
+        print(f'no target decided ({where}): raise --iterations')
+    if res['undecided'] is not None:
+        print(f'the search stopped at {res["undecided"]:.4g}, decided neither way: raise '
+              f'--iterations')
+    print('On our vehicle model with the Gaussian ERRI track, the eight measured signals with '
+          'their sensor noise, rms force <= the force limit and rms rate <= the rate limit.')
+    return 0
 
 
 def _numbers(text: str, flag: str, kind=float) -> list:

@@ -53,7 +53,8 @@ from rail_core.statespace import NamedStateSpace
 
 __all__ = ['ACC_CHANNELS', 'DEFL_CHANNELS', 'PEAK_FACTOR', 'RATE_PEAK_FACTOR',
            'TARGET_LQG_DEFAULTS', 'TargetProblem', 'check_target_options', 'target_problem',
-           'lqg_variances', 'target_weights', 'design_target_lqg']
+           'lqg_variances', 'target_weights', 'design_target_lqg', 'CERTIFICATE_OPTIONS',
+           'deflection_floor']
 
 #: comfort-filtered accelerations with a Wz target: the four positions, then B1_C, C_C, B2_C
 ACC_CHANNELS = tuple(f'acc_{p}' for p in POSITIONS) + ('acc_z_B1_C', 'acc_z_C_C',
@@ -409,3 +410,64 @@ def design_target_lqg(options: dict, rate_hz: float = 1000.0, progress=None) -> 
                 predicted=_report(p, res))
     return _discrete_controller(p, res['lam'], rate_hz, prov, float(opts['force_limit_n']),
                                 float(opts['rate_limit_n_per_s']))
+
+
+#: what a deflection floor search sets: the dual is a bound only with the Kalman filter of
+#: the true noises, and the limits themselves bound the rms force and rate
+CERTIFICATE_OPTIONS = dict(input_noise_n=0.0, measurement_noise_scale=1.0,
+                           force_peak_factor=1.0, rate_peak_factor=1.0)
+
+
+def deflection_floor(options: dict | None = None, low: float = 0.5, high: float = 1.2,
+                     steps: int = 4, progress=None) -> dict:
+    """How low the rms deflection ratio can go with the comfort targets of ``options``.
+
+    Bisection on the deflection target between ``low`` and ``high`` with the certificate
+    settings (:data:`CERTIFICATE_OPTIONS`): a target whose dual is positive is out of reach
+    for any controller from the eight measurements (on the model), one whose design meets
+    every criterion (worst <= 1) is reachable, and between them the floor lies; a target
+    the ascent decides neither way (its iterations ran out) ends the search there.
+    Feasibility only grows with the target, so ``out_of_reach < floor <= met``.
+
+    Returns ``out_of_reach`` (the largest target proven out of reach, or None),
+    ``met`` (the smallest target met, or None), ``undecided`` (a target neither proven nor
+    met, or None) and ``runs`` (per target: ``deflection``, ``dual``, ``worst``).
+    ``progress(text)`` is called before each design.
+    """
+    opts = check_target_options(dict(options or {}, **CERTIFICATE_OPTIONS))
+    for name, v in (('low', low), ('high', high)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f'{name} must be a positive deflection ratio, got {v!r}')
+    if not low < high:
+        raise ValueError(f'low ({low:g}) must be below high ({high:g})')
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+        raise ValueError(f'steps must be an integer >= 0, got {steps!r}')
+    runs, lo, hi, undecided = [], None, None, None
+
+    def judge(target):
+        if progress:
+            progress(f'deflection target {target:.4g}')
+        p = target_problem(dict(opts, deflection=float(target)))
+        res = target_weights(p, int(opts['iterations']), float(opts['step']))
+        runs.append(dict(deflection=float(target), dual=res['dual'], worst=res['worst']))
+        return 'out' if res['dual'] > 0 else 'met' if res['worst'] <= 1.0 else None
+
+    for target in (low, high):
+        verdict = judge(target)
+        if verdict == 'out':
+            lo = target if lo is None else max(lo, target)
+        elif verdict == 'met':
+            hi = target if hi is None else min(hi, target)
+    if lo is not None and hi is not None and lo < hi:
+        for _ in range(steps):
+            mid = 0.5 * (lo + hi)
+            verdict = judge(mid)
+            if verdict == 'out':
+                lo = mid
+            elif verdict == 'met':
+                hi = mid
+            else:
+                undecided = mid
+                break
+    return dict(out_of_reach=lo, met=hi, undecided=undecided, runs=runs,
+                options={k: v for k, v in opts.items() if k != 'deflection'})
