@@ -288,6 +288,12 @@ ROWS = [
     ('req-params', ['requirements', '--params', '{d}/nope.toml'], r'no such parameter file'),
     ('req-text', ['requirements', '--peak-force', 'big'], r'invalid float'),
     # ------------------------------------------------------------------ design
+    ('bound-low-above-high', ['bound', '--low', '1', '--high', '0.5'], r'must be below'),
+    ('bound-steps', ['bound', '--steps', '-1'], r'--steps must be at least 0'),
+    ('bound-iterations', ['bound', '--iterations', '0'], r'--iterations must be at least 1'),
+    ('bound-speed', ['bound', '--speed', '-5'], r'--speed'),
+    ('bound-wz-nan', ['bound', '--wz-positions', 'nan'], r'--wz-positions'),
+    ('bound-scenario', ['bound', '--scenario', '2'], r"invalid choice: '2'"),
     ('design-no-method', ['design', '--out', '{d}/c.json'], r'required: --method'),
     ('design-method', ['design', '--method', 'lq', '--out', '{d}/c.json'],
      r"unknown --method 'lq'"),

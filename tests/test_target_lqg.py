@@ -236,14 +236,3 @@ def test_rail_bound_brackets_the_deflection_floor(capsys):
             assert r['dual'] > 0
         if r['deflection'] == res['met']:
             assert r['worst'] <= 1.0
-
-
-@pytest.mark.parametrize('argv, msg', [
-    (['--low', '1', '--high', '0.5'], 'must be below'), (['--steps', '-1'], '--steps'),
-    (['--iterations', '0'], '--iterations'), (['--speed', '-5'], '--speed'),
-    (['--wz-positions', 'nan'], '--wz-positions')])
-def test_rail_bound_refuses_bad_arguments(argv, msg, capsys):
-    from rail_core.cli import main as rail_main
-    assert rail_main(['bound'] + argv) == 2
-    err = capsys.readouterr().err
-    assert msg in err and 'Traceback' not in err

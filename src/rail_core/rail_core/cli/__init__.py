@@ -17,7 +17,7 @@ __all__ = ['main', 'build_parser', 'CliError', 'COMMANDS']
 
 #: Command -> the module of this package that registers it.
 COMMANDS = {
-    'bag': 'cmd_bag', 'comfort': 'cmd_comfort', 'design': 'cmd_control',
+    'bag': 'cmd_bag', 'bound': 'cmd_control', 'comfort': 'cmd_comfort', 'design': 'cmd_control',
     'evaluate': 'cmd_control', 'tune': 'cmd_control', 'coupling': 'cmd_coupling',
     'validity': 'cmd_coupling', 'model': 'cmd_model', 'reduce': 'cmd_reduce',
     'requirements': 'cmd_requirements', 'simulate': 'cmd_simulate', 'track': 'cmd_track',
