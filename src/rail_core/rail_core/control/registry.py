@@ -55,8 +55,6 @@ _H2_OPTIONS = {
 }
 
 
-#: What each skyhook gain is (rail_core.control.skyhook); 4-lists are per mode (bounce,
-#: pitch, roll, warp), a single number is taken for all four.
 #: What each target-LQG option is (rail_core.control.target_lqg); it designs on the full
 #: vehicle model, so it takes none of the reduced design model's options.
 _TARGET_LQG_OPTIONS = {
@@ -79,6 +77,8 @@ _TARGET_LQG_OPTIONS = {
     'iterations': 'dual ascent iterations', 'step': 'dual ascent step',
 }
 
+#: What each skyhook gain is (rail_core.control.skyhook); 4-lists are per mode (bounce,
+#: pitch, roll, warp), a single number is taken for all four.
 _SKYHOOK_MEANING = {
     'c_sky': 'skyhook damping per mode, N s/m', 'c_rel': 'relative damping per mode, N s/m',
     'k_rel': 'relative stiffness per mode, N/m', 'hp_hz': 'high-pass of the velocity '
