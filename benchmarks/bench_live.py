@@ -35,7 +35,8 @@ import numpy as np
 
 from bench_realtime import _controller_file, _cpu_s, _env, _pct, _require_logs, _stop
 
-from rail_bringup.live import CHANNELS, process_env
+from rail_bringup.dds_profile import local_udp_env
+from rail_bringup.live import CHANNELS
 from rail_bringup.live_client import FoxgloveClient
 
 PY = sys.executable
@@ -79,7 +80,7 @@ def _start_live(env, out, forward_hz: float, rate: float, tmp: Path):
     draining client subscribed to everything."""
     p = subprocess.Popen([PY, '-m', 'rail_bringup.live', '--port', '0', '--rate-hz',
                           str(rate), '--forward-hz', str(forward_hz)],
-                         env=process_env(env, tmp),
+                         env=local_udp_env(env, tmp),
                          stdout=subprocess.PIPE, stderr=out, text=True)
     port = None
     t_end = time.monotonic() + 120

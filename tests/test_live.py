@@ -28,6 +28,7 @@ import pytest
 from rclpy.qos import ReliabilityPolicy
 
 from rail_bringup import live
+from rail_bringup.dds_profile import local_udp_env
 from rail_bringup.live_client import FoxgloveClient
 from rail_core.comfort import ride_index_wz
 from rail_core.control.controller_file import save_controller, static_gain_controller
@@ -107,9 +108,11 @@ def test_every_data_topic_is_read_best_effort_in_either_mode():
 
 
 def test_the_live_view_talks_udp_only_and_stays_on_this_host(tmp_path):
+    """The environment the launcher gives the readers that may stall (the live view, the
+    recorder)."""
     env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_STATIC_PEERS': '10.0.0.9',
            'FASTDDS_DEFAULT_PROFILES_FILE': '/elsewhere.xml', 'ROS_DOMAIN_ID': '7'}
-    out = live.process_env(env, tmp_path)
+    out = local_udp_env(env, tmp_path)
     xml = Path(out['FASTDDS_DEFAULT_PROFILES_FILE']).read_text()
     assert out['FASTRTPS_DEFAULT_PROFILES_FILE'] == out['FASTDDS_DEFAULT_PROFILES_FILE']
     assert Path(out['FASTDDS_DEFAULT_PROFILES_FILE']).parent == tmp_path
@@ -121,7 +124,7 @@ def test_the_live_view_talks_udp_only_and_stays_on_this_host(tmp_path):
     addresses = set(re.findall(r'<address>([^<]*)</address>', xml))
     assert addresses == {'127.0.0.1'}, addresses
     assert 'multicast' not in xml.lower()
-    other = live.process_env({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}, tmp_path)
+    other = local_udp_env({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}, tmp_path)
     assert other == {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
                      'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
 

@@ -38,7 +38,8 @@ Not disturbing the loop. Every data topic is read best effort, keep last
 reliable writers of lock-step (:func:`rail_msgs_py.qos.qos_for` gives
 :data:`~rail_msgs_py.qos.LOCKSTEP_QOS` there) and realtime's reliable command writer,
 sends no acknowledgements and is never waited for, and the process talks UDP only
-(:func:`process_env`: no shared memory, whose writers wait on a reader that stopped), so
+(:func:`rail_bringup.dds_profile.local_udp_env`, set by the launcher: no shared memory,
+whose writers wait on a reader that stopped), so
 a live view that falls behind, is stopped or dies loses samples of its own and nothing
 else: a reliable keep-all reader
 would pace the lock-step loop on itself (``publish_waiting``) and hold the simulator at
@@ -76,12 +77,11 @@ from rail_msgs_py.convert import JointStateParser, MessageError
 from rail_msgs_py.executor import (StopRequests, detach_from_executors, freeze_heap,
                                    make_executor, set_niceness, spin_until)
 from rail_msgs_py.qos import qos_for
-from rail_bringup.dds_profile import local_udp_env
 
 __all__ = ['LIVE_WZ', 'LIVE_HEALTH', 'SIGNAL_TOPICS', 'CHANNELS', 'DEFAULT_PORT', 'DEPTH',
            'MIN_WZ_S', 'NODE_NAME', 'live_qos', 'RollingWz', 'health_entry', 'LiveNode',
            'layout', 'layout_json', 'check_port', 'add_arguments', 'check_arguments',
-           'command', 'lockstep_readers', 'process_env', 'main']
+           'command', 'lockstep_readers', 'main']
 
 #: Foxglove channels the live view derives (not ROS topics).
 LIVE_WZ = '/rail/live/wz'
@@ -473,13 +473,6 @@ def command(args, rate_hz: float) -> Optional[list]:
         return None
     return [sys.executable, '-m', 'rail_bringup.live', '--port', str(args.live_port),
             '--rate-hz', repr(float(rate_hz))]
-
-
-def process_env(env: Dict[str, str], directory: Path) -> Dict[str, str]:
-    """The live view's environment (:func:`rail_bringup.dds_profile.local_udp_env`): its
-    participant talks UDPv4 only, never shared memory, whose writers wait 1 s per publish
-    for the port health check of a reader that stopped."""
-    return local_udp_env(env, directory)
 
 
 #: The live view's node (fully qualified).

@@ -41,6 +41,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.parameter_service import ParameterService
 
 from .params import Param, Schema
 
@@ -146,7 +147,6 @@ class RailNode(Node):
         self.warn_undeclared_overrides()
         self._on_change = on_change
         if self._start_parameter_services:
-            from rclpy.parameter_service import ParameterService
             self._parameter_service = ParameterService(self)
         return {p.name: self._value_of(p) for p in schema}
 

@@ -18,9 +18,8 @@ Therefore, no observer has been used") and named the observer as the missing pie
   ``s = 0`` (moved to ``-ROLL_ZERO_RAD_S``, see there); the roll input is cross level /
   (2 b0).  The alignment (lateral) has the vertical form with its own ``A``; it is in the
   model only with ``lateral=True``: it rolls the car body, and the vertical accelerations
-  at the actuator positions, off the centre line, feel that roll (without it the passive
-  Wz there is 11 % below a simulation on a generated track at 250 km/h; with it, within
-  1 %).
+  at the actuator positions, off the centre line, feel that roll (a model without it
+  underestimates their passive Wz against a run on a generated track).
 - :func:`track_disturbance_model` -- the filters for the four wheelsets, either independent
   (``preview=False``) or, with ``preview=True``, ONE filter pair driven by the front
   wheelset's white noise, whose copies for wheelsets 2-4 are driven by the same noise delayed
@@ -164,8 +163,7 @@ def _pade_section(section_s: float, order: int):
     (1 + s h/2 + (s h)^2/12)``, written ``1 - (12/h) s / den`` (states ``x1' = x2``).  The
     phase error per section is ``(omega h)^3 / 12`` for order 1 and ``(omega h)^5 / 720``
     for order 2: for a delay ``tau`` on ``n`` states, order 2's error is about
-    ``3.75 (n / (omega tau))^2`` times smaller (29 times at 5 Hz for the 0.49 s from the first
-    to the last wheelset at 160 km/h on 40 states).
+    ``3.75 (n / (omega tau))^2`` times smaller.
     """
     h = float(section_s)
     if order == 1:

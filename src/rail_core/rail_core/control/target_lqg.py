@@ -36,6 +36,7 @@ weights at the controller rate (:func:`design_target_lqg`).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -49,12 +50,13 @@ from rail_core.control.observer import (augment_with_disturbance_model, kalman_f
 from rail_core.model.actuator import ActuatorModel, SensorNoise, with_actuator_dynamics
 from rail_core.model.vehicle import MEASURED_OUTPUTS, build_vehicle_model
 from rail_core.signals import POSITIONS
+from rail_core.sim.simulation import discretize
 from rail_core.statespace import NamedStateSpace
 
 __all__ = ['ACC_CHANNELS', 'DEFL_CHANNELS', 'PEAK_FACTOR', 'RATE_PEAK_FACTOR',
-           'TARGET_LQG_DEFAULTS', 'TargetProblem', 'check_target_options', 'target_problem',
-           'lqg_variances', 'target_weights', 'design_target_lqg', 'CERTIFICATE_OPTIONS',
-           'deflection_floor']
+           'TARGET_LQG_DEFAULTS', 'CERTIFICATE_OPTIONS', 'TargetProblem',
+           'check_target_options', 'target_problem', 'target_scale', 'lqg_variances',
+           'target_weights', 'design_target_lqg', 'deflection_floor']
 
 #: comfort-filtered accelerations with a Wz target: the four positions, then B1_C, C_C, B2_C
 ACC_CHANNELS = tuple(f'acc_{p}' for p in POSITIONS) + ('acc_z_B1_C', 'acc_z_C_C',
@@ -90,16 +92,14 @@ class TargetProblem:
     The state is SCALED: ``x = S x~`` with ``S`` (``state_scale``) the rms of each state when
     the passive track and a white force of the rms force target drive the open loop, and the
     command is ``u = force_rms u~``, its rate ``u' = rate_rms v~``.  Without it the Riccati
-    solutions of this model (track states of metres, Pade states, forces of kN) have
-    condition numbers near 1e25 and lose the optimality of the LQ gain.
+    equations of this model (track states of metres, Pade states, forces of kN) are too
+    ill-conditioned for the LQ gain to stay optimal (the test of optimality fails).
 
     ``A, B, N``: the plant (vehicle, actuator lag, track model, comfort-filter states) from
     ``u~``; ``Cz``: the criteria rows (:data:`ACC_CHANNELS` filtered, then
     :data:`DEFL_CHANNELS`); ``Cm``: the measured outputs and ``V`` their noise intensity;
-    ``scale``: the passive variance times the target of each row; ``model``: the plant
-    (physical coordinates) as a NamedStateSpace.
+    ``scale``: the passive variance times the target of each row (:func:`target_scale`).
     """
-    model: NamedStateSpace
     A: np.ndarray
     B: np.ndarray
     N: np.ndarray
@@ -215,6 +215,15 @@ def check_target_options(options: dict | None) -> dict:
     return opts
 
 
+def target_scale(opts: dict, passive_var: np.ndarray) -> np.ndarray:
+    """Each criterion row's passive variance times its target: ``t^(2/0.3)`` for a Wz
+    ratio ``t`` (Wz = (100 sigma)^0.3), ``t^2`` for a deflection ratio."""
+    t_acc = [float(opts['wz_positions'])] * 4 + [float(opts['wz_comfort_points'])] * 3
+    t = np.array([x ** (2 / 0.3) for x in t_acc] + [float(opts['deflection']) ** 2] *
+                 len(DEFL_CHANNELS))
+    return passive_var * t
+
+
 def target_problem(options: dict | None = None, rate_hz: float = 1000.0) -> TargetProblem:
     """The problem of ``options`` (:data:`TARGET_LQG_DEFAULTS`); the passive reference is the
     original passive vehicle on the same track model (as in the evaluation)."""
@@ -224,9 +233,6 @@ def target_problem(options: dict | None = None, rate_hz: float = 1000.0) -> Targ
     P = sla.solve_continuous_lyapunov(passive.A, -passive.N @ passive.N.T)
     var_p = np.einsum('ij,jk,ik->i', Czp, P, Czp)
     mw, Cz, Cm = _plant(str(opts['scenario']), opts)
-    t_acc = [float(opts['wz_positions'])] * 4 + [float(opts['wz_comfort_points'])] * 3
-    t = np.array([x ** (2 / 0.3) for x in t_acc] + [float(opts['deflection']) ** 2] *
-                 len(DEFL_CHANNELS))
     noise = SensorNoise()
     V = np.diag([noise.std_of(m) ** 2 / rate_hz for m in MEASURED_OUTPUTS])
     f_rms = float(opts['force_limit_n']) / float(opts['force_peak_factor'])
@@ -235,9 +241,9 @@ def target_problem(options: dict | None = None, rate_hz: float = 1000.0) -> Targ
     P = sla.solve_continuous_lyapunov(mw.A, -(mw.N @ mw.N.T + Bf @ Bf.T))
     S = np.sqrt(np.clip(np.diag(P), 0.0, None))
     S = np.where(S > 0, S, 1.0)
-    return TargetProblem(mw, mw.A / S[:, None] * S[None, :], Bf / S[:, None],
-                         mw.N / S[:, None], Cz * S[None, :], Cm * S[None, :], V, var_p * t,
-                         var_p, f_rms, r_rms,
+    return TargetProblem(mw.A / S[:, None] * S[None, :], Bf / S[:, None],
+                         mw.N / S[:, None], Cz * S[None, :], Cm * S[None, :], V,
+                         target_scale(opts, var_p), var_p, f_rms, r_rms,
                          ACC_CHANNELS + DEFL_CHANNELS + ('force', 'force_rate'), S,
                          float(opts['input_noise_n']), float(opts['measurement_noise_scale']))
 
@@ -298,16 +304,18 @@ def lqg_variances(p: TargetProblem, lam: np.ndarray, L: np.ndarray | None = None
 
 
 def target_weights(p: TargetProblem, iterations: int = 40, step: float = 1.0,
-                   progress=None) -> dict:
+                   progress=None, L: np.ndarray | None = None) -> dict:
     """The multipliers of the LQG with the smallest worst criterion found by exponentiated
     gradient ascent of the dual ``g``; returns ``lam``, its criteria ``v``, ``worst``
     (max v), ``dual`` (the largest ``g`` seen: > 0 proves the targets out of reach when
-    :attr:`TargetProblem.dual_is_bound`) and the iteration history of ``worst``."""
+    :attr:`TargetProblem.dual_is_bound`) and the iteration history of ``worst``.  ``L``:
+    the continuous Kalman gain, which does not depend on the targets (computed when not
+    given)."""
     if not (isinstance(iterations, int) and iterations >= 1):
         raise ValueError(f'iterations must be a positive integer, got {iterations!r}')
     if not (math.isfinite(step) and step > 0):
         raise ValueError(f'step must be positive, got {step!r}')
-    L = _kalman_continuous(p)
+    L = _kalman_continuous(p) if L is None else L
     lam = np.full(p.n_criteria, 1.0 / p.n_criteria)
     best, dual, history = None, -math.inf, []
     for it in range(iterations):
@@ -330,17 +338,15 @@ def _discrete_controller(p: TargetProblem, lam: np.ndarray, rate_hz: float, prov
     """The discrete LQG of ``lam``: current-form Kalman filter of the plant (the command is
     known to it) and ``v = -Kx x^[k|k] - Ku u[k-1]``, ``u[k] = u[k-1] + dt v``; designed in
     the scaled coordinates, returned in physical ones (state ``[x^; u]``, forces in N)."""
-    import scipy.linalg as sla
     dt = 1.0 / rate_hz
     n, m = p.A.shape[0], p.n_inputs
     # ZOH of the scaled plant and Van Loan of the Kalman filter's noise
-    E = sla.expm(np.block([[p.A, p.B], [np.zeros((m, n + m))]]) * dt)
-    Ad, Bd = E[:n, :n], E[:n, n:]
     G = _noise_factor(p)
-    Qn = van_loan_noise(p.A, G, np.eye(G.shape[1]), dt)
-    dmodel = NamedStateSpace.build(Ad, Bd, None, p.Cm, None, None,
-                                   output_names=list(MEASURED_OUTPUTS), dt=dt,
-                                   meta=dict(process_noise_Qd=Qn))
+    dmodel = discretize(NamedStateSpace.build(p.A, p.B, None, p.Cm, None, None,
+                                              output_names=list(MEASURED_OUTPUTS)), dt)
+    dmodel = dmodel.with_(meta=dict(
+        dmodel.meta, process_noise_Qd=van_loan_noise(p.A, G, np.eye(G.shape[1]), dt)))
+    Ad, Bd = dmodel.A, dmodel.B
     R = np.diag([SensorNoise().std_of(x) ** 2 for x in MEASURED_OUTPUTS])
     kf = kalman_filter(dmodel, list(MEASURED_OUTPUTS), measurement_noise=R,
                        measurement_noise_scale=p.measurement_noise_scale)
@@ -443,12 +449,16 @@ def deflection_floor(options: dict | None = None, low: float = 0.5, high: float 
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
         raise ValueError(f'steps must be an integer >= 0, got {steps!r}')
     runs, lo, hi, undecided = [], None, None, None
+    # one model and Kalman gain for every target: a target only rescales its criteria
+    base = target_problem(opts)
+    L = _kalman_continuous(base)
 
     def judge(target):
         if progress:
             progress(f'deflection target {target:.4g}')
-        p = target_problem(dict(opts, deflection=float(target)))
-        res = target_weights(p, int(opts['iterations']), float(opts['step']))
+        p = dataclasses.replace(base, scale=target_scale(dict(opts, deflection=float(target)),
+                                                         base.passive_var))
+        res = target_weights(p, int(opts['iterations']), float(opts['step']), L=L)
         runs.append(dict(deflection=float(target), dual=res['dual'], worst=res['worst']))
         return 'out' if res['dual'] > 0 else 'met' if res['worst'] <= 1.0 else None
 

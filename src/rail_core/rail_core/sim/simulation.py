@@ -1098,7 +1098,8 @@ def simulate(dmodel: NamedStateSpace, w=None, u=None, x0=None, outputs=None,
         pass
     names, units = _names_units(dmodel, out_idx)
     return SimulationResult(t=np.arange(T) * dmodel.dt, y=Y, output_names=names,
-                            output_units=units, x_final=plan.state(zs), method=plan.method, info=dict(plan.info))
+                            output_units=units, x_final=plan.state(zs), method=plan.method,
+                            info=dict(plan.info))
 
 
 def step_loop_reference(dmodel: NamedStateSpace, w=None, u=None, x0=None,
