@@ -53,8 +53,9 @@ from bench_executor import CHILD as ROUND_TRIP, run_child
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 #: --rt-priority N (SCHED_FIFO of the loop's nodes and both baselines; 0 = off) and --pin
-#: (the simulator, and the floor's sender, on CPU 0; the controller, and its answerer, on 1)
-SCHED = {'rt_priority': 0, 'cpus': {'sim': '', 'ctl': ''}}
+#: (the simulator, and the floor's sender, on CPU 0; the controller, and its answerer, on 1);
+#: --answer-grace X: the simulator's answer_grace (None = its default)
+SCHED = {'rt_priority': 0, 'cpus': {'sim': '', 'ctl': ''}, 'answer_grace': None}
 
 EMPTY_TIMER = r'''
 import sys, time, signal, numpy as np, rclpy
@@ -216,8 +217,11 @@ def _latency_legs(sim, c, rate: float) -> dict:
 
 def _sched_args(role: str) -> list:
     """The ``--ros-args`` of the loop's node ``role`` ('sim', 'ctl') for :data:`SCHED`."""
+    grace = SCHED['answer_grace']
     return ['-p', f"rt_priority:={SCHED['rt_priority']}",
-            '-p', f"cpu_affinity:='{SCHED['cpus'][role]}'"]
+            '-p', f"cpu_affinity:='{SCHED['cpus'][role]}'"] + (
+        ['-p', f'answer_grace:={float(grace)}'] if role == 'sim' and grace is not None
+        else [])
 
 
 def floor_phase(seconds: float) -> dict:
@@ -432,6 +436,9 @@ def main(argv=None) -> int:
                     help='also the quality phase: a recorded realtime run of SECONDS and a '
                          'lock-step run on the same track (recorder-side latency against '
                          'the floor, answers within a period, fresh answers, Wz)')
+    ap.add_argument('--answer-grace', type=float, default=None, metavar='X',
+                    help="the simulator's answer_grace: a step waits up to X of a period "
+                         'for its late answer (default: the parameter\'s, 0 = never)')
     ap.add_argument('--json', action='store_true')
     args = ap.parse_args(argv)
     if args.executor:
@@ -439,6 +446,7 @@ def main(argv=None) -> int:
     if args.no_gc_freeze:
         os.environ['RAIL_GC_FREEZE'] = '0'
     SCHED['rt_priority'] = args.rt_priority
+    SCHED['answer_grace'] = args.answer_grace
     if args.pin:
         SCHED['cpus'] = {'sim': '0', 'ctl': '1'}
     floor_s = args.duration / 3 if args.floor_duration is None else args.floor_duration
@@ -467,7 +475,8 @@ def main(argv=None) -> int:
     print(f'online stack timing ({os.cpu_count()} cores, shared); rate {args.rate:g} Hz; '
           f"executor {executor_kind()}; gc.freeze {'off' if args.no_gc_freeze else 'on'}; "
           f"SCHED_FIFO {args.rt_priority or 'off'} (simulator, controller, baselines); "
-          f"pinned: {'simulator CPU 0, controller CPU 1' if args.pin else 'no'}")
+          f"pinned: {'simulator CPU 0, controller CPU 1' if args.pin else 'no'}; answer "
+          f"grace {'default' if args.answer_grace is None else f'{args.answer_grace:g}'}")
     for name, r in res.items():
         if not name.startswith('realtime_'):
             continue

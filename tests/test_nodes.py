@@ -1326,3 +1326,96 @@ def test_simulator_rejects_malformed_and_non_finite_commands_and_counts_them(ros
     for s in (s1, s2):
         node.destroy_subscription(s)
     node.destroy_publisher(pub)
+
+
+class _Clock:
+    """A monotonic clock the test sets (the simulator node reads only time.monotonic)."""
+
+    def __init__(self):
+        self.t = 1000.0
+
+    def monotonic(self) -> float:
+        return self.t
+
+
+def test_realtime_step_waits_for_its_answer_within_the_grace_only(ros_ctx, monkeypatch):
+    """Realtime: a step whose answer (the command stamped with the sample just before it)
+    is not here at its due time waits for it up to answer_grace of a period, and steps at
+    once when it arrives; past the grace, or with a grace of 0, or while no command stream
+    is active, it steps with the newest command there is. Driven by hand on a clock the
+    test sets (no spinning, no timing on the host): the counts and the plant's step index
+    say exactly what happened."""
+    from rclpy.parameter import Parameter
+    from rail_msgs_py.convert import JointStateWriter
+    from rail_sim_node import sim_node as sn
+    clock = _Clock()
+    monkeypatch.setattr(sn, 'time', clock)
+    writer = JointStateWriter(ACTUATOR_CHANNELS, 'effort')
+
+    def answer(node, k):
+        node._on_command(writer.fill_serialized(np.full(4, 10.0 + k), k * 10 ** 6))
+
+    context = ros_ctx[0].context
+
+    def make(grace):
+        return sn.SimNode(f'grace_probe_{int(grace * 10)}', context=context,
+                          parameter_overrides=[Parameter('mode', value='realtime'),
+                                               Parameter('run_in_s', value=0.0),
+                                               Parameter('answer_grace', value=grace)])
+
+    node = make(0.5)
+    try:
+        t0 = clock.t
+        node._tick()                                   # sample 0 out
+        assert (node.plant.k, node._published_k) == (0, 0)
+        clock.t = t0 + 1e-3
+        node._tick()                 # no command stream yet: steps passive, no wait
+        assert node.plant.k == 1 and not node._waiting
+        assert node.counts['passive_steps'] == 1
+        answer(node, 1)
+        clock.t = t0 + 2e-3
+        node._tick()                                   # the answer to 1 is here: fresh
+        assert node.plant.k == 2 and node.counts['answered_in_time'] == 1
+        clock.t = t0 + 3e-3
+        node._tick()                                   # no answer to 2 yet: waits
+        assert node.plant.k == 2 and node._waiting and node._published_k == 2
+        clock.t = t0 + 3.2e-3
+        answer(node, 2)                                # ... and steps when it comes
+        assert node.plant.k == 3 and not node._waiting and node._published_k == 3
+        assert node.counts['answered_in_time'] == 2
+        clock.t = t0 + 4e-3
+        node._tick()                                   # waits for the answer to 3 ...
+        assert node._waiting
+        answer(node, 1)                                # (an old answer does not end it)
+        assert node._waiting and node.plant.k == 3
+        clock.t = t0 + 4.5e-3
+        node._grace_over()                             # ... until the grace is over
+        assert node.plant.k == 4 and not node._waiting
+        assert node.counts['answered_late'] == 1
+        assert np.allclose(node.cmd_u, 11.0)           # stepped with the newest command
+        answer(node, 4)
+        clock.t = t0 + 7.1e-3            # a tick late by over two periods: catches up
+        node._tick()            # 4 -> 5 fresh; 5 -> 6 past its grace (6.5 ms): late;
+        assert node.counts['late_steps'] == 2          # 6 -> 7 waits (until 7.5 ms)
+        assert node.plant.k == 6 and node._waiting and node.counts['answered_late'] == 2
+        assert node.counts['answered_in_time'] == 3
+        clock.t = t0 + 7.6e-3
+        node._tick()                                   # the next tick, past that grace
+        assert node.plant.k == 7 and node._published_k == 7 and not node._waiting
+        assert node.counts['answered_late'] == 3
+    finally:
+        node.destroy_node()
+    strict = make(0.0)
+    try:
+        t0 = clock.t
+        strict._tick()
+        answer(strict, 0)
+        clock.t = t0 + 1e-3
+        strict._tick()
+        assert strict.plant.k == 1 and strict.counts['answered_in_time'] == 1
+        clock.t = t0 + 2e-3
+        strict._tick()                                 # grace 0: never waits
+        assert strict.plant.k == 2 and not strict._waiting
+        assert strict.counts['answered_late'] == 1
+    finally:
+        strict.destroy_node()

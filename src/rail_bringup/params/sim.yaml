@@ -26,5 +26,6 @@ rail_sim:
     publish_preview: false
     publish_comfort: true
     max_catch_up_steps: 50      # realtime: overdue samples computed at once after a late tick
+    answer_grace: 0.3           # realtime: a step waits this share of a period for its late answer
     rt_priority: 0              # SCHED_FIFO priority 1..99 on a HIL machine; 0 = normal
     cpu_affinity: ''            # CPUs to pin to, as for taskset -c ('1', '2-3'); '' = any

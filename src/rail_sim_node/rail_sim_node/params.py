@@ -120,6 +120,12 @@ SCHEMA = Schema(
           'wall time computes and publishes the overdue samples, up to this many at once; '
           'further behind, the sample clock is re-aligned (counted as overruns)',
           range=(1, 10000)),
+    Param('answer_grace', 0.3, 'realtime: a step whose command (the answer to the sample '
+          'just before it) has not come by its due time waits for it up to this share of a '
+          'period past that time, then steps with the newest command it has; the sample it '
+          'publishes is that much later. Only while the command stream is active (not at '
+          'start, not when stale). 0 = never wait (a strict fixed-rate plant)',
+          range=(0.0, 0.9)),
     Param('rt_priority', 0, 'SCHED_FIFO priority of all threads of the node (1..99, as for '
           'a HIL loop process; needs CAP_SYS_NICE); 0 = normal scheduler', range=(0, 99)),
     Param('cpu_affinity', '', "CPUs to pin all threads of the node to, as for taskset -c "

@@ -28,6 +28,10 @@ Modes
     by over a period under load) computes and publishes them all (up to
     ``max_catch_up_steps``; counted as ``late_steps``), so simulated time keeps wall time
     on average; further behind, the sample clock is re-aligned (``overruns``).
+    A step whose answer is not here at its due time waits for it, while the command stream
+    is active, up to ``answer_grace`` of a period past that time (then steps with the
+    newest command): a host's scheduling hiccup of a fraction of a period costs that one
+    sample's publish time, not a stale command.
     A command older than ``command_timeout_s`` (wall) or none at all -> passive (zero
     command), counted and logged.
     ``lockstep``: after the subscribers appeared, sample 0 is published; sample k+1 is
@@ -173,6 +177,14 @@ class SimNode(RailNode):
         self._wait_started = self._last_send = time.monotonic()
         self.exit_code = 0
         self.timer = self.create_timer(1.0 / self.p['rate_hz'], self._tick)
+        # realtime: a step waits for its answer up to answer_grace of a period past its
+        # due time (see _run_due); the grace timer ends the wait
+        self._grace = float(self.p['answer_grace']) if self.mode == 'realtime' else 0.0
+        self._due = 0                               # samples due, not yet published
+        self._waiting = False
+        self.grace_timer = self.create_timer(max(self._grace, 0.01) / self.p['rate_hz'],
+                                             self._grace_over)
+        self.grace_timer.cancel()
         if self.mode == 'lockstep':
             self.timer.cancel()
             self.create_timer(0.02, self._supervise)
@@ -303,6 +315,9 @@ class SimNode(RailNode):
         if self.mode == 'realtime' or self.freerun:
             if reason is None:
                 self.cmd_u, self.cmd_time, self.cmd_stamp_ns = u, now, stamp_ns
+                if self._waiting and stamp_ns == self.plant.k * self.dt_ns:
+                    self._run_due(now)          # the answer a step was waiting for
+                    return
             if self.freerun and stamp_ns == self.plant.k * self.dt_ns:
                 self.get_logger().info(f'command for step {self.plant.k} arrived: '
                                        'resuming lock-step')
@@ -351,41 +366,72 @@ class SimNode(RailNode):
         now = time.monotonic()
         if self._timing:
             self._ticks.append(now)
-        n = 1
-        if not self.freerun:
-            dt = self.dt_ns * 1e-9
-            k_pub = self._published_k if self._published_k == self.plant.k else \
-                self.plant.k - 1                       # newest sample already out
-            # sample k is due at t0 + k dt, t0 = the timer's phase: its least late tick so
-            # far (a tick never comes early, so one that finds the next sample not yet due
-            # shows the phase was later than assumed). Publish every sample due by now: a
-            # tick late by less than a period publishes its one sample (late), and only one
-            # late by more catches up overdue ones (rounding would make every tick late
-            # by over half a period publish two at once, a period apart from the next)
-            offset = now - (k_pub + 1) * dt
-            if self._clock_t0 is None or offset < self._clock_t0:
-                self._clock_t0 = offset
-            n = math.floor((now - self._clock_t0) / dt + _DUE_TOLERANCE) - k_pub
-            if n > self.p['max_catch_up_steps']:
-                self.counts['overruns'] += 1
-                self.get_logger().warning(
-                    f'sample clock {n - 1} samples behind wall time: re-aligned',
-                    throttle_duration_sec=1.0)
-                self._clock_t0 = offset
-                n = 1
-            self.counts['late_steps'] += n - 1         # n >= 1: t0 <= offset
-        for _ in range(n):
+        if self.freerun:
+            if self._published_k == self.plant.k:
+                self._advance(None)
+            if not self.done:
+                self._publish_sample()
+            return
+        dt = self.dt_ns * 1e-9
+        k_pub = self._published_k if self._published_k == self.plant.k else \
+            self.plant.k - 1                       # newest sample already out
+        # sample k is due at t0 + k dt, t0 = the timer's phase: its least late tick so far
+        # (a tick never comes early, so one that finds the next sample not yet due shows the
+        # phase was later than assumed). Publish every sample due by now: a tick late by
+        # less than a period publishes its one sample (late), and only one late by more
+        # catches up overdue ones (rounding would make every tick late by over half a
+        # period publish two at once, a period apart from the next)
+        offset = now - (k_pub + 1) * dt
+        if self._clock_t0 is None or offset < self._clock_t0:
+            self._clock_t0 = offset
+        n = math.floor((now - self._clock_t0) / dt + _DUE_TOLERANCE) - k_pub
+        if n > self.p['max_catch_up_steps']:
+            self.counts['overruns'] += 1
+            self.get_logger().warning(
+                f'sample clock {n - 1} samples behind wall time: re-aligned',
+                throttle_duration_sec=1.0)
+            self._clock_t0 = offset
+            n = 1
+        self.counts['late_steps'] += n - 1         # n >= 1: t0 <= offset
+        self._due = n
+        self._run_due(now)
+
+    def _run_due(self, now: float, waited: bool = False) -> None:
+        """Step and publish the ``self._due`` samples due by ``now``. A step whose command
+        (the answer to the sample before it) is not here yet, while the command stream is
+        active, waits for it until ``answer_grace`` of a period past its due time (the
+        answer arriving, or the grace timer, calls this again); ``waited``: the wait is
+        over, step with what there is."""
+        self._waiting = False
+        self.grace_timer.cancel()
+        while self._due > 0:
             if self._published_k == self.plant.k:
                 # sample k is out: step k -> k+1 with the newest command (the answer to
-                # sample k itself when it came back within the period)
-                u = None if self.freerun else self._realtime_command(now)
+                # sample k itself when it came back in time)
+                fresh = self.cmd_stamp_ns == self.plant.k * self.dt_ns
+                grace_end = self._clock_t0 + (self.plant.k + 1 + self._grace) * \
+                    self.dt_ns * 1e-9
+                if self._grace and now < grace_end and not (
+                        fresh or waited or self.passive_reason or self.cmd_u is None):
+                    self._waiting = True
+                    self.grace_timer.reset()
+                    return
+                waited = False
+                u = self._realtime_command(now)
                 if u is not None:
                     self.counts['answered_in_time' if self.cmd_stamp_ns ==
                                 self.plant.k * self.dt_ns else 'answered_late'] += 1
                 self._advance(u)
                 if self.done:
-                    break
+                    return
             self._publish_sample()
+            self._due -= 1
+
+    def _grace_over(self) -> None:
+        if self._waiting and not self.done:
+            self._run_due(time.monotonic(), waited=True)
+        else:
+            self.grace_timer.cancel()
 
     def _absent_readers(self) -> list:
         """Of ``lockstep_readers``, those with no subscription to the measurements in the
