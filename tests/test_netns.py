@@ -7,6 +7,7 @@ nothing is sent on the host's interfaces.
 """
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -273,6 +274,41 @@ def test_link_down_needs_netns_and_a_valid_outage():
         assert p.returncode == 2 and needle in err and 'Traceback' not in err, (args, err)
 
 
+def test_scheduled_transitions_are_checked_with_reasons():
+    """--transition AT:TRANSITION: deactivate or activate, at a time in the run, in order;
+    else one line and exit 2 before anything starts (the lifecycle tool's AT:COMMAND
+    likewise)."""
+    for args, needle in ((['--transition', '3:configure'], 'one of deactivate, activate'),
+                         (['--transition', 'deactivate'], 'AT:TRANSITION'),
+                         (['--transition', 'x:activate'], 'must be a number'),
+                         (['--transition', 'nan:activate'], 'finite'),
+                         (['--transition=-1:activate'], 'finite'),
+                         (['--duration', '2', '--run-in', '1', '--transition', '3:activate'],
+                          'after the end of the run'),
+                         (['--transition', '5:deactivate', '--transition', '4:activate'],
+                          'order of their times')):
+        p = _launcher(*args, '--no-record')
+        out, err = p.communicate(timeout=60)
+        assert p.returncode == 2 and needle in err and 'Traceback' not in err, (args, err)
+    from rail_bringup.lifecycle import parse_timed_command
+    assert parse_timed_command('4.5:activate') == (4.5, 'activate')
+    assert parse_timed_command('get') == (None, 'get')
+    for bad in ('4:', ':activate', '1:2:activate', 'inf:get'):
+        with pytest.raises(ValueError):
+            parse_timed_command(bad)
+    r = subprocess.run([sys.executable, '-m', 'rail_bringup.lifecycle', '3:get', '2:get'],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and 'the times go back' in r.stderr, r.stderr
+
+
+def test_live_view_into_a_missing_namespace_is_one_error_line():
+    r = subprocess.run([sys.executable, '-m', 'rail_bringup.live', '--port', '0', '--netns',
+                        'rail-no-such-namespace'], capture_output=True, text=True,
+                       timeout=60, env=_env())
+    assert r.returncode == 2 and 'Traceback' not in r.stderr, r.stderr
+    assert "network namespace 'rail-no-such-namespace'" in r.stderr, r.stderr
+
+
 def _read_bag(path: Path):
     """(measurement-like topics {topic: [(log_ns, stamp_ns, values)]}, diagnostics
     [(log_ns, stamp_ns, name, level, message, values)]), read with rosbags' AnyReader."""
@@ -477,3 +513,103 @@ def test_launcher_removes_the_link_when_the_run_fails(tmp_path):
     assert p.returncode == 1, out[-2000:] + err[-2000:]
     assert 'netns: namespaces and veth removed' in out
     assert not _our_namespaces(p.pid) and f'rl{p.pid}p' not in _host_links()
+
+
+def _transitions(path: Path) -> list[tuple]:
+    """(start state, goal state) of each event the bag holds on
+    /rail_controller/transition_event, in order."""
+    from rosbags.highlevel import AnyReader
+    with AnyReader([path]) as reader:
+        conns = [c for c in reader.connections
+                 if c.topic == '/rail_controller/transition_event']
+        events = [reader.deserialize(raw, conn.msgtype)
+                  for conn, _, raw in reader.messages(connections=conns)]
+    return [(e.start_state.label, e.goal_state.label) for e in events]
+
+
+@needs_netns
+def test_hil_run_live_view_across_the_namespaces_and_scheduled_transitions(tmp_path):
+    """The HIL bench in one run: realtime, --netns, the live view (its server in the
+    host's namespace, its DDS reader on the plant's side: a WebSocket client here receives
+    the run), and the controller deactivated at 3 s and activated again at 4.5 s of
+    simulation time by --transition, across the link. The bag holds both transitions, the
+    commands are zeros over a stretch after 3 s (and only then) and the law's forces
+    before and after it; the launcher reports every process's exit code 0."""
+    import re
+    import threading
+
+    import numpy as np
+
+    from rail_bringup.live_client import FoxgloveClient
+    from rail_core.control.controller_file import save_controller, static_gain_controller
+    Dc = np.zeros((4, 8))
+    for j, i in enumerate((0, 1, 4, 5)):
+        Dc[j, i] = -1500.0
+    ctl = save_controller(static_gain_controller(Dc), tmp_path / 'gain.json')
+    bag = tmp_path / 'hil.mcap'
+    p = _launcher('--netns', '--live', '--live-port', '0', '--mode', 'realtime',
+                  '--duration', '7', '--run-in', '0', '--controller', str(ctl),
+                  '--bag', str(bag), '--transition', '3:deactivate',
+                  '--transition', '4.5:activate', stderr=subprocess.STDOUT)
+    lines, got = [], {}
+    client = None
+    try:
+        lines += _wait_line(p, r'\[live\] Foxglove WebSocket: ws://127\.0\.0\.1:(\d+)', 300)
+        port = int(re.search(r'ws://127\.0\.0\.1:(\d+)', lines[-1]).group(1))
+        # the rest of the output read meanwhile (a full pipe would stall the nodes)
+        reader = threading.Thread(target=lambda: lines.extend(p.stdout), daemon=True)
+        reader.start()
+        client = FoxgloveClient('127.0.0.1', port, timeout_s=1.0)
+        channels = client.wait_for_channels(['/rail/measurements'], 60)
+        client.subscribe([channels['/rail/measurements']['id']])
+        t_end = time.monotonic() + 600
+        while p.poll() is None and time.monotonic() < t_end:
+            try:
+                kind, msg = client.recv()
+            except (TimeoutError, OSError):
+                continue
+            except ConnectionError:
+                break
+            if kind == 'message':
+                got.setdefault('t_s', []).append(json.loads(msg[2])['t_s'])
+        p.wait(120)
+        reader.join(30)
+    finally:
+        if client is not None:
+            client.close()
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    out = ''.join(lines)
+    assert p.returncode == 0, out[-3000:]
+    assert re.search(r'exit codes: sim 0, controller 0, recorder 0, live 0, transitions 0',
+                     out), out[-3000:]
+    assert re.search(r'/rail_controller: at t = 3(\.\d+)? s: deactivate: active -> inactive',
+                     out) and re.search(r'at t = 4\.5\d* s: activate: inactive -> active',
+                                        out), out[-3000:]
+    assert 'netns: namespaces and veth removed' in out and not _our_namespaces(p.pid)
+    # the live view served the plant side's measurements to this namespace, over the run
+    t_live = np.array(got.get('t_s', []))
+    assert t_live.size > 100 and t_live.max() > 5.0, t_live[-5:]
+    # configure, activate by the launcher; then deactivate, activate (each passes through
+    # its transition state)
+    assert _transitions(bag)[-4:] == [('active', 'deactivating'), ('deactivating', 'inactive'),
+                                      ('inactive', 'activating'), ('activating', 'active')], \
+        _transitions(bag)
+    cmd = _read_bag(bag)[0]['/rail/actuator_forces_stamped']
+    stamps = np.array([c[1] for c in cmd]) * 1e-9
+    zero = np.array([np.all(c[2] == 0.0) for c in cmd])
+    # zeros only from the deactivation (after 3 s) to the activation (after 4.5 s)
+    assert not np.any(zero[(stamps > 0.5) & (stamps < 3.0)])
+    first = np.flatnonzero(zero & (stamps >= 3.0))
+    assert first.size, 'no zero command after the deactivation'
+    back = np.flatnonzero(~zero[first[0]:])       # the law back: the stretch's end
+    assert back.size, 'the law did not resume after the activation'
+    i0, i1 = first[0], first[0] + back[0]
+    s0, s1 = stamps[i0], stamps[i1]
+    # zeros answer every sample of the stretch; the law resumes once activated (the
+    # activation is asked for at 4.5 s) and answers with forces again, until the run's
+    # end (where the controller's watchdog ramps to zero once the stream stops)
+    assert s1 > 4.5 - 0.05 and s1 - s0 >= 0.5 and i1 - i0 >= 0.9 * (s1 - s0) * 1e3, (s0, s1)
+    on = ~zero[(stamps > s1) & (stamps < 6.9)]
+    assert on.size > 500 and np.all(on), 'zeros after the activation'

@@ -4,7 +4,7 @@ Usage (``ros2_ws/launch.sh`` calls this)::
 
     python -m rail_bringup.launcher [--mode realtime|lockstep] [--duration S] [--run-in S]
         [--params FILE] [--controller FILE] [--passive] [--bag PATH] [--no-record]
-        [--live [--live-port PORT]]
+        [--live [--live-port PORT]] [--transition AT:TRANSITION ...]
         [--netns [--link-down AT:SECONDS ...]]
 
 Each node runs as ``<venv python> -m <module> --ros-args --params-file ... -p ...``; the
@@ -35,6 +35,12 @@ file the controller refuses fails the run there, with the controller's reason.
 controller in another, joined by a veth pair (the two computers of a HIL bench; DDS over
 UDP between them): :mod:`rail_bringup.netns`. It needs root and iproute2's ``ip``.
 ``--link-down AT:SECONDS`` takes that link down at simulation time AT for SECONDS.
+
+``--transition AT:TRANSITION`` (``deactivate`` or ``activate``, repeatable) drives the
+controller's lifecycle at simulation time AT (``python -m rail_bringup.lifecycle
+AT:TRANSITION ...`` on the controller's host, started with the simulator): the active
+suspension switched off and on again while the train runs. A transition that fails ends
+the run (exit 1).
 """
 from __future__ import annotations
 
@@ -57,6 +63,7 @@ from rail_core.control.controller_file import save_controller, zero_controller
 from rail_core.signals import CONTROLLER_TRANSITION_EVENT
 from rail_bringup import dds_profile, live
 from rail_bringup import netns
+from rail_bringup.lifecycle import parse_timed_command
 from rail_msgs_py.params import ParamsFileError, check_params_files
 from rail_recorder.recorder_node import SCHEMA as RECORDER_SCHEMA
 from rail_sim_node.params import SCHEMA as SIM_SCHEMA
@@ -66,6 +73,8 @@ __all__ = ['main', 'build_commands', 'params_dir', 'stop_process', 'catches_stop
            'EXIT_DEGRADED', 'EXIT_INTERRUPTED', 'verdict']
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+#: what ``--transition`` may schedule (the others end the controller's run)
+SCHEDULED_TRANSITIONS = ('deactivate', 'activate')
 SCHEMAS = {'rail_sim': SIM_SCHEMA, 'rail_controller': CONTROLLER_SCHEMA,
            'rail_recorder': RECORDER_SCHEMA}
 EXIT_CODES = f'''exit codes (the last line says the same: "[launch] result: ..."):
@@ -211,6 +220,10 @@ def build_commands(args, controller_file: str, bag: str | None,
     if bag:
         cmds['recorder'] = [py, '-m', 'rail_recorder.recorder_node', '--ros-args', *pf,
                             '-p', f'output:={bag}']
+    if getattr(args, 'transition', None):
+        # --transition: scheduled by simulation time, from the controller's host
+        cmds['transitions'] = [py, '-m', 'rail_bringup.lifecycle', '--node',
+                               '/rail_controller', '--timeout', '60', *args.transition]
     live_cmd = live.command(args, sim_rate_hz(sections))      # --live: the live view
     if live_cmd:
         cmds['live'] = live_cmd
@@ -244,6 +257,11 @@ def _parse_args(argv):
     ap.add_argument('--link-down', action='append', default=[], metavar='AT:SECONDS',
                     help='with --netns: the link down at simulation time AT (from 0, the '
                     'run-in included) for SECONDS (repeatable)')
+    ap.add_argument('--transition', action='append', default=[],
+                    metavar='AT:TRANSITION',
+                    help="the controller's lifecycle transition TRANSITION (deactivate, "
+                    'activate) at simulation time AT (from 0, the run-in included; '
+                    'repeatable, in the order of their times)')
     args = ap.parse_args(argv)
     if args.link_down and not args.netns:
         ap.error('--link-down needs --netns')
@@ -258,12 +276,35 @@ def _parse_args(argv):
         ap.error(str(exc))
     if args.duration <= 0:
         ap.error('--duration must be positive')
+    check_transitions(ap, args.transition, args.duration + (
+        SIM_SCHEMA['run_in_s'].default if args.run_in is None else args.run_in))
     if args.params and not Path(args.params).is_file():
         ap.error(f'--params {args.params}: no such file')
     if args.controller and not Path(args.controller).is_file():
         ap.error(f'--controller {args.controller}: no such file')
     live.check_arguments(ap, args)
     return args
+
+
+def check_transitions(ap: argparse.ArgumentParser, items: list, end_s: float) -> None:
+    """``ap.error`` (one line, exit 2) unless every ``--transition`` is AT:TRANSITION
+    with a deactivate or activate, at times that do not go back, before the run's end
+    ``end_s`` (simulation time)."""
+    times = []
+    for item in items:
+        try:
+            at, what = parse_timed_command(item)
+        except ValueError as exc:
+            ap.error(f'--transition {exc}')
+        if at is None or what not in SCHEDULED_TRANSITIONS:
+            ap.error(f'--transition {item!r}: give AT:TRANSITION, TRANSITION one of '
+                     f"{', '.join(SCHEDULED_TRANSITIONS)} (e.g. 6:deactivate)")
+        if at >= end_s:
+            ap.error(f'--transition {item}: at or after the end of the run ({end_s:g} s '
+                     'of simulation time, the run-in included)')
+        times.append(at)
+    if times != sorted(times):
+        ap.error('--transition: give them in the order of their times')
 
 
 def _controller_file(args, directory: str, rate_hz: float = 1000.0) -> str:
@@ -302,7 +343,9 @@ def _wait_for_run(procs: dict[str, subprocess.Popen], args,
     while not interrupted():
         if procs['sim'].poll() is not None:
             return 0
-        dead = [n for n, p in procs.items() if n != 'sim' and p.poll() is not None]
+        # the scheduled transitions end when done; only a failed one ends the run
+        dead = [n for n, p in procs.items() if n != 'sim' and p.poll() is not None
+                and not (n == 'transitions' and p.returncode == 0)]
         if dead:
             _log(f'{", ".join(dead)} exited early (code '
                  f'{[procs[n].returncode for n in dead]}): stopping the run')
@@ -412,7 +455,7 @@ def _run(args, sections: dict, tmp: Path) -> tuple[int, str]:
         hosts.start_faults(env)
         # recorder and controller first, so the simulator finds its subscribers, and the
         # controller active before the simulator's first sample
-        for name in ('live', 'recorder', 'controller', 'lifecycle', 'sim'):
+        for name in ('live', 'recorder', 'controller', 'lifecycle', 'sim', 'transitions'):
             if name == 'lifecycle':
                 cmd, penv = hosts.wrap('controller', cmds[name], env)
                 code = _bring_up(cmd, penv, procs['controller'], lambda: interrupted)
@@ -432,7 +475,7 @@ def _run(args, sections: dict, tmp: Path) -> tuple[int, str]:
         if interrupted:
             _log('interrupted: stopping')
         results = {}
-        for name in ('sim', 'controller', 'recorder', 'live'):
+        for name in ('sim', 'controller', 'recorder', 'live', 'transitions'):
             if name in procs:
                 results[name] = stop_process(procs[name], name)
         _log('exit codes: ' + ', '.join(f'{n} {c}' for n, c in results.items()))

@@ -3,15 +3,18 @@
 Usage::
 
     python -m rail_bringup.lifecycle [--node /rail_controller] [--timeout S]
-        [--wait-subscribers N] [--file FILE] COMMAND [COMMAND ...]
+        [--wait-subscribers N] [--file FILE] [AT:]COMMAND [[AT:]COMMAND ...]
 
 COMMAND is ``get`` (print the state), ``list`` (the transitions available from it) or a
 transition: ``configure``, ``activate``, ``deactivate``, ``cleanup``, ``shutdown``.
 Several run in order (``configure activate``), each printed as one line
 ``/rail_controller: configure: unconfigured -> inactive``; the first that fails ends the
-command. It talks to the node's standard services (``<node>/get_state``,
-``<node>/change_state``, ``<node>/get_available_transitions``), as ``ros2 lifecycle``
-does on a full ROS install.
+command. ``AT:COMMAND`` waits until the run's simulation time (the stamp of
+``/rail/measurements``, from 0, the run-in included) reaches AT seconds first
+(``6:deactivate 7.5:activate``: the active suspension off for 1.5 s of the run; the
+launcher's ``--transition``); the times may not go back. It talks to the node's
+standard services (``<node>/get_state``, ``<node>/change_state``,
+``<node>/get_available_transitions``), as ``ros2 lifecycle`` does on a full ROS install.
 
 ``configure`` of a node that is inactive (configured) cleans it up first, so that it
 loads its controller file again; with ``--file FILE`` the node's ``controller_file``
@@ -26,13 +29,15 @@ its ``/diagnostics``, where the controller says why), exit code 1.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
-from typing import List, Optional
+from typing import List, Optional, Tuple
 
 __all__ = ['main', 'LifecycleClient', 'LifecycleError', 'TRANSITIONS', 'COMMANDS',
-           'EXIT_OK', 'EXIT_FAILED', 'EXIT_BAD_INPUT', 'EXIT_INTERRUPTED']
+           'EXIT_OK', 'EXIT_FAILED', 'EXIT_BAD_INPUT', 'EXIT_INTERRUPTED',
+           'parse_timed_command']
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 TRANSITIONS = ('configure', 'activate', 'deactivate', 'cleanup', 'shutdown')
@@ -50,6 +55,25 @@ EXIT_CODES = f'''exit codes:
 
 class LifecycleError(Exception):
     """A transition or a request that did not succeed (the message says why)."""
+
+
+def parse_timed_command(text: str) -> Tuple[Optional[float], str]:
+    """``'AT:COMMAND'`` -> ``(AT, COMMAND)``, ``'COMMAND'`` -> ``(None, COMMAND)``;
+    ValueError with the reason for an unknown command or a time that is not a finite
+    number >= 0."""
+    at_text, sep, command = text.rpartition(':')
+    at = None
+    if sep:
+        try:
+            at = float(at_text)
+        except ValueError:
+            raise ValueError(f'{text!r}: the time before the colon must be a number of '
+                             'seconds') from None
+        if not (math.isfinite(at) and at >= 0):
+            raise ValueError(f'{text!r}: the time must be a finite number of seconds >= 0')
+    if command not in COMMANDS:
+        raise ValueError(f"unknown command {command!r} (one of {', '.join(COMMANDS)})")
+    return at, command
 
 
 class LifecycleClient:
@@ -73,6 +97,27 @@ class LifecycleClient:
         self._event_readers: Optional[int] = None   # as the node's own diagnostics say
         self._clients = {}
         self._diag_sub = self._subscribe_diagnostics()
+        self._sim_sub = None
+        self.sim_time_ns: Optional[int] = None    # the newest measurement's stamp
+
+    def wait_sim_time(self, at_s: float) -> None:
+        """Wait (without a time limit: a run may be long) until a measurement stamped at
+        or after ``at_s`` seconds of simulation time arrived."""
+        if self._sim_sub is None:
+            from rclpy.qos import qos_profile_sensor_data
+            from sensor_msgs.msg import JointState
+            from rail_bringup.netns import stamp_ns_of
+            from rail_msgs_py import topics as tp
+
+            def on_measurement(data: bytes) -> None:
+                self.sim_time_ns = max(self.sim_time_ns or 0, stamp_ns_of(data))
+            # best effort, keep last: a reader that never paces the loop
+            self._sim_sub = self.node.create_subscription(
+                JointState, tp.MEASUREMENTS, on_measurement, qos_profile_sensor_data,
+                raw=True)
+        at_ns = int(round(at_s * 1e9))
+        while (self.sim_time_ns or 0) < at_ns:
+            self.spin_until(lambda: (self.sim_time_ns or 0) >= at_ns, 1.0)
 
     def _subscribe_diagnostics(self):
         from diagnostic_msgs.msg import DiagnosticArray
@@ -214,12 +259,19 @@ def _parse_args(argv):
                     help='before the first transition, wait for N subscribers of '
                     '<node>/transition_event (a recorder)')
     ap.add_argument('--file', help='configure: set controller_file to FILE first')
-    ap.add_argument('commands', nargs='+', metavar='COMMAND',
-                    help=f"one or more of {', '.join(COMMANDS)}")
+    ap.add_argument('commands', nargs='+', metavar='[AT:]COMMAND',
+                    help=f"one or more of {', '.join(COMMANDS)}; AT: at simulation time "
+                    'AT s')
     args = ap.parse_args(argv)
-    bad = [c for c in args.commands if c not in COMMANDS]
-    if bad:
-        ap.error(f"unknown command {bad[0]!r} (one of {', '.join(COMMANDS)})")
+    try:
+        args.timed = [parse_timed_command(c) for c in args.commands]
+    except ValueError as exc:
+        ap.error(str(exc))
+    times = [at for at, _ in args.timed if at is not None]
+    if times != sorted(times):
+        ap.error(f'the times go back ({", ".join(f"{t:g}" for t in times)}): give the '
+                 'commands in the order of their times')
+    args.commands = [c for _, c in args.timed]
     if not args.timeout > 0:
         ap.error('--timeout must be positive')
     if args.wait_subscribers < 0:
@@ -241,18 +293,22 @@ def _file_for_node(path: str) -> str:
 def _run(client: LifecycleClient, args) -> None:
     if args.wait_subscribers:
         client.wait_subscribers(args.wait_subscribers)
-    for command in args.commands:
+    for at, command in args.timed:
+        head = f'{client.name}: '
+        if at is not None:
+            client.wait_sim_time(at)
+            head += f'at t = {client.sim_time_ns / 1e9:g} s: '
         if command == 'get':
-            print(f'{client.name}: {client.state()}', flush=True)
+            print(f'{head}{client.state()}', flush=True)
         elif command == 'list':
             state = client.state()
             options = client.available()
-            print(f'{client.name}: {state}; available: ' +
+            print(f'{head}{state}; available: ' +
                   (', '.join(t for t, _, _ in options) or 'none'), flush=True)
         else:
             if command == 'configure':
                 if client.state() == 'inactive':
-                    print(f'{client.name}: {client.change("cleanup")}', flush=True)
+                    print(f'{head}{client.change("cleanup")}', flush=True)
                 if args.file is not None:
                     state = client.state()
                     if state != 'unconfigured':
@@ -260,8 +316,8 @@ def _run(client: LifecycleClient, args) -> None:
                         raise LifecycleError(f'{client.name}: cannot configure from {state}'
                                              + hint)
                     client.set_controller_file(_file_for_node(args.file))
-                    print(f'{client.name}: controller_file := {args.file}', flush=True)
-            print(f'{client.name}: {client.change(command)}', flush=True)
+                    print(f'{head}controller_file := {args.file}', flush=True)
+            print(f'{head}{client.change(command)}', flush=True)
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -70,6 +70,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
+from rail_bringup.netns import NetnsError, enter_namespace
 from rail_core.comfort import check_sample_rate, ride_index_wz
 from rail_msgs_py import channels as ch
 from rail_msgs_py import topics as tp
@@ -458,9 +459,6 @@ def check_arguments(ap: argparse.ArgumentParser, args) -> None:
     """``ap.error`` (one line, exit 2) for a live view that cannot run as asked."""
     if not args.live:
         return
-    if getattr(args, 'netns', False):
-        ap.error('--live with --netns: not supported (the live view would listen inside '
-                 "the plant's network namespace)")
     try:
         check_port('127.0.0.1', args.live_port)
     except ValueError as exc:
@@ -515,6 +513,10 @@ def _parse_args(argv):
                     'sample)')
     ap.add_argument('--nice', type=int, default=10, help='niceness of the process '
                     '(default 10: below the loop)')
+    ap.add_argument('--netns', metavar='NAME',
+                    help='listen in the namespace the process starts in, then read the '
+                    "run's DDS traffic in the network namespace NAME (a --netns run's plant "
+                    'side; needs root)')
     ap.add_argument('--write-layout', metavar='PATH',
                     help='write the Foxglove layout (JSON) to PATH and exit')
     args = ap.parse_args(argv)
@@ -542,12 +544,16 @@ def main(argv=None) -> int:
     every = 1 if args.forward_hz == 0 else max(1, int(round(args.rate_hz / args.forward_hz)))
     foxglove.set_log_level('WARNING')
     context = rclpy.Context()
-    rclpy.init(args=[], context=context,
-               signal_handler_options=SignalHandlerOptions.NO)
     server = live = None
     try:
         server = foxglove.start_server(name='rail live view', host=args.host, port=args.port,
                                        capabilities=[foxglove.Capability.Time])
+        if args.netns:
+            # the server's socket and threads stay in this namespace; rclpy's context and
+            # DDS participant, made below, and their threads are the plant side's
+            enter_namespace(args.netns)
+        rclpy.init(args=[], context=context,
+                   signal_handler_options=SignalHandlerOptions.NO)
         live = LiveNode(context, args.rate_hz, args.window_s, args.wz_hz, every)
         live.broadcast_time(server)
         set_niceness(args.nice, live.node.get_logger())
@@ -558,6 +564,9 @@ def main(argv=None) -> int:
         spin_until(executor, lambda: bool(stops), context=context, freeze=False)
     except KeyboardInterrupt:
         pass
+    except NetnsError as exc:
+        print(f'rail_bringup.live: error: {exc}', file=sys.stderr, flush=True)
+        return 2
     finally:
         stops.ignore_further()
         if live is not None:

@@ -54,13 +54,13 @@ from rail_bringup.dds_profile import udp_only_env, udp_only_xml
 
 __all__ = ['Link', 'Hosts', 'Outage', 'NetnsError', 'unavailable_reason', 'profile_xml',
            'remove_stale', 'parse_outage', 'check_outages', 'SIDES', 'NODE_SIDE',
-           'LINK_STATUS_NAME']
+           'LINK_STATUS_NAME', 'enter_namespace']
 
 SIDES = ('plant', 'controller')
 #: Which host each launcher process runs on (the lifecycle client drives the controller
 #: from its own host; the live view watches the plant's topics).
 NODE_SIDE = {'sim': 'plant', 'recorder': 'plant', 'live': 'plant', 'controller': 'controller',
-             'lifecycle': 'controller'}
+             'lifecycle': 'controller', 'transitions': 'controller'}
 _NS_RE = re.compile(r'^rail-(\d+)(?:x\d+)?-(plant|controller)$')
 #: Participants per side the discovery announcements reach (Fast DDS's port range).
 MAX_PARTICIPANTS_PER_SIDE = 8
@@ -101,6 +101,31 @@ def namespaces() -> List[str]:
     """The named network namespaces (``ip netns list``)."""
     r = _ip('netns', 'list', check=False)
     return [line.split()[0] for line in r.stdout.splitlines() if line.strip()]
+
+
+_CLONE_NEWNET = 0x40000000
+
+
+def enter_namespace(name: str) -> None:
+    """Move the calling thread into the named network namespace ``name`` (``setns`` on
+    ``/run/netns/NAME``, as ``ip netns exec`` does for a whole process). Sockets made
+    before keep their namespace, threads started after inherit the new one: a process
+    that listens here first and then enters ``name`` serves, in this namespace, what it
+    reads in the other (the live view of a --netns run). NetnsError with the reason."""
+    import ctypes
+    path = f'/run/netns/{name}'
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+    except OSError as exc:
+        raise NetnsError(f'network namespace {name!r}: {exc.strerror} ({path})') from None
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.setns(fd, _CLONE_NEWNET) != 0:
+            err = ctypes.get_errno()
+            raise NetnsError(f'cannot enter network namespace {name!r}: '
+                             f'{os.strerror(err)}')
+    finally:
+        os.close(fd)
 
 
 @dataclass(frozen=True)
@@ -445,6 +470,11 @@ class Hosts:
         if not self.enabled:
             return cmd, env
         side = NODE_SIDE[name]
+        if name == 'live':
+            # listens in the host's namespace (a viewer on this machine reaches it), reads
+            # DDS in the plant's: it enters that namespace itself after listening
+            return [*cmd, '--netns', self.link.ns(side)], self.link.env(side, env,
+                                                                        self.directory)
         return self.link.command(side, cmd), self.link.env(side, env, self.directory)
 
     def start_faults(self, env: Dict[str, str]) -> None:
