@@ -1403,6 +1403,7 @@ def test_realtime_step_waits_for_its_answer_within_the_grace_only(ros_ctx, monke
         node._tick()                                   # the next tick, past that grace
         assert node.plant.k == 7 and node._published_k == 7 and not node._waiting
         assert node.counts['answered_late'] == 3
+        assert node.counts['answer_waits'] == 3        # steps 2 -> 3, 3 -> 4, 6 -> 7
     finally:
         node.destroy_node()
     strict = make(0.0)

@@ -8,7 +8,8 @@ Publishes (stamp = the sample's simulation time ``t_k = k dt``)
     then at every whole second of simulation time),
     ``/diagnostics`` (~2 Hz: steps, passive steps and why, invalid/late commands,
     ``fresh_answer_share`` (realtime: the share of steps that applied the answer to the
-    sample just before them), ``planned_samples``, ``run_in_s``,
+    sample just before them), ``answer_waits`` (realtime: steps that waited for a late
+    answer, see ``answer_grace``), ``planned_samples``, ``run_in_s``,
     actuator limit counts, measurement-to-command latency, real-time factor).
     Measurements always; the comfort accelerations, plant forces, ``/clock`` and preview
     only while something subscribes to them (a recorder, a plot, a ``use_sim_time``
@@ -155,7 +156,8 @@ class SimNode(RailNode):
         self.counts = {'steps': 0, 'passive_steps': 0, 'invalid_commands': 0,
                        'late_commands': 0, 'stale_events': 0, 'resends': 0,
                        'lockstep_timeouts': 0, 'late_steps': 0, 'overruns': 0,
-                       'answered_in_time': 0, 'answered_late': 0, 'publish_waits': 0}
+                       'answered_in_time': 0, 'answered_late': 0, 'publish_waits': 0,
+                       'answer_waits': 0}
         self.last_invalid_reason = ''
         self._pub_time = np.full(_RING, np.nan)
         self._pub_log: List[tuple] = []          # (k, monotonic time) of each sample
@@ -414,6 +416,7 @@ class SimNode(RailNode):
                 if self._grace and now < grace_end and not (
                         fresh or waited or self.passive_reason or self.cmd_u is None):
                     self._waiting = True
+                    self.counts['answer_waits'] += 1
                     self.grace_timer.reset()
                     return
                 waited = False
