@@ -404,8 +404,9 @@ class SimNode(RailNode):
         active, waits for it until ``answer_grace`` of a period past its due time (the
         answer arriving, or the grace timer, calls this again); ``waited``: the wait is
         over, step with what there is."""
-        self._waiting = False
-        self.grace_timer.cancel()
+        if self._waiting:
+            self._waiting = False
+            self.grace_timer.cancel()
         while self._due > 0:
             if self._published_k == self.plant.k:
                 # sample k is out: step k -> k+1 with the newest command (the answer to
