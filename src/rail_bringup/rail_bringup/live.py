@@ -3,7 +3,7 @@
 Usage (``ros2_ws/launch.sh --live`` starts it beside the other nodes)::
 
     python -m rail_bringup.live [--host 127.0.0.1] [--port 8765] [--rate-hz 1000]
-        [--window-s 10] [--wz-hz 1] [--forward-hz 250] [--nice 10]
+        [--window-s 10] [--wz-hz 1] [--forward-hz 250] [--nice 10] [--netns NAME]
     python -m rail_bringup.live --write-layout ros2_ws/foxglove_layout.json
 
 An rclpy node of its own, in a process of its own, subscribes to the run's topics and
@@ -11,6 +11,9 @@ serves them with the ``foxglove-sdk`` WebSocket server (``foxglove.start_server`
 address it listens on is printed as ``[live] Foxglove WebSocket: ws://HOST:PORT``, port 0
 takes a free one). Foxglove's "Open connection" -> "Foxglove WebSocket" connects to it; the
 layout :func:`layout` (shipped as ``ros2_ws/foxglove_layout.json``) plots every channel.
+``--netns NAME`` (the launcher's ``--live --netns``): the server listens in the namespace
+the process starts in, then the process enters the network namespace NAME (the plant's)
+and makes its DDS participant there (:func:`rail_bringup.netns.enter_namespace`).
 
 Channels (JSON; every message carries ``stamp`` {sec, nsec} and ``t_s``, the sample's
 simulation time, which is also the message's log time)
