@@ -551,7 +551,7 @@ def test_hil_run_live_view_across_the_namespaces_and_scheduled_transitions(tmp_p
                   '--duration', '7', '--run-in', '0', '--controller', str(ctl),
                   '--bag', str(bag), '--transition', '3:deactivate',
                   '--transition', '4.5:activate', stderr=subprocess.STDOUT)
-    lines, got = [], {}
+    lines, t_live = [], []
     client = None
     try:
         lines += _wait_line(p, r'\[live\] Foxglove WebSocket: ws://127\.0\.0\.1:(\d+)', 300)
@@ -566,12 +566,12 @@ def test_hil_run_live_view_across_the_namespaces_and_scheduled_transitions(tmp_p
         while p.poll() is None and time.monotonic() < t_end:
             try:
                 kind, msg = client.recv()
-            except (TimeoutError, OSError):
+            except TimeoutError:
                 continue
-            except ConnectionError:
+            except OSError:                   # the server went (ConnectionError among them)
                 break
             if kind == 'message':
-                got.setdefault('t_s', []).append(json.loads(msg[2])['t_s'])
+                t_live.append(json.loads(msg[2])['t_s'])
         p.wait(120)
         reader.join(30)
     finally:
@@ -589,7 +589,7 @@ def test_hil_run_live_view_across_the_namespaces_and_scheduled_transitions(tmp_p
                                         out), out[-3000:]
     assert 'netns: namespaces and veth removed' in out and not _our_namespaces(p.pid)
     # the live view served the plant side's measurements to this namespace, over the run
-    t_live = np.array(got.get('t_s', []))
+    t_live = np.array(t_live)
     assert t_live.size > 100 and t_live.max() > 5.0, t_live[-5:]
     # configure, activate by the launcher; then deactivate, activate (each passes through
     # its transition state)

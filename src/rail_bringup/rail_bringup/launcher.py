@@ -267,17 +267,17 @@ def _parse_args(argv):
         ap.error('--link-down needs --netns')
     if args.run_in is not None and not (args.run_in >= 0 and args.run_in < float('inf')):
         ap.error(f'--run-in must be a finite number >= 0, got {args.run_in}')
+    # AT is simulation time (stamps from 0): the run lasts the run-in plus --duration
+    end_s = args.duration + (SIM_SCHEMA['run_in_s'].default if args.run_in is None
+                             else args.run_in)
     try:
-        # AT is simulation time (stamps from 0): the run lasts the run-in plus --duration
         args.outages = netns.check_outages(
-            [netns.parse_outage(t) for t in args.link_down], args.duration + (
-                SIM_SCHEMA['run_in_s'].default if args.run_in is None else args.run_in))
+            [netns.parse_outage(t) for t in args.link_down], end_s)
     except ValueError as exc:
         ap.error(str(exc))
     if args.duration <= 0:
         ap.error('--duration must be positive')
-    check_transitions(ap, args.transition, args.duration + (
-        SIM_SCHEMA['run_in_s'].default if args.run_in is None else args.run_in))
+    check_transitions(ap, args.transition, end_s)
     if args.params and not Path(args.params).is_file():
         ap.error(f'--params {args.params}: no such file')
     if args.controller and not Path(args.controller).is_file():

@@ -116,8 +116,7 @@ class LifecycleClient:
                 JointState, tp.MEASUREMENTS, on_measurement, qos_profile_sensor_data,
                 raw=True)
         at_ns = int(round(at_s * 1e9))
-        while (self.sim_time_ns or 0) < at_ns:
-            self.spin_until(lambda: (self.sim_time_ns or 0) >= at_ns, 1.0)
+        self.spin_until(lambda: (self.sim_time_ns or 0) >= at_ns, math.inf)
 
     def _subscribe_diagnostics(self):
         from diagnostic_msgs.msg import DiagnosticArray

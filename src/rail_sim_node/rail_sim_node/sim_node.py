@@ -184,9 +184,11 @@ class SimNode(RailNode):
         self._grace = float(self.p['answer_grace']) if self.mode == 'realtime' else 0.0
         self._due = 0                               # samples due, not yet published
         self._waiting = False
-        self.grace_timer = self.create_timer(max(self._grace, 0.01) / self.p['rate_hz'],
-                                             self._grace_over)
-        self.grace_timer.cancel()
+        self.grace_timer = None
+        if self._grace:
+            self.grace_timer = self.create_timer(self._grace / self.p['rate_hz'],
+                                                 self._grace_over)
+            self.grace_timer.cancel()
         if self.mode == 'lockstep':
             self.timer.cancel()
             self.create_timer(0.02, self._supervise)
@@ -412,10 +414,10 @@ class SimNode(RailNode):
                 # sample k is out: step k -> k+1 with the newest command (the answer to
                 # sample k itself when it came back in time)
                 fresh = self.cmd_stamp_ns == self.plant.k * self.dt_ns
-                grace_end = self._clock_t0 + (self.plant.k + 1 + self._grace) * \
-                    self.dt_ns * 1e-9
-                if self._grace and now < grace_end and not (
-                        fresh or waited or self.passive_reason or self.cmd_u is None):
+                if self._grace and not (fresh or waited or self.passive_reason or
+                                        self.cmd_u is None) and \
+                        now < self._clock_t0 + (self.plant.k + 1 + self._grace) * \
+                        self.dt_ns * 1e-9:
                     self._waiting = True
                     self.counts['answer_waits'] += 1
                     self.grace_timer.reset()
@@ -433,7 +435,7 @@ class SimNode(RailNode):
 
     def _grace_over(self) -> None:
         if self._waiting and not self.done:
-            self._run_due(time.monotonic(), waited=True)
+            self._run_due(time.monotonic(), waited=True)      # cancels the timer
         else:
             self.grace_timer.cancel()
 

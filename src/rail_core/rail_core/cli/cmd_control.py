@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import math
 import re
@@ -187,7 +186,7 @@ def _design(args) -> int:
     except ValueError as exc:
         raise CliError(f'--weights: {exc}') from None
     try:
-        if 'progress' in inspect.signature(method.design).parameters:
+        if method.iterative:
             # a design that iterates (target-lqg's dual ascent) shows its progress
             with Progress.auto(1, args.method, quiet=args.json) as bar:
                 def step(k, n, worst):

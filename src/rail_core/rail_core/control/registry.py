@@ -124,12 +124,16 @@ class DesignMethod:
     options : mapping
         The keys of its options (a ``rail design --weights`` file) with what each means and
         its default; any other key is refused (:func:`check_options`).
+    iterative : bool
+        True for a design that iterates and takes ``progress=callable(k, n, worst)``
+        (``rail design`` shows its progress).
     """
     name: str
     design: Callable[[dict, float], Controller]
     description: str
     bound: bool = False
     options: Mapping[str, str] = field(default_factory=dict)
+    iterative: bool = False
 
 
 _TABLE = (
@@ -166,7 +170,8 @@ _TABLE = (
                  'ascent; a positive dual proves the targets out of reach); preview delay '
                  'line and alignment in the track model; Kalman filter on the 8 '
                  'measurements (realisable)',
-                 options=_with_defaults(_TARGET_LQG_OPTIONS, TARGET_LQG_DEFAULTS)),
+                 options=_with_defaults(_TARGET_LQG_OPTIONS, TARGET_LQG_DEFAULTS),
+                 iterative=True),
     DesignMethod('perfect-ff-bound', design_perfect_ff_bound,
                  'NOT REALISABLE upper bound: preview H2 that reads the TRUE track inputs at '
                  'every wheelset (thesis Section 9.3.3)', bound=True,

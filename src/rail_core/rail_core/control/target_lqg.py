@@ -72,10 +72,10 @@ PEAK_FACTOR = 3.0
 #: command held at its rate limit leaves the controller's own copy of the command behind
 RATE_PEAK_FACTOR = 6.0
 #: design options (``rail design --method target-lqg --weights``).  The delay line: second
-#: order Pade sections of 1.11 m of track (42 states per channel for the 21.6 m from the
-#: first to the last wheelset, phase error at 5 Hz and 160 km/h 0.006 rad); the Kalman
-#: filter's fictitious force noise of 300 N keeps the loop stable on the high-fidelity
-#: model and with full payload, which the exact-model filter does not.
+#: order Pade sections of 1.11 m of track (fewer states than first-order ones for the same
+#: phase error, see observer._pade_section); the Kalman filter's fictitious force noise of
+#: 300 N keeps the loop stable on the high-fidelity model and with full payload, which the
+#: exact-model filter does not.
 TARGET_LQG_DEFAULTS = dict(speed_kmh=200.0, scenario='parallel', payload='empty',
                            spectrum='erri-high', wz_positions=0.75, wz_comfort_points=0.85,
                            deflection=1.0, force_limit_n=37e3, rate_limit_n_per_s=2e6,
