@@ -120,6 +120,46 @@ def test_limited_closed_loop_is_the_textbook_loop_in_any_chunking(monkeypatch, c
     np.testing.assert_allclose(Y, Yr, rtol=1e-9, atol=1e-9 * np.abs(Yr).max())
 
 
+#: the 160 km/h design of the skyhook schedule shipped before the kick check: a loop that,
+#: once kicked into its limits, stays in a warp limit cycle at about 20 Hz
+CYCLING_160 = {
+    "c_sky": [233396.25284985144, 198779.58675384524, 1004711.8944726661, 6932047.695597883],
+    "c_rel": [-3965.6260551063806, 1576.3929425747137, 4177.162828671565, 9595.38523521594],
+    "k_rel": [299049.14551889425, 387960.4425783605, 15974.488952671978, 115693.82402678962],
+    "hp_hz": 0.08504732967170628, "deriv_hz": 30.0, "c_flex": 753720.7885089851,
+    "flex_hz": 11.099980615407862, "flex_q": 2.1748754302702,
+    "c_hf": [-64642.216693180104, -44888.28867931728, 23917.10080454656, 9897.64701393062],
+    "hf_hz": 1.5502643554380517,
+    "k_hf": [-222740.83809513587, 258924.01274134486, 233792.26642589964, -230672.75970307717],
+    "hp_order": 1, "follow": 0.8436513248543692}
+
+
+def test_the_kick_finds_a_limit_cycle_and_a_loop_that_comes_to_rest():
+    """A stable linear loop that oscillates for ever at its limits after a hard kick, and
+    the same design with the warp skyhook halved, which comes to rest; and the kick drives
+    the actuators to their force limit in both."""
+    from rail_core.control.evaluation import limit_cycle_check  # noqa: F401 (public)
+    spec = EvalSpec(speed_kmh=160.0, length_m=300.0)
+    g = SkyhookGains.from_dict(CYCLING_160)
+    cycling = evaluate(design_skyhook(g), spec)
+    assert cycling['kick']['limit_cycle'] > 0.9
+    assert cycling['kick']['tail_rms_force_n'] > 0.25 * cycling['force_limit_n']
+    assert cycling['criteria']['margins']['limit_cycle'] > 0.9
+    assert not cycling['criteria']['all_met']
+    halved = SkyhookGains.from_dict(dict(CYCLING_160, c_sky=list(
+        np.array(CYCLING_160['c_sky']) * [1, 1, 1, 0.5])))
+    resting = evaluate(design_skyhook(halved), spec)
+    assert resting['limit_cycle'] == 0.0
+    # at rest the force decays: far below the limit cycle's
+    assert resting['kick']['tail_rms_force_n'] < 0.1 * cycling['kick']['tail_rms_force_n']
+    for r in (cycling, resting):
+        assert r['kick']['kick_max_force_n'] == r['force_limit_n']
+        assert r['kick']['kick_scale'] > 1
+    # the passive vehicle (a controller that never pushes) is not kicked
+    z = evaluate(zero_controller(), spec)['kick']
+    assert z['limit_cycle'] == 0.0 and z['kick_scale'] == 0.0
+
+
 def test_criteria_margin_and_objective():
     pos = {p: dict(wz_ratio=0.7, deflection_ratio=0.9) for p in
            ('front_right', 'front_left', 'rear_right', 'rear_left')}
@@ -160,6 +200,18 @@ def test_shipped_best_controllers_are_envelope_schedules_their_record_reproduces
     # and it beats the passive vehicle there on comfort, with the force within its limit
     assert r['worst']['wz_positions'] < 1 and r['worst']['wz_comfort_points'] < 1
     assert r['worst']['force'] < 1
+
+
+@pytest.mark.parametrize('name, scenario', [('best-parallel', 'parallel'),
+                                            ('best-scenario1', '1')])
+def test_shipped_schedules_come_to_rest_after_a_kick_at_every_speed(name, scenario):
+    """No design of a shipped schedule is left in a limit cycle by a hard kick (two
+    stretches of ERRI high track driven past the force limit, then silence)."""
+    ctrl = load_controller(f'ros2_ws/controllers/{name}.json')
+    for v in ctrl.schedule_speeds_kmh:
+        r = evaluate(ctrl, EvalSpec(speed_kmh=v, scenario=scenario, length_m=300.0))
+        assert r['kick']['kick_max_force_n'] == r['force_limit_n'], v
+        assert r['limit_cycle'] == 0.0, (v, r['kick'])
 
 
 def test_design_and_evaluate_cli(tmp_path, capsys):

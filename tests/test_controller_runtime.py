@@ -206,3 +206,58 @@ def test_the_default_limits_are_far_above_what_the_model_gives_on_erri_high_at_2
     lim = plausible_limits(MEASUREMENT_UNITS)
     print('peak / limit:', np.round(peak / lim, 3))
     assert np.all(peak < lim / 3), peak / lim
+
+
+def _pushing(gain=1e6):
+    """A static law whose force on GOOD is far past the 37 kN limit (every update at it)."""
+    Dc = np.zeros((4, 8))
+    for j, i in enumerate((0, 1, 4, 5)):
+        Dc[j, i] = -gain
+    return ControllerRuntime(static_gain_controller(Dc), ramp_time_s=0.0,
+                             plausible=plausible_limits(MEASUREMENT_UNITS))
+
+
+def test_the_limit_cycle_guard_trips_on_a_window_held_at_the_limits_and_restart_clears_it():
+    rt = _pushing()
+    _stream(rt, 0, 999)
+    assert rt.limit_cycle_reason == '' and rt.saturations == 999     # the window is 1000
+    _stream(rt, 999, 1000)
+    assert rt.limit_cycles == 1
+    assert rt.limit_cycle_reason.startswith('limit cycle: a force or rate limit was active '
+                                            'in 1000 of the last 1000 updates (100 %')
+    rt.halt()                                               # what the node then does
+    level, msg, values = rt.status(1.0)
+    assert level == ERROR and msg.startswith('limit cycle') and values['limit_cycles'] == 1
+    assert rt.degraded() == ['1 limit cycle(s): the forces held at their limits (the law '
+                             'stopped, forces ramped to zero)']
+    rt.restart(np.zeros(4))                                  # activated again: re-armed
+    assert rt.limit_cycle_reason == ''
+    _stream(rt, 2000, 3000)
+    assert rt.limit_cycles == 2                              # and it trips again
+
+
+def test_the_limit_cycle_guard_counts_the_timer_loop_too_and_can_be_switched_off():
+    rt = _pushing()
+    for k in range(1000):
+        rt.accept(GOOD, k * DT_NS, k * 1e-3)
+        rt.update(k * 1e-3)
+    assert rt.limit_cycles == 1
+    off = ControllerRuntime(_pushing().c, limit_cycle_window_s=0.0)
+    _stream(off, 0, 5000)
+    assert off.saturations == 5000 and off.limit_cycles == 0 and not off.limit_cycle_reason
+    for bad in (dict(limit_cycle_window_s=-1.0), dict(limit_cycle_window_s=float('nan')),
+                dict(limit_cycle_share=0.0), dict(limit_cycle_share=1.0)):
+        with pytest.raises(ValueError, match='limit_cycle'):
+            ControllerRuntime(_pushing().c, **bad)
+
+
+def test_bursts_at_the_limits_below_the_share_do_not_trip_the_guard():
+    """A rough stretch of track reaches the limits in bursts: 400 of every 1000 updates,
+    however they fall across the guard's windows, stay under its half."""
+    rt = _pushing(gain=5e4)                       # 0.5 m/s^2 -> 25 kN: within the limit
+    big = GOOD * 4                                # -> 100 kN: at the limit
+    for k in range(10_000):
+        y = big if (k + 300) % 1000 < 400 else GOOD
+        rt.step_sample(y, k * DT_NS, k * 1e-3)
+    # at the limit in every burst (its edges rate-limited too), less than half the time
+    assert 4000 <= rt.saturations < 5000 and rt.limit_cycles == 0

@@ -61,7 +61,7 @@ def test_the_condition_set_is_the_envelope():
     for name, want in expected.items():
         assert key(condition_by_name(name).spec(seed=1)) == want, name
     assert ENVELOPE_TARGETS == dict(wz_positions=0.75, wz_comfort_points=0.85,
-                                    deflection=1.0, force=1.0)
+                                    deflection=1.0, force=1.0, limit_cycle=0.0)
     assert WZ_COMFORT_POINTS == ('B1_C', 'C_C', 'B2_C')
 
 
@@ -135,6 +135,43 @@ def test_identical_specs_run_once():
     assert a['wz_positions'] == b['wz_positions']
 
 
+def test_the_spread_over_seeds_counts_the_runs_meeting_each_target(monkeypatch, capsys):
+    # crafted figures per seed: 1 meets every target, 2 misses the deflection only, 3 fails
+    # (a failed run meets nothing), 4 misses the comfort points and ties the deflection
+    good = dict(failed=False, wz_positions=0.70, wz_comfort_points=0.80, deflection=0.95,
+                force=0.3, limit_cycle=0.0, max_force_n=1e4, limits_applied=False)
+    figures = {1: good, 2: dict(good, deflection=1.2), 3: dict(failed=True, reason='boom'),
+               4: dict(good, wz_comfort_points=0.9, deflection=1.0, limit_cycle=0.5)}
+    monkeypatch.setattr(envelope, 'run_figures', lambda ctrl, spec, cache=None:
+                        dict(figures[spec.seed]))
+    r, = evaluate_envelope(zero_controller(), (1, 2, 3, 4), conditions=SUBSET[:2], **SHORT)
+    for row in r['conditions']:
+        assert (row['runs_passed'], row['runs_total']) == (1, 4)
+        assert row['met_share'] == dict(wz_positions=0.75, wz_comfort_points=0.5,
+                                        deflection=0.5, force=0.75, limit_cycle=0.5)
+    assert (r['worst']['runs_passed'], r['worst']['runs_total']) == (2, 8)
+    from rail_core.cli.envelope import print_table
+    print_table([r], (1, 2, 3, 4), None, 300.0)
+    out = capsys.readouterr().out
+    assert '| 1/4 ' in out and '| 2/8 ' in out
+    assert ('- zero: Wz positions 75 %, Wz comfort points 50 %, deflection 50 %, force 75 %, '
+            'limit cycle 50 %; every target 2/8 runs') in out
+    assert '| limit cycle ' in out
+
+
+def test_seed_lists_take_ranges():
+    from rail_core.cli import CliError
+    from rail_core.cli.envelope import MAX_SEEDS, parse_seeds
+    assert parse_seeds('21-23,30') == ([21, 22, 23, 30], None)
+    assert parse_seeds('11-13') == ([11, 12, 13], 'report')
+    assert parse_seeds('7') == ([7], None)
+    for bad in ('5-3', '1-x', '-3', '1,,2', f'0-{MAX_SEEDS}'):
+        with pytest.raises(CliError):
+            parse_seeds(bad)
+    with pytest.raises(CliError, match='a seed repeats'):
+        parse_seeds('3-5,4')
+
+
 @pytest.mark.slow
 def test_dask_gives_the_serial_numbers():
     controllers = {'best': load_controller(BEST), 'unstable': _unstable()}
@@ -199,6 +236,8 @@ def test_cli_fidelity_of_a_single_run(capsys):
     (['--envelope', '--seeds', '1,x'], "--seeds takes 'report', 'design' or track seeds"),
     (['--envelope', '--seeds', '-3'], "--seeds takes 'report', 'design' or track seeds"),
     (['--envelope', '--seeds', '2,2'], '--seeds: a seed repeats'),
+    (['--envelope', '--seeds', '40-21'], "--seeds takes 'report', 'design' or track seeds"),
+    (['--envelope', '--seeds', '0-5000'], '--seeds: 5001 seeds, at most 1000'),
     (['--envelope', '--speed', '120'], 'drop --speed'),
     (['--envelope', '--case', '2'], 'drop --case'),
     (['--envelope', '--fidelity', 'high', '--seed', '4'], 'drop --fidelity, --seed'),

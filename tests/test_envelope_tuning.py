@@ -26,9 +26,12 @@ def test_every_envelope_condition_lies_on_one_schedule_point():
 
 def test_the_objective_is_the_worst_margin_plus_a_bounded_share_of_the_others():
     worst = dict(margins=dict(wz_positions=-0.05, wz_comfort_points=0.02, deflection=0.1,
-                              force=-0.7), worst_margin=0.1)
+                              force=-0.7, limit_cycle=0.0), worst_margin=0.1)
     # 0.1 + 0.1 * (-0.02 - 0.02 ... counted down to -0.02 each) = 0.1 + 0.1 * 0.08
     assert objective(worst) == pytest.approx(0.1 + 0.1 * (-0.02 + 0.02 + 0.1 - 0.02), abs=1e-15)
+    # a limit cycle after the kick (its share of the rest at a limit) outweighs the rest
+    cycling = dict(margins=dict(worst['margins'], limit_cycle=0.98), worst_margin=0.98)
+    assert objective(cycling) > 0.98 > objective(worst)
     # failed runs rank below every evaluable candidate, fewer failures first
     one = dict(worst, worst_margin=FAILED_MARGIN, failed_runs=[dict(reason='x')])
     two = dict(one, failed_runs=[dict(reason='x')] * 2)
@@ -95,7 +98,7 @@ def test_the_h2_family_is_one_design_for_every_speed():
 
 def test_the_targets_are_the_envelopes():
     assert ENVELOPE_TARGETS == dict(wz_positions=0.75, wz_comfort_points=0.85, deflection=1.0,
-                                    force=1.0)
+                                    force=1.0, limit_cycle=0.0)
 
 
 BEST = str(__import__('pathlib').Path(__file__).resolve().parents[1] / 'ros2_ws' /

@@ -465,3 +465,43 @@ def test_the_launcher_brings_the_controller_up_and_the_bag_holds_its_transitions
     line = next(ln for ln in capsys.readouterr().out.splitlines()
                 if CONTROLLER_TRANSITION_EVENT in ln)
     assert TRANSITION_EVENT_TYPE in line and f'|     {len(seen)} |' in line, line
+
+
+def test_the_limit_cycle_guard_deactivates_a_controller_held_at_its_limits(ros_env, tmp_path):
+    """A law whose forces sit at their limits (a gain far too high) in a lock-step run:
+    after one guard window (1 s of updates) the controller deactivates itself, the
+    transitions are in the bag, the forces ramp to zero and stay there, and the run is
+    DEGRADED with the reason."""
+    path = save_controller(static_gain_controller(_gain(-1e6), rate_limit_n_per_s=2e6),
+                           tmp_path / 'hot.json')
+    bag = tmp_path / 'run.mcap'
+    r = subprocess.run([sys.executable, '-m', 'rail_bringup.launcher', '--mode', 'lockstep',
+                        '--duration', '2', '--run-in', '0', '--controller', str(path),
+                        '--bag', str(bag)],
+                       env=ros_env, capture_output=True, text=True, timeout=240)
+    out = r.stdout + r.stderr
+    assert r.returncode == 3, out[-4000:]
+    assert 'limit cycle: a force or rate limit was active in' in out, out[-4000:]
+    assert 'DEGRADED' in out and 'limit cycle(s)' in out, out[-3000:]
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == CONTROLLER_TRANSITION_EVENT]
+        events = [reader.deserialize(raw, c.msgtype)
+                  for c, _, raw in reader.messages(connections=conns)]
+        cmds = {}
+        for c, _, raw in reader.messages(connections=[
+                c for c in reader.connections if c.topic == tp.ACTUATOR_FORCES_STAMPED]):
+            m = reader.deserialize(raw, c.msgtype)
+            cmds[m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec] = np.array(m.effort)
+    seen = [(e.start_state.label, e.goal_state.label) for e in events]
+    assert seen[-2:] == [('active', 'deactivating'), ('deactivating', 'inactive')], seen
+    stamps = sorted(cmds)
+    U = np.array([cmds[s] for s in stamps])
+    # at the force limit (the largest force of the run) or moving at the rate limit
+    dU = np.abs(np.diff(np.vstack([np.zeros(4), U]), axis=0))
+    at_limit = (np.isclose(np.abs(U), np.abs(U).max()) | np.isclose(dU, 2e6 * 1e-3)).any(axis=1)
+    # the law held the limits through the guard's window, then nothing but zeros after the
+    # ramp of the deactivation (0.05 s at most)
+    first_zero = next(i for i in range(len(U)) if not U[i:].any())
+    assert at_limit[:900].mean() > 0.9
+    assert 1000 <= first_zero <= 1000 + RAMP_NS // DT_NS + 5, first_zero
+    assert len(stamps) == 2000

@@ -12,4 +12,6 @@ rail_controller:
     ramp_time_s: 0.02           # ramp to zero force after a trip or a deactivation (<= 0.05 s)
     force_limit_n: 0.0          # 0 = the controller file's limit (may only tighten)
     rate_limit_n_per_s: 0.0
+    limit_cycle_window_s: 1.0   # guard: more than limit_cycle_share of a window at a limit
+    limit_cycle_share: 0.5      #   deactivates the controller (forces to zero); 0 s = off
     diagnostics_period_s: 0.5

@@ -64,6 +64,10 @@ Parameters (:data:`rail_controller_node.params.SCHEMA`; read-only but for
     ``rt_priority`` (SCHED_FIFO), ``cpu_affinity`` (CPUs, as for ``taskset -c``): a HIL
     machine's settings for its loop processes.
     ``rate_hz`` (0 = the file's): a controller file made for another rate is refused.
+    ``limit_cycle_window_s`` (1.0; 0 = off), ``limit_cycle_share`` (0.5): the limit-cycle
+    guard (:mod:`rail_controller_node.runtime`): a window with more of its updates at a
+    force or rate limit deactivates the controller (a lifecycle transition, ERROR in the
+    log, ``limit_cycles`` on ``/diagnostics``, the run DEGRADED); activate to resume.
     ``speed_kmh`` (0 = unknown): the running speed for a speed-scheduled controller file
     where none is published; the speed on ``/rail/vehicle_speed`` takes precedence
     (``speed_source``, ``speed_kmh``, ``schedule_speed_kmh`` on ``/diagnostics``).
@@ -246,10 +250,21 @@ class ControllerNode(LifecycleNodeMixin, RailNode):
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         def deactivate():
+            why = self.rt.limit_cycle_reason if self.rt is not None else ''
             self._stop_commanding()
             return self._transitioned('deactivate', 'inactive',
-                                      f'forces ramp to zero over {self._ramp_time_s:g} s')
+                                      (f'{why}; ' if why else '') +
+                                      f'forces ramp to zero over {self._ramp_time_s:g} s'
+                                      + ('; activate to command again' if why else ''))
         return self._guarded('deactivate', deactivate)
+
+    def _limit_cycle_trip(self) -> None:
+        """The runtime's limit-cycle guard tripped: the controller deactivates itself
+        (a lifecycle transition, so its state and /diagnostics say so), the forces ramp to
+        zero, and it commands nothing until it is activated again."""
+        self.get_logger().error(f'{self.rt.limit_cycle_reason}: deactivating the '
+                                f'controller (forces ramp to zero; activate to resume)')
+        self.trigger_deactivate()
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         def cleanup():
@@ -293,7 +308,9 @@ class ControllerNode(LifecycleNodeMixin, RailNode):
             max_stamp_lead_s=p['max_stamp_lead_s'], resync_samples=p['resync_samples'],
             plausible=plausible_limits(self.controller.input_units, p['plausible_acc_m_s2'],
                                        p['plausible_defl_m']),
-            implausible_fault_samples=p['implausible_fault_samples'])
+            implausible_fault_samples=p['implausible_fault_samples'],
+            limit_cycle_window_s=p['limit_cycle_window_s'],
+            limit_cycle_share=p['limit_cycle_share'])
 
     def _init_state(self, p: dict) -> None:
         self._lc = {'state': 'unconfigured', 'reason': 'not configured yet', 'failed': False,
@@ -503,6 +520,8 @@ class ControllerNode(LifecycleNodeMixin, RailNode):
                 if self.mode == 'realtime':
                     self.rt.tick(now)
                 self._answer(u, self.rt.y_stamp_ns, now, t0, math.nan)
+                if self.rt.limit_cycle_reason:
+                    self._limit_cycle_trip()
                 return
         try:
             msg = self._parse(data)
@@ -539,6 +558,8 @@ class ControllerNode(LifecycleNodeMixin, RailNode):
         # its position holds n_in values, and a frame (one non-empty array) is that array
         self._frame = self._parse.frame if self.rt.channel_order.in_order(msg.name) else None
         self._answer(u, stamp_ns, now, t0, t_read)
+        if self.rt.limit_cycle_reason:
+            self._limit_cycle_trip()
 
     def _answer_inactive(self, data: bytes) -> None:
         """Not active: answer the sample with the ramp to zero, then zeros (the same
@@ -583,6 +604,8 @@ class ControllerNode(LifecycleNodeMixin, RailNode):
         t2 = time.perf_counter()
         if self.rt.tripped:
             self._log_zero()
+        elif self.rt.limit_cycle_reason:
+            self._limit_cycle_trip()
         self.rt.record_compute(t1 - t0)
         if self._timing_log:
             self._tick_log.append(now)
@@ -700,7 +723,7 @@ class ControllerNode(LifecycleNodeMixin, RailNode):
                 rejected[k] = rejected.get(k, 0) + n
         s['rejected'] = dict(sorted(rejected.items()))
         for key in ('watchdog_trips', 'resyncs', 'implausible_faults', 'source_faults',
-                    'interruptions'):
+                    'interruptions', 'limit_cycles'):
             s[key] = sum(part[key] for part in parts)
         s['rejected_in_a_row'] = parts[-1]['rejected_in_a_row'] if parts else 0
         s['last_reject_reason'] = next((part['last_reject_reason'] for part in reversed(parts)

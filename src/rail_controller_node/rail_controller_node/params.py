@@ -72,6 +72,12 @@ SCHEMA = Schema(
     Param('implausible_fault_samples', 20, 'implausible measurements in a row that are a '
           'fault: forces ramp to zero (ERROR) until a plausible one comes',
           range=(1, 1000000)),
+    Param('limit_cycle_window_s', 1.0, 'limit-cycle guard: a window (s of updates) in which '
+          'more than limit_cycle_share of the updates at a force or rate limit is a loop '
+          'holding itself at its limits: the controller deactivates itself (forces ramp to '
+          'zero, ERROR) until it is activated again; 0 = no guard', range=(0.0, 3600.0)),
+    Param('limit_cycle_share', 0.5, 'limit-cycle guard: the share of a window at a limit '
+          'that trips it', range=(0.01, 0.99)),
     Param('exclusive_source', False, 'a second publisher on the measurement topic, or another '
           "node's on the command topic, is a fault (forces at zero, ERROR) instead of a "
           'warning'),

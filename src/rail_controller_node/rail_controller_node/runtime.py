@@ -67,6 +67,15 @@ controller state kept, so a jump of the speed signal (a new source, a parameter 
 hand) changes the forces gradually instead of kicking the car body.  Until a speed is
 given the controller runs the file's top-level design.
 
+Limit-cycle guard (the online counterpart of the offline kick check,
+:func:`rail_core.control.evaluation.limit_cycle_check`): a loop that holds itself at its
+limits is counted over windows of ``limit_cycle_window_s`` of updates (default 1 s); a
+window with more than ``limit_cycle_share`` (0.5) of its updates at a force or rate limit
+sets :attr:`ControllerRuntime.limit_cycle_reason`. On an ordinary track the limits are
+reached in a few per cent of the updates, in short bursts; a limit cycle keeps them there.
+The caller (the node) then stops commanding: the forces ramp to zero and stay there until
+it is started again (:meth:`ControllerRuntime.restart` clears the guard).
+
 Statistics (:meth:`ControllerRuntime.window_stats`, reset per diagnostics window, and
 cumulative counters): loop period, compute time, deadline misses (a period longer than
 1.5 nominal periods, or a compute time longer than one period; none in lock-step, which
@@ -209,7 +218,8 @@ class ControllerRuntime:
                  force_limit_n: float | None = None, rate_limit_n_per_s: float | None = None,
                  compiled_kernels: bool = True, deadlines: bool = True,
                  max_stamp_lead_s: float = 1.0, resync_samples: int = 10,
-                 plausible=None, implausible_fault_samples: int = 20):
+                 plausible=None, implausible_fault_samples: int = 20,
+                 limit_cycle_window_s: float = 1.0, limit_cycle_share: float = 0.5):
         for nm, v, lo in (('stale_timeout_s', stale_timeout_s, 0.0),
                           ('ramp_time_s', ramp_time_s, -1.0),
                           ('max_stamp_lead_s', max_stamp_lead_s, 0.0)):
@@ -236,6 +246,20 @@ class ControllerRuntime:
         self._inv_plausible = tuple(1.0 / self.plausible)
         self._unpack = struct.Struct(f'<{self.n_in}d').unpack_from
         self.ramp_time_s = float(ramp_time_s)
+        if not (isinstance(limit_cycle_window_s, (int, float)) and
+                math.isfinite(limit_cycle_window_s) and limit_cycle_window_s >= 0):
+            raise ValueError(f'limit_cycle_window_s must be a number of seconds >= 0 (0: no '
+                             f'guard), got {limit_cycle_window_s!r}')
+        if not (isinstance(limit_cycle_share, (int, float)) and 0 < limit_cycle_share < 1):
+            raise ValueError(f'limit_cycle_share must lie between 0 and 1, got '
+                             f'{limit_cycle_share!r}')
+        # the limit-cycle guard (module docstring): updates per window (0: off), the share
+        # of them at a limit that trips it, and the current window's counts
+        self._lc_len = int(round(limit_cycle_window_s / self.dt)) if limit_cycle_window_s else 0
+        self.limit_cycle_share = float(limit_cycle_share)
+        self._lc_n = self._lc_sat = 0
+        self.limit_cycles = 0
+        self.limit_cycle_reason = ''
         self.force_limit_n = self._limit('force_limit_n', force_limit_n, controller.force_limit_n)
         self.rate_limit_n_per_s = self._limit('rate_limit_n_per_s', rate_limit_n_per_s,
                                               controller.rate_limit_n_per_s)
@@ -483,6 +507,8 @@ class ControllerRuntime:
         stream went on while inactive), from a zero controller state, and the rate limit
         ramps the forces from ``u_now``: no kick."""
         self.state = WatchdogState.WAITING
+        self._lc_n = self._lc_sat = 0
+        self.limit_cycle_reason = ''
         self.u = np.array(u_now, dtype=float).reshape(self.n_out)
         self.xc[:] = 0.0
         self.y_stamp_ns = self.y_time_s = None
@@ -594,9 +620,28 @@ class ControllerRuntime:
         if sat:
             self.saturations += 1
             self._win['saturations'] += 1
+        if self._lc_len:
+            self._guard(sat)
         self.u = u
         self.updates += 1
         return u
+
+    def _guard(self, limited) -> None:
+        """Count one update of the limit-cycle guard (``limited``: a limit was active);
+        at the end of a window, trip when more than :attr:`limit_cycle_share` of its
+        updates were limited: :attr:`limit_cycle_reason` says so until :meth:`restart`."""
+        self._lc_n += 1
+        if limited:
+            self._lc_sat += 1
+        if self._lc_n < self._lc_len:
+            return
+        if self._lc_sat > self.limit_cycle_share * self._lc_len and not self.limit_cycle_reason:
+            self.limit_cycles += 1
+            self.limit_cycle_reason = (
+                f'limit cycle: a force or rate limit was active in {self._lc_sat} of the '
+                f'last {self._lc_len} updates ({100 * self._lc_sat / self._lc_len:.0f} %, '
+                f'more than {100 * self.limit_cycle_share:.0f} %)')
+        self._lc_n = self._lc_sat = 0
 
     def step_frame(self, data, template: np.ndarray, at: int, now_s: float
                    ) -> np.ndarray | None:
@@ -710,10 +755,13 @@ class ControllerRuntime:
         if self._sched_pending:
             self._advance_schedule()
         u = np.empty(self.n_out)
-        if self._k_lti(self._M, self._z, self.y, self._nx, self.u, self._du,
-                       self.force_limit_n, u):
+        sat = self._k_lti(self._M, self._z, self.y, self._nx, self.u, self._du,
+                          self.force_limit_n, u)
+        if sat:
             self.saturations += 1
             self._win['saturations'] += 1
+        if self._lc_len:
+            self._guard(sat)
         self.u = u
 
     # ------------------------------------------------------------------ statistics
@@ -790,6 +838,9 @@ class ControllerRuntime:
                    f'{"ramping to" if np.any(self.u) else "at"} zero')
         elif self.state == WatchdogState.WAITING:
             level, msg = WARN, 'waiting for measurements (output zero)'
+        elif self.state == WatchdogState.INACTIVE and self.limit_cycle_reason:
+            level, msg = ERROR, (f'{self.limit_cycle_reason}: deactivated, forces '
+                                 f'{"ramping to" if np.any(self.u) else "at"} zero')
         elif self.state == WatchdogState.INACTIVE:
             level, msg = WARN, 'inactive: not commanding'
         elif win['window_resyncs']:
@@ -834,7 +885,7 @@ class ControllerRuntime:
         """The counters of the stream's defences (module docstring)."""
         return dict(resyncs=self.resyncs, implausible_faults=self.implausible_faults,
                     source_faults=self.source_faults, interruptions=self.interruptions,
-                    rejected_in_a_row=self.rejected_run)
+                    limit_cycles=self.limit_cycles, rejected_in_a_row=self.rejected_run)
 
     def degraded(self) -> list[str]:
         """Why the run so far was degraded (empty: it was not): watchdog trips with the
@@ -848,7 +899,9 @@ class ControllerRuntime:
                         (self.resyncs, 're-synchronisation(s) on another stamp stream '
                          '(the stream was taken over or lost)'),
                         (self.implausible_faults, 'fault(s) on implausible measurements'),
-                        (self.source_faults, 'source fault(s) (a second publisher)')):
+                        (self.source_faults, 'source fault(s) (a second publisher)'),
+                        (self.limit_cycles, 'limit cycle(s): the forces held at their '
+                         'limits (the law stopped, forces ramped to zero)')):
             if n:
                 out.append(f'{n} {what}')
         if self.rejected_run >= REJECTED_RUN_DEGRADED:

@@ -13,7 +13,7 @@ from rail_core.cli import envelope as envelope_cli
 from rail_core.cli import tune_envelope as tune_envelope_cli
 from rail_core.control.controller_file import ControllerFileError, load_controller, save_controller
 from rail_core.control.envelope_tuning import start_gains
-from rail_core.control.evaluation import RUN_IN_S, EvalSpec, evaluate
+from rail_core.control.evaluation import KICK_S, REST_S, RUN_IN_S, SETTLE_S, EvalSpec, evaluate
 from rail_core.control.registry import check_options, get_method, method_names, options_help
 from rail_core.control.sweep import Call, Executor, Progress, SweepError
 from rail_core.control.target_lqg import deflection_floor
@@ -372,10 +372,19 @@ def print_result(result: dict) -> None:
           f"{result['force_limit_n'] / 1e3:.0f} kN), rms {result['rms_force_n'] / 1e3:.2f} kN; "
           f"power: mean |P| {result['mean_power_w'] / 1e3:.3f} kW, max {result['max_power_w'] / 1e3:.2f}"
           f" kW{'; LIMITS APPLIED (' + str(result['saturated_samples']) + ' samples)' if result['limits_applied'] else ''}")
+    k = result['kick']
+    if 'kick_scale' in k:
+        print(f"kick ({KICK_S:g} s of the run's track x {k['kick_scale']:.1f}, then "
+              f"{REST_S:g} s without input): " +
+              (f"LIMIT CYCLE: at a limit in {100 * k['limit_cycle']:.0f} % of the samples "
+               f"after {SETTLE_S:g} s of rest, rms force {k['tail_rms_force_n'] / 1e3:.1f} kN"
+               if k['limit_cycle'] > 0 else
+               f"comes to rest (no limit active after {SETTLE_S:g} s of rest)"))
     print(f"targets (Wz ratio <= 0.80 positions, <= 0.85 comfort points, deflection ratio <= 1.0, "
-          f"force <= limit): {'ALL MET' if cr['all_met'] else 'NOT all met'}  "
+          f"force <= limit, no limit cycle): {'ALL MET' if cr['all_met'] else 'NOT all met'}  "
           f"(worst: {cr['max_wz_ratio_positions']:.3f}, {cr['max_wz_ratio_comfort_points']:.3f}, "
-          f"{cr['max_deflection_ratio']:.3f}, {cr['force_utilisation']:.2f})")
+          f"{cr['max_deflection_ratio']:.3f}, {cr['force_utilisation']:.2f}, "
+          f"{cr['limit_cycle']:.2f})")
     for n in result['notes']:
         print(f'- {n}')
 

@@ -19,12 +19,16 @@ from rail_core.track.irregularities import TrackFileError
 __all__ = ['add_flags', 'check_args', 'controller_paths', 'parse_seeds', 'run']
 
 SEED_SETS = {'report': REPORT_SEEDS, 'design': DESIGN_SEEDS}
+#: The most seeds one command takes: 1000 seeds are 15 000 runs of 2 km, about 8 hours on
+#: two workers here; a slip of a range's digits should not start weeks of work.
+MAX_SEEDS = 1000
 #: Options of a single run that the envelope's conditions set: refused with --envelope.
 OVERRIDDEN = (('case', '--case'), ('track', '--track'), ('speed', '--speed'),
               ('spectrum', '--spectrum'), ('payload', '--payload'),
               ('fidelity', '--fidelity'), ('seed', '--seed'))
 CRITERION_LABELS = dict(wz_positions='Wz positions', wz_comfort_points='Wz comfort points',
-                        deflection='deflection', force='force', run='run failed')
+                        deflection='deflection', force='force', limit_cycle='limit cycle',
+                        run='run failed')
 
 
 def add_flags(p) -> None:
@@ -40,23 +44,33 @@ def add_flags(p) -> None:
     p.add_argument('--seeds', default=None, metavar='LIST',
                    help=f"track seeds of --envelope: 'report' (default: "
                         f"{','.join(map(str, REPORT_SEEDS))}, never used in design), 'design' "
-                        f"({','.join(map(str, DESIGN_SEEDS))}) or a comma-separated list")
+                        f"({','.join(map(str, DESIGN_SEEDS))}) or a comma-separated list of seeds and "
+                        f"ranges (21-40); with more than 3 seeds the table adds the share of "
+                        f"runs meeting each target")
 
 
 def parse_seeds(text: str) -> tuple[list[int], str | None]:
     """``(seeds, set name or None)`` of a ``--seeds`` value."""
     if text in SEED_SETS:
         return list(SEED_SETS[text]), text
-    usage = ("--seeds takes 'report', 'design' or track seeds >= 0 separated by commas "
-             f"(e.g. {','.join(map(str, REPORT_SEEDS))})")
-    try:
-        seeds = [int(v) for v in text.split(',')]
-    except ValueError:
-        raise CliError(f'{usage}, got {text!r}') from None
-    if any(s < 0 for s in seeds):
-        raise CliError(f'{usage}, got {text!r}')
+    usage = ("--seeds takes 'report', 'design' or track seeds >= 0 and ranges FIRST-LAST "
+             f"separated by commas (e.g. {','.join(map(str, REPORT_SEEDS))} or 21-40)")
+    seeds = []
+    for item in text.split(','):
+        first, dash, last = item.strip().partition('-')
+        try:
+            lo = int(first)
+            hi = int(last) if dash else lo
+        except ValueError:
+            raise CliError(f'{usage}, got {text!r}') from None
+        if lo < 0 or hi < lo:
+            raise CliError(f'{usage}, got {text!r}')
+        seeds += range(lo, hi + 1)
     if len(set(seeds)) != len(seeds):
         raise CliError(f'--seeds: a seed repeats in {text!r}')
+    if len(seeds) > MAX_SEEDS:
+        raise CliError(f'--seeds: {len(seeds)} seeds, at most {MAX_SEEDS} (each runs every '
+                       f'condition of the envelope)')
     name = next((k for k, v in SEED_SETS.items() if tuple(seeds) == v), None)
     return seeds, name
 
@@ -144,7 +158,7 @@ def _failing_text(row: dict) -> str:
 
 def _row(name: str, label: str, row: dict) -> tuple:
     return (name, label, *(row[k] for k in CRITERIA), 'PASS' if row['passed'] else 'FAIL',
-            _failing_text(row))
+            f"{row['runs_passed']}/{row['runs_total']}", _failing_text(row))
 
 
 def _verdict(r: dict) -> str:
@@ -167,7 +181,8 @@ def print_table(results: list[dict], seeds, seed_set, length_m) -> None:
           f"{f' ({seed_set} seeds)' if seed_set else ''}, {length_m:g} m each; worst over "
           f"the seeds.  Targets: Wz ratio <= {t['wz_positions']:.2f} at the actuator positions, "
           f"<= {t['wz_comfort_points']:.2f} at {', '.join(WZ_COMFORT_POINTS)}; max-deflection "
-          f"ratio <= {t['deflection']:.2f} at every point; max force <= the force limit.")
+          f"ratio <= {t['deflection']:.2f} at every point; max force <= the force limit; "
+          f"no limit cycle (the share of a rest after a hard kick spent at a limit is 0).")
     rows = []
     for i, cond in enumerate(results[0]['conditions']):
         for r in results:
@@ -175,12 +190,27 @@ def print_table(results: list[dict], seeds, seed_set, length_m) -> None:
     for r in results:
         rows.append(_row('WORST OF ALL', r['label'], r['worst']))
     print(format_table(['condition', 'controller', 'Wz ratio positions',
-                        'Wz ratio comfort pts', 'defl ratio', 'force / limit', 'result',
-                        'failing'], rows, floatfmt='.3f'))
+                        'Wz ratio comfort pts', 'defl ratio', 'force / limit',
+                        'limit cycle', 'result',
+                        'seeds passing', 'failing'], rows, floatfmt='.3f'))
     for r in results:
         for f in r['worst']['failed_runs']:
             print(f"- {r['label']}, {f['where']}: {f['reason']}")
         if r['worst']['limits_applied']:
             print(f"- {r['label']}: force or rate limits reached in some runs (simulated "
                   f"step by step with the limits applied)")
+    if len(seeds) > 3:
+        print(_shares(results))
     print('envelope: ' + '; '.join(_verdict(r) for r in results))
+
+
+def _shares(results: list[dict]) -> str:
+    """Per controller, the share of all runs meeting each target (on many seeds the
+    spread says more than the worst seed)."""
+    lines = ['Share of runs meeting each target (all conditions x seeds):']
+    for r in results:
+        w = r['worst']
+        parts = [f"{CRITERION_LABELS[k]} {100 * w['met_share'][k]:.0f} %" for k in CRITERIA]
+        lines.append(f"- {r['label']}: {', '.join(parts)}; every target "
+                     f"{w['runs_passed']}/{w['runs_total']} runs")
+    return '\n'.join(lines)

@@ -15,7 +15,8 @@ from pathlib import Path
 from rail_core.cli import CliError, checks
 from rail_core.cli.envelope import parse_seeds
 from rail_core.control.controller_file import ControllerFileError, load_controller, save_controller
-from rail_core.control.envelope import CRITERIA, ENVELOPE, REPORT_SEEDS, condition_by_name
+from rail_core.control.envelope import (CRITERIA, ENVELOPE, ENVELOPE_TARGETS, REPORT_SEEDS,
+                                        condition_by_name)
 from rail_core.control.envelope_tuning import (FAMILIES, conditions_at, pareto_front,
                                                plot_pareto, schedule_speeds, tune_envelope)
 from rail_core.control.sweep import Progress, SweepError
@@ -175,11 +176,12 @@ def run(args, executor) -> int:
         print_json(out)
         return 0
     print(format_table(['km/h', 'conditions', 'candidates', 'objective', 'Wz ratio positions',
-                        'Wz ratio comfort pts', 'defl ratio', 'force / limit', 'all targets'],
+                        'Wz ratio comfort pts', 'defl ratio', 'force / limit', 'limit cycle',
+                        'all targets'],
                        rows, floatfmt='.3f',
                        title=f'rail tune --envelope {label}, design seeds '
                              f'{",".join(map(str, cfg["seeds"]))}, {args.length:g} m runs '
-                             f'(targets 0.75, 0.85, 1.00, 1.00)'))
+                             f'(targets {", ".join(f"{ENVELOPE_TARGETS[k]:.2f}" for k in CRITERIA)})'))
     print(f'wrote {args.out} and {pp} after {res.seconds:.0f} s; objective '
           f'{res.objective:+.4f} (<= 0: every target met on the design seeds). Check it on '
           f'the report seeds: rail evaluate --envelope --controller {args.out}')

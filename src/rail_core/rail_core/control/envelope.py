@@ -12,7 +12,9 @@ search may use; :data:`REPORT_SEEDS` are never used in design and are the accept
 :func:`evaluate_envelope` runs controllers over conditions x seeds through a
 :class:`~rail_core.control.sweep.Executor` (serial, a local Dask cluster or a running one)
 and gives, per condition, the worst over its seeds of the four criteria, pass/fail and
-what fails, and the worst over all conditions, with a scalar :func:`worst_margin` usable
+what fails, how many seeds meet every target (the worst of a few seeds is a statistic of
+single events: over many seeds the share passing says more), and the worst over all
+conditions, with a scalar :func:`worst_margin` usable
 as a tuning objective.  A run that cannot be evaluated (an unstable closed loop, an error)
 is a failed row with its reason, never a missing one.
 """
@@ -41,11 +43,13 @@ REPORT_SEEDS: tuple[int, ...] = (11, 12, 13)
 WZ_COMFORT_POINTS: tuple[str, ...] = ('B1_C', 'C_C', 'B2_C')
 #: Criteria, in table order: worst Wz ratio at the four actuator positions, worst Wz ratio
 #: at :data:`WZ_COMFORT_POINTS`, worst max-deflection ratio at every point, max force over
-#: the force limit.
-CRITERIA: tuple[str, ...] = ('wz_positions', 'wz_comfort_points', 'deflection', 'force')
+#: the force limit, and the share of a rest after a hard kick spent at a limit (a limit
+#: cycle: :func:`rail_core.control.evaluation.limit_cycle_check`).
+CRITERIA: tuple[str, ...] = ('wz_positions', 'wz_comfort_points', 'deflection', 'force',
+                             'limit_cycle')
 #: Upper bound of each criterion (a value equal to its target, to :data:`ROUNDING`, meets it).
 ENVELOPE_TARGETS: dict[str, float] = dict(wz_positions=0.75, wz_comfort_points=0.85,
-                                          deflection=1.00, force=1.00)
+                                          deflection=1.00, force=1.00, limit_cycle=0.0)
 #: A criterion is met when its value exceeds the target by no more than this: the rounding
 #: of an active/passive ratio (the zero controller reproduces the passive ratios within
 #: 2e-11), so that a tie with the passive vehicle meets a target of 1.
@@ -130,7 +134,7 @@ def run_figures(controller: Controller, spec: EvalSpec, cache=None) -> dict:
     fig = dict(wz_positions=max(pos[p]['wz_ratio'] for p in POSITIONS),
                wz_comfort_points=max(pos[c]['wz_ratio'] for c in WZ_COMFORT_POINTS),
                deflection=max(v['deflection_ratio'] for v in pos.values()),
-               force=r['max_force_n'] / r['force_limit_n'])
+               force=r['max_force_n'] / r['force_limit_n'], limit_cycle=r['limit_cycle'])
     bad = [k for k, v in fig.items() if not math.isfinite(v)]
     if bad:
         return dict(failed=True, reason=f'non-finite {", ".join(bad)}')
@@ -158,6 +162,12 @@ def _judge(runs: Sequence[dict], targets: Mapping[str, float]) -> dict:
         margin = FAILED_MARGIN
     else:
         margin = max(margins.values())
+    # The spread over the runs, beside their worst: how many runs (seeds) meet every target,
+    # and the share of runs meeting each criterion (a failed run meets none).
+    meets = {k: [not r['failed'] and r[k] <= targets[k] + ROUNDING for r in runs]
+             for k in CRITERIA}
+    out.update(runs_passed=sum(all(m) for m in zip(*meets.values())), runs_total=len(runs),
+               met_share={k: sum(v) / len(v) for k, v in meets.items()})
     out.update(margins=margins, worst_margin=margin, passed=not failing,
                failing=failing, where=where,
                failed_runs=[dict(where=r['where'], reason=r['reason']) for r in failed],
@@ -209,7 +219,9 @@ def evaluate_envelope(controllers, seeds: Sequence[int] = REPORT_SEEDS, *,
     ``targets``; ``conditions``: per condition ``name``, ``settings``, ``runs`` (per seed:
     the criteria of :func:`run_figures` or its failure ``reason``) and the worst over its
     seeds (each criterion, ``margins``, ``worst_margin``, ``passed``, ``failing``: the
-    criteria over target, ``'run'`` first when a run failed, ``failed_runs`` with reasons);
+    criteria over target, ``'run'`` first when a run failed, ``failed_runs`` with reasons)
+    and the spread over its seeds (``runs_passed`` of ``runs_total`` meet every target;
+    ``met_share``: per criterion, the share of runs meeting it);
     ``worst``: the same over all conditions, ``where`` naming the condition and seed of each
     worst value; ``passed`` and ``worst_margin`` (:func:`worst_margin`).
     """

@@ -103,7 +103,8 @@ def objective(worst: dict) -> float:
 class PointResult:
     """The tuned design at one schedule speed: the best vector, its controller, objective
     and worst figures (over the point's conditions x design seeds), and every candidate
-    evaluated as ``(objective, comfort score, deflection ratio)`` (None when it failed)."""
+    evaluated as ``(objective, comfort score, deflection ratio)`` (None when it failed or
+    was left in a limit cycle by the kick: no point of the trade-off)."""
     speed_kmh: float | None        # None: one design for every speed
     conditions: list[str]
     x: np.ndarray
@@ -260,14 +261,18 @@ def tune_point(param: Parameterisation, conditions: Sequence[Condition], *,
             worst = next(results)['worst']
             j = objective(worst)
             failed = j >= FAILED_MARGIN
-            history.append(None if failed else (j, comfort_score(worst), worst['deflection']))
+            # a candidate left in a limit cycle by the kick is no point of the trade-off
+            cycling = not failed and worst['limit_cycle'] > ENVELOPE_TARGETS['limit_cycle']
+            history.append(None if failed or cycling else
+                           (j, comfort_score(worst), worst['deflection']))
             if j < best['j']:
                 best.update(j=j, x=np.array(x), ctrl=c, worst=worst)
                 if not failed:
                     say(f'{label}: candidate {len(history)}: objective {j:+.4f}  '
                         f'Wz ratio positions {worst["wz_positions"]:.3f}, comfort points '
                         f'{worst["wz_comfort_points"]:.3f}, deflection '
-                        f'{worst["deflection"]:.3f}, force {worst["force"]:.2f}')
+                        f'{worst["deflection"]:.3f}, force {worst["force"]:.2f}'
+                        + (f', LIMIT CYCLE ({worst["limit_cycle"]:.2f})' if cycling else ''))
             out.append(j)
             if bar is not None:
                 bar.advance(label, postfix=f"best {best['j']:+.3f}")

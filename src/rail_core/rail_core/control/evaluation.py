@@ -10,6 +10,17 @@ power statistics.  Ratios below 1 are improvements.
 The closed loop runs with the force and rate limits applied, sample by sample in a compiled
 loop (linear wherever no limit is reached; ``limits_applied`` and ``saturated_samples`` in
 the result say whether and how often one was).
+
+A stable linear loop can still oscillate for ever once its limits are reached (the phase lag
+of a rate limit and the lost gain of a force limit, with a loop of high gain near the
+actuator's bandwidth): a limit cycle, which no run on an ordinary track may show and a big
+track defect then starts.  Every run is therefore followed by a kick
+(:func:`limit_cycle_check`): :data:`KICK_S` of the run's own track (twice: from its middle
+and its end), scaled so that the unlimited loop's force would reach :data:`KICK_OVERDRIVE`
+times the force limit, then :data:`REST_S` without any input.  Without input the state of a stable loop decays, so a
+limit still active after :data:`SETTLE_S` of rest is a sustained oscillation;
+``limit_cycle`` is the share of the rest's last seconds at a limit (0: the loop comes to
+rest).
 """
 from __future__ import annotations
 
@@ -37,7 +48,8 @@ from rail_core.track.layout import thesis_case
 
 __all__ = ['EvalSpec', 'evaluate', 'POSITIONS', 'COMFORT_POINTS', 'TARGETS',
            'passive_run', 'passive_reference', 'reference_statistics', 'criteria_margin',
-           'secondary_stroke_m', 'RUN_IN_S']
+           'secondary_stroke_m', 'RUN_IN_S', 'limit_cycle_check', 'KICK_S', 'KICK_OVERDRIVE',
+           'REST_S', 'SETTLE_S']
 
 # where the deflection of a comfort point is read
 _CP_DEFL = {'B1_C': ('defl_b1_centre',), 'C_C': ('defl_b1_centre', 'defl_b2_centre'),
@@ -45,6 +57,12 @@ _CP_DEFL = {'B1_C': ('defl_b1_centre',), 'C_C': ('defl_b1_centre', 'defl_b2_cent
             'B1_L': ('defl_airspring_b1_left',)}
 #: targets: Wz ratio at the actuator positions, at the comfort points, deflection ratio
 TARGETS = dict(wz_ratio_positions=0.80, wz_ratio_comfort_points=0.85, deflection_ratio=1.0)
+#: The kick of :func:`limit_cycle_check`: seconds of track, how far past the force limit
+#: the unlimited loop would go, seconds of rest after it, of which the first SETTLE_S are
+#: left to the decay (the slowest closed-loop modes, the skyhook's leaky integrators at
+#: 0.05-0.1 Hz, have time constants of 2-3 s, but at a few kN from 2 s on they are far from
+#: both limits).
+KICK_S, KICK_OVERDRIVE, REST_S, SETTLE_S = 2.0, 2.0, 5.0, 2.0
 SCENARIOS = {'parallel': 'passive', '1': 'scenario1', 'scenario1': 'scenario1'}
 
 
@@ -261,6 +279,7 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
     plant = active_plant(spec, controller, cache)
     measured, preview = _controller_channels(controller, plant)
     t, W, names = cached_run_inputs(cache, *_track_args(spec, plant.meta['axle_x_m'], fs))
+    W_track = W
     if spec.noise is not None:
         W = np.hstack([W, _noise(spec, measured, W.shape[0])])
     say('discretising the truth plant')
@@ -273,6 +292,9 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
         min(spec.actuator.rate_limit_n_per_s, controller.rate_limit_n_per_s)
     Y, U, limited, n_sat = _closed_loop_run(dplant, dctrl, seen, W, outs, fs, lim, rlim,
                                             bool(preview), say)
+    say('kick: does the limited loop come to rest?')
+    kick = (limit_cycle_check(dplant, dctrl, seen, W_track, lim, rlim) if not preview else
+            dict(limit_cycle=0.0, note='a controller fed track inputs runs linear: no kick'))
     k0 = run_in_samples(spec.run_in_s, fs)          # the run-in: simulated, not evaluated
     t, Y, U = t[k0:], Y[k0:], U[k0:]
     act = {n: Y[:, i] for i, n in enumerate(outs)}
@@ -289,7 +311,8 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
         mean_power_w=float(np.mean(np.abs(P))), max_power_w=float(np.abs(P).max()),
         mean_net_power_w=float(np.mean(P.sum(axis=1))),
         force_limit_n=lim, limits_applied=limited, saturated_samples=n_sat,
-        duration_s=float(t[-1] - t[0] + 1 / fs))
+        duration_s=float(t[-1] - t[0] + 1 / fs), kick=kick,
+        limit_cycle=float(kick['limit_cycle']))
     result['criteria'] = criteria_margin(result)
     if keep_signals:
         result['signals'] = dict(active=act, passive=passive_run(spec, fs), forces=U, fs_hz=fs)
@@ -328,6 +351,60 @@ def _closed_loop_run(dplant, dctrl, seen, W, outs, fs, lim, rlim, preview: bool,
         raise ValueError('the linear run exceeds the force/rate limits and the step-by-step '
                          'limited simulation does not feed track inputs to a controller')
     return Y, U, False, 0
+
+
+def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, measured,
+                      W_track: np.ndarray, limit: float, rate_limit: float) -> dict:
+    """Kick the limited closed loop hard, then let it rest: does it come to rest?
+
+    Two kicks, each from rest: :data:`KICK_S` of the track disturbances ``W_track`` (rows
+    of the plant's track inputs; its further disturbances, the sensor noise, stay zero),
+    from the middle and from the end of the run, scaled so that the unlimited loop's
+    largest force is :data:`KICK_OVERDRIVE` times ``limit``, then :data:`REST_S` of no
+    input at all, with the force limit ``limit`` and the rate limit ``rate_limit`` (N/s)
+    applied at every sample.  (Which kick reaches a limit cycle depends on the pattern of
+    forces it leaves: two stretches of track see more of them than one.)
+
+    Returns ``limit_cycle``: the larger share, over the kicks, of the samples after
+    :data:`SETTLE_S` of rest at which a limit is active (0: the loop came to rest; a
+    sustained oscillation at the limits gives about 1), with that kick's
+    ``tail_rms_force_n`` (over the same samples), ``kick_scale`` (the factor on the track)
+    and ``kick_max_force_n``.
+    """
+    fs = 1.0 / dplant.dt
+    nk, nr, ns = (int(round(v * fs)) for v in (KICK_S, REST_S, SETTLE_S))
+    W_track = np.asarray(W_track, dtype=float)
+    n = W_track.shape[0]
+    kicks = [_kick(dplant, dcontroller, measured, W_track[i:i + nk], nk, nr, ns, limit,
+                   rate_limit) for i in sorted({max(n // 2 - nk // 2, 0), max(n - nk, 0)})]
+    return max(kicks, key=lambda k: (k['limit_cycle'], k['tail_rms_force_n']))
+
+
+def _kick(dplant, dcontroller, measured, seg, nk, nr, ns, limit, rate_limit) -> dict:
+    """One kick of :func:`limit_cycle_check` with the track rows ``seg``."""
+    rows = np.zeros((nk + nr, dplant.n_disturbances))
+    rows[:len(seg), :seg.shape[1]] = seg
+    _, U_lin, _ = simulate_limited(dplant, dcontroller, measured, rows[:nk], np.inf, np.inf,
+                                   measured[:1])
+    peak = float(np.abs(U_lin).max())
+    if not np.isfinite(peak):
+        raise ValueError('the kick of the limit-cycle check diverged in the unlimited loop')
+    if peak == 0.0:      # a controller that never pushes cannot be kicked into its limits
+        return dict(limit_cycle=0.0, tail_rms_force_n=0.0, kick_scale=0.0,
+                    kick_max_force_n=0.0)
+    scale = KICK_OVERDRIVE * limit / peak
+    rows[:nk] *= scale
+    _, U, _ = simulate_limited(dplant, dcontroller, measured, rows, limit, rate_limit,
+                               measured[:1])
+    du = np.abs(np.diff(U, axis=0))
+    tail = slice(nk + ns, nk + nr)
+    # a limit is active where the force is at it or its step is the rate limit's (to the
+    # rounding of the clip: exact equality in the kernel, 1e-9 relative here)
+    at_force = (np.abs(U[tail]) >= limit * (1.0 - 1e-12)).any(axis=1)
+    at_rate = (du[nk + ns - 1:] >= rate_limit * dplant.dt * (1.0 - 1e-9)).any(axis=1)
+    return dict(limit_cycle=float(np.mean(at_force | at_rate)),
+                tail_rms_force_n=float(np.sqrt(np.mean(U[tail] ** 2))),
+                kick_scale=float(scale), kick_max_force_n=float(np.abs(U[:nk]).max()))
 
 
 def _controller_channels(controller: Controller, plant: NamedStateSpace):
@@ -399,10 +476,12 @@ def criteria_margin(result: dict) -> dict:
     wz_cp = max(pos[c]['wz_ratio'] for c in COMFORT_POINTS)
     defl = max(v['deflection_ratio'] for v in pos.values())
     force = result['max_force_n'] / result['force_limit_n']
+    cycle = float(result.get('limit_cycle', 0.0))
     margins = dict(wz_positions=wz_pos - TARGETS['wz_ratio_positions'],
                    wz_comfort_points=wz_cp - TARGETS['wz_ratio_comfort_points'],
-                   deflection=defl - TARGETS['deflection_ratio'], force=force - 1.0)
+                   deflection=defl - TARGETS['deflection_ratio'], force=force - 1.0,
+                   limit_cycle=cycle)
     return dict(max_wz_ratio_positions=wz_pos, max_wz_ratio_comfort_points=wz_cp,
-                max_deflection_ratio=defl, force_utilisation=force, margins=margins,
-                all_met=bool(all(v <= 0 for v in margins.values())))
+                max_deflection_ratio=defl, force_utilisation=force, limit_cycle=cycle,
+                margins=margins, all_met=bool(all(v <= 0 for v in margins.values())))
 
