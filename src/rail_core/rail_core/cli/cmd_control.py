@@ -13,7 +13,8 @@ from rail_core.cli import envelope as envelope_cli
 from rail_core.cli import tune_envelope as tune_envelope_cli
 from rail_core.control.controller_file import ControllerFileError, load_controller, save_controller
 from rail_core.control.envelope_tuning import start_gains
-from rail_core.control.evaluation import KICK_S, REST_S, RUN_IN_S, SETTLE_S, EvalSpec, evaluate
+from rail_core.control.evaluation import (KICK_OVERDRIVE, KICK_S, REST_S, RUN_IN_S, SETTLE_S,
+                                         EvalSpec, evaluate)
 from rail_core.control.registry import check_options, get_method, method_names, options_help
 from rail_core.control.sweep import Call, Executor, Progress, SweepError
 from rail_core.control.target_lqg import deflection_floor
@@ -374,12 +375,13 @@ def print_result(result: dict) -> None:
           f" kW{'; LIMITS APPLIED (' + str(result['saturated_samples']) + ' samples)' if result['limits_applied'] else ''}")
     k = result['kick']
     if 'kick_scale' in k:
-        print(f"kick ({KICK_S:g} s of the run's track x {k['kick_scale']:.1f}, then "
-              f"{REST_S:g} s without input): " +
+        print(f"kicks ({k['kicks']}: {KICK_S:g} s stretches of the run's track driven "
+              f"{', '.join(f'{v:g}' for v in KICK_OVERDRIVE)} times past the force limit, each "
+              f"then {REST_S:g} s without input): " +
               (f"LIMIT CYCLE: at a limit in {100 * k['limit_cycle']:.0f} % of the samples "
                f"after {SETTLE_S:g} s of rest, rms force {k['tail_rms_force_n'] / 1e3:.1f} kN"
                if k['limit_cycle'] > 0 else
-               f"comes to rest (no limit active after {SETTLE_S:g} s of rest)"))
+               f"comes to rest every time (no limit active after {SETTLE_S:g} s of rest)"))
     print(f"targets (Wz ratio <= 0.80 positions, <= 0.85 comfort points, deflection ratio <= 1.0, "
           f"force <= limit, no limit cycle): {'ALL MET' if cr['all_met'] else 'NOT all met'}  "
           f"(worst: {cr['max_wz_ratio_positions']:.3f}, {cr['max_wz_ratio_comfort_points']:.3f}, "

@@ -44,9 +44,9 @@ def add_flags(p) -> None:
     p.add_argument('--seeds', default=None, metavar='LIST',
                    help=f"track seeds of --envelope: 'report' (default: "
                         f"{','.join(map(str, REPORT_SEEDS))}, never used in design), 'design' "
-                        f"({','.join(map(str, DESIGN_SEEDS))}) or a comma-separated list of seeds and "
-                        f"ranges (21-40); with more than 3 seeds the table adds the share of "
-                        f"runs meeting each target")
+                        f"({','.join(map(str, DESIGN_SEEDS))}) or a comma-separated list of "
+                        f"seeds and ranges (21-40); with more than 3 seeds the table adds the "
+                        f"share of runs meeting each target")
 
 
 def parse_seeds(text: str) -> tuple[list[int], str | None]:

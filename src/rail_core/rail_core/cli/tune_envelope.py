@@ -181,7 +181,8 @@ def run(args, executor) -> int:
                        rows, floatfmt='.3f',
                        title=f'rail tune --envelope {label}, design seeds '
                              f'{",".join(map(str, cfg["seeds"]))}, {args.length:g} m runs '
-                             f'(targets {", ".join(f"{ENVELOPE_TARGETS[k]:.2f}" for k in CRITERIA)})'))
+                             f'(targets '
+                             f'{", ".join(f"{ENVELOPE_TARGETS[k]:.2f}" for k in CRITERIA)})'))
     print(f'wrote {args.out} and {pp} after {res.seconds:.0f} s; objective '
           f'{res.objective:+.4f} (<= 0: every target met on the design seeds). Check it on '
           f'the report seeds: rail evaluate --envelope --controller {args.out}')

@@ -11,7 +11,7 @@ search may use; :data:`REPORT_SEEDS` are never used in design and are the accept
 
 :func:`evaluate_envelope` runs controllers over conditions x seeds through a
 :class:`~rail_core.control.sweep.Executor` (serial, a local Dask cluster or a running one)
-and gives, per condition, the worst over its seeds of the four criteria, pass/fail and
+and gives, per condition, the worst over its seeds of each criterion, pass/fail and
 what fails, how many seeds meet every target (the worst of a few seeds is a statistic of
 single events: over many seeds the share passing says more), and the worst over all
 conditions, with a scalar :func:`worst_margin` usable

@@ -15,12 +15,12 @@ A stable linear loop can still oscillate for ever once its limits are reached (t
 of a rate limit and the lost gain of a force limit, with a loop of high gain near the
 actuator's bandwidth): a limit cycle, which no run on an ordinary track may show and a big
 track defect then starts.  Every run is therefore followed by a kick
-(:func:`limit_cycle_check`): :data:`KICK_S` of the run's own track (twice: from its middle
-and its end), scaled so that the unlimited loop's force would reach :data:`KICK_OVERDRIVE`
-times the force limit, then :data:`REST_S` without any input.  Without input the state of a stable loop decays, so a
-limit still active after :data:`SETTLE_S` of rest is a sustained oscillation;
-``limit_cycle`` is the share of the rest's last seconds at a limit (0: the loop comes to
-rest).
+(:func:`limit_cycle_check`): :data:`KICK_S` of the run's own track (from :data:`KICKS`
+stretches spread over the run), scaled so that the unlimited loop's force would reach
+:data:`KICK_OVERDRIVE` times the force limit (2, 3 and 5 times), then :data:`REST_S` without
+any input.  Without input the state of a stable loop decays, so a limit still active after
+:data:`SETTLE_S` of rest is a sustained oscillation; ``limit_cycle`` is the largest share of
+a rest's last seconds at a limit (0: the loop came to rest after every kick).
 """
 from __future__ import annotations
 
@@ -49,7 +49,7 @@ from rail_core.track.layout import thesis_case
 __all__ = ['EvalSpec', 'evaluate', 'POSITIONS', 'COMFORT_POINTS', 'TARGETS',
            'passive_run', 'passive_reference', 'reference_statistics', 'criteria_margin',
            'secondary_stroke_m', 'RUN_IN_S', 'limit_cycle_check', 'KICK_S', 'KICK_OVERDRIVE',
-           'REST_S', 'SETTLE_S']
+           'REST_S', 'SETTLE_S', 'KICKS']
 
 # where the deflection of a comfort point is read
 _CP_DEFL = {'B1_C': ('defl_b1_centre',), 'C_C': ('defl_b1_centre', 'defl_b2_centre'),
@@ -57,12 +57,18 @@ _CP_DEFL = {'B1_C': ('defl_b1_centre',), 'C_C': ('defl_b1_centre', 'defl_b2_cent
             'B1_L': ('defl_airspring_b1_left',)}
 #: targets: Wz ratio at the actuator positions, at the comfort points, deflection ratio
 TARGETS = dict(wz_ratio_positions=0.80, wz_ratio_comfort_points=0.85, deflection_ratio=1.0)
-#: The kick of :func:`limit_cycle_check`: seconds of track, how far past the force limit
-#: the unlimited loop would go, seconds of rest after it, of which the first SETTLE_S are
-#: left to the decay (the slowest closed-loop modes, the skyhook's leaky integrators at
-#: 0.05-0.1 Hz, have time constants of 2-3 s, but at a few kN from 2 s on they are far from
-#: both limits).
-KICK_S, KICK_OVERDRIVE, REST_S, SETTLE_S = 2.0, 2.0, 5.0, 2.0
+#: The kicks of :func:`limit_cycle_check`: seconds of track per kick, how far past the force
+#: limit the unlimited loop would go (each stretch kicks three times, harder each time: which
+#: kick reaches a limit cycle depends on the pattern of forces it leaves behind, and no one
+#: size reaches them all), seconds of rest after each, of which the first SETTLE_S are left
+#: to the decay (the slowest closed-loop modes, the skyhook's leaky integrators at 0.05-0.1
+#: Hz, have time constants of 2-3 s, but at a few kN from 2 s on they are far from both
+#: limits).
+KICK_S, KICK_OVERDRIVE, REST_S, SETTLE_S = 2.0, (2.0, 3.0, 5.0), 4.0, 2.0
+#: Stretches of track per run, ending at 1/KICKS, 2/KICKS, ... of the run.  With two
+#: stretches and one size of kick, a schedule tuned on four seeds still cycled after 4 of
+#: 20 other seeds' kicks.
+KICKS = 3
 SCENARIOS = {'parallel': 'passive', '1': 'scenario1', 'scenario1': 'scenario1'}
 
 
@@ -245,7 +251,8 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
         JSON-able: ``positions`` (per actuator position and comfort point: Wz active,
         passive and ratio, max deflections and their ratio; lateral Wz ratio at the comfort
         points), force and power statistics, ``criteria`` (:func:`criteria_margin`),
-        ``limits_applied``, ``saturated_samples``, ``spec``, ``controller``, ``notes``.
+        ``limits_applied``, ``saturated_samples``, ``kick`` (:func:`limit_cycle_check`)
+        and its ``limit_cycle``, ``spec``, ``controller``, ``notes``.
 
     Raises
     ------
@@ -357,54 +364,64 @@ def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, mea
                       W_track: np.ndarray, limit: float, rate_limit: float) -> dict:
     """Kick the limited closed loop hard, then let it rest: does it come to rest?
 
-    Two kicks, each from rest: :data:`KICK_S` of the track disturbances ``W_track`` (rows
-    of the plant's track inputs; its further disturbances, the sensor noise, stay zero),
-    from the middle and from the end of the run, scaled so that the unlimited loop's
-    largest force is :data:`KICK_OVERDRIVE` times ``limit``, then :data:`REST_S` of no
-    input at all, with the force limit ``limit`` and the rate limit ``rate_limit`` (N/s)
-    applied at every sample.  (Which kick reaches a limit cycle depends on the pattern of
-    forces it leaves: two stretches of track see more of them than one.)
+    From each of :data:`KICKS` stretches of the track disturbances ``W_track`` (rows of the
+    plant's track inputs; its further disturbances, the sensor noise, stay zero), of
+    :data:`KICK_S` each and ending at ``1/KICKS, 2/KICKS, ..., 1`` of the run, the loop is
+    kicked from rest once per size of :data:`KICK_OVERDRIVE` (the stretch scaled so that
+    the unlimited loop's largest force is that many times ``limit``), each kick followed by
+    :data:`REST_S` of no input at all, with the force limit ``limit`` and the rate limit
+    ``rate_limit`` (N/s) applied at every sample.  The kicks of a stretch run one after the
+    other in one simulation: a loop that came to rest is at rest for the next.
 
-    Returns ``limit_cycle``: the larger share, over the kicks, of the samples after
-    :data:`SETTLE_S` of rest at which a limit is active (0: the loop came to rest; a
-    sustained oscillation at the limits gives about 1), with that kick's
+    Returns ``limit_cycle``: the largest share, over the kicks, of the samples after
+    :data:`SETTLE_S` of rest at which a limit is active (0: the loop came to rest every
+    time; a sustained oscillation at the limits gives about 1), with that kick's
     ``tail_rms_force_n`` (over the same samples), ``kick_scale`` (the factor on the track)
-    and ``kick_max_force_n``.
+    and ``kick_max_force_n``, and ``kicks``, how many there were.
     """
     fs = 1.0 / dplant.dt
     nk, nr, ns = (int(round(v * fs)) for v in (KICK_S, REST_S, SETTLE_S))
     W_track = np.asarray(W_track, dtype=float)
     n = W_track.shape[0]
-    kicks = [_kick(dplant, dcontroller, measured, W_track[i:i + nk], nk, nr, ns, limit,
-                   rate_limit) for i in sorted({max(n // 2 - nk // 2, 0), max(n - nk, 0)})]
-    return max(kicks, key=lambda k: (k['limit_cycle'], k['tail_rms_force_n']))
+    ends = sorted({max(n * j // KICKS, nk) for j in range(1, KICKS + 1)})
+    kicks = [k for e in ends for k in _kicks(dplant, dcontroller, measured,
+                                             W_track[e - nk:e], nk, nr, ns, limit, rate_limit)]
+    worst = max(kicks, key=lambda k: (k['limit_cycle'], k['tail_rms_force_n']))
+    return dict(worst, kicks=len(kicks))
 
 
-def _kick(dplant, dcontroller, measured, seg, nk, nr, ns, limit, rate_limit) -> dict:
-    """One kick of :func:`limit_cycle_check` with the track rows ``seg``."""
-    rows = np.zeros((nk + nr, dplant.n_disturbances))
-    rows[:len(seg), :seg.shape[1]] = seg
-    _, U_lin, _ = simulate_limited(dplant, dcontroller, measured, rows[:nk], np.inf, np.inf,
+def _kicks(dplant, dcontroller, measured, seg, nk, nr, ns, limit, rate_limit) -> list[dict]:
+    """The kicks of :func:`limit_cycle_check` from the track rows ``seg``, one per size."""
+    n_one = nk + nr
+    one = np.zeros((nk, dplant.n_disturbances))
+    one[:len(seg), :seg.shape[1]] = seg
+    _, U_lin, _ = simulate_limited(dplant, dcontroller, measured, one, np.inf, np.inf,
                                    measured[:1])
     peak = float(np.abs(U_lin).max())
     if not np.isfinite(peak):
         raise ValueError('the kick of the limit-cycle check diverged in the unlimited loop')
     if peak == 0.0:      # a controller that never pushes cannot be kicked into its limits
-        return dict(limit_cycle=0.0, tail_rms_force_n=0.0, kick_scale=0.0,
-                    kick_max_force_n=0.0)
-    scale = KICK_OVERDRIVE * limit / peak
-    rows[:nk] *= scale
+        return [dict(limit_cycle=0.0, tail_rms_force_n=0.0, kick_scale=0.0,
+                     kick_max_force_n=0.0)]
+    scales = [od * limit / peak for od in KICK_OVERDRIVE]
+    rows = np.zeros((n_one * len(scales), dplant.n_disturbances))
+    for i, sc in enumerate(scales):
+        rows[i * n_one:i * n_one + nk] = sc * one
     _, U, _ = simulate_limited(dplant, dcontroller, measured, rows, limit, rate_limit,
                                measured[:1])
-    du = np.abs(np.diff(U, axis=0))
-    tail = slice(nk + ns, nk + nr)
-    # a limit is active where the force is at it or its step is the rate limit's (to the
-    # rounding of the clip: exact equality in the kernel, 1e-9 relative here)
-    at_force = (np.abs(U[tail]) >= limit * (1.0 - 1e-12)).any(axis=1)
-    at_rate = (du[nk + ns - 1:] >= rate_limit * dplant.dt * (1.0 - 1e-9)).any(axis=1)
-    return dict(limit_cycle=float(np.mean(at_force | at_rate)),
-                tail_rms_force_n=float(np.sqrt(np.mean(U[tail] ** 2))),
-                kick_scale=float(scale), kick_max_force_n=float(np.abs(U[:nk]).max()))
+    du = np.abs(np.diff(U, axis=0, prepend=0.0))
+    out = []
+    for i, sc in enumerate(scales):
+        tail = slice(i * n_one + nk + ns, (i + 1) * n_one)
+        # a limit is active where the force is at it or its step is the rate limit's (to the
+        # rounding of the clip: exact equality in the kernel, 1e-9 relative here)
+        at_force = (np.abs(U[tail]) >= limit * (1.0 - 1e-12)).any(axis=1)
+        at_rate = (du[tail] >= rate_limit * dplant.dt * (1.0 - 1e-9)).any(axis=1)
+        out.append(dict(limit_cycle=float(np.mean(at_force | at_rate)),
+                        tail_rms_force_n=float(np.sqrt(np.mean(U[tail] ** 2))),
+                        kick_scale=float(sc),
+                        kick_max_force_n=float(np.abs(U[i * n_one:i * n_one + nk]).max())))
+    return out
 
 
 def _controller_channels(controller: Controller, plant: NamedStateSpace):
@@ -466,7 +483,8 @@ def _positions_table(act: dict, ref: dict, stroke_m: float) -> dict:
 
 
 def criteria_margin(result: dict) -> dict:
-    """The :data:`TARGETS` and the force limit, and how far each is met.
+    """The :data:`TARGETS`, the force limit and no limit cycle after the kick (a
+    ``limit_cycle`` share of 0; a result without one counts as 0), and how far each is met.
 
     ``margins`` holds, per criterion, the worst value minus its target (<= 0: met);
     ``all_met`` is True when every margin is.
