@@ -125,6 +125,9 @@ def main(argv=None) -> int:
                     cpu, n = _window(ex, count, args.seconds)
                     results[way].append((cpu, n))
                     ex.remove_node(node)
+                    # the executor goes before the context: one left to the collector at
+                    # exit, after rclpy's shutdown, can crash the interpreter there
+                    ex.shutdown()
                     if way == 'callback':
                         writer.close()
                     node.destroy_node()

@@ -150,8 +150,10 @@ def test_the_kick_finds_a_limit_cycle_and_a_loop_that_comes_to_rest():
         np.array(CYCLING_160['c_sky']) * [1, 1, 1, 0.5])))
     resting = evaluate(design_skyhook(halved), spec)
     assert resting['limit_cycle'] == 0.0
-    # at rest the force decays: far below the limit cycle's
-    assert resting['kick']['tail_rms_force_n'] < 0.1 * cycling['kick']['tail_rms_force_n']
+    # at rest the force decays (the slow modes still carry some of the hardest kick's):
+    # well below the limit cycle's, which holds its amplitude
+    assert resting['kick']['tail_rms_force_n'] < 0.5 * cycling['kick']['tail_rms_force_n']
+    assert resting['kick']['kicks'] == cycling['kick']['kicks'] == 9
     for r in (cycling, resting):
         assert r['kick']['kick_max_force_n'] == r['force_limit_n']
         assert r['kick']['kick_scale'] > 1

@@ -29,9 +29,15 @@ def test_the_objective_is_the_worst_margin_plus_a_bounded_share_of_the_others():
                               force=-0.7, limit_cycle=0.0), worst_margin=0.1)
     # 0.1 + 0.1 * (-0.02 - 0.02 ... counted down to -0.02 each) = 0.1 + 0.1 * 0.08
     assert objective(worst) == pytest.approx(0.1 + 0.1 * (-0.02 + 0.02 + 0.1 - 0.02), abs=1e-15)
-    # a limit cycle after the kick (its share of the rest at a limit) outweighs the rest
+    # a limit cycle after the kicks is no trade: any share of a rest at a limit ranks a
+    # candidate below every one that comes to rest, however poor its comfort or deflection
+    from rail_core.control.envelope_tuning import CYCLE_PENALTY
     cycling = dict(margins=dict(worst['margins'], limit_cycle=0.98), worst_margin=0.98)
-    assert objective(cycling) > 0.98 > objective(worst)
+    barely = dict(margins=dict(worst['margins'], limit_cycle=0.003), worst_margin=0.1)
+    poor = dict(margins=dict(worst['margins'], deflection=2.0), worst_margin=2.0)
+    assert objective(cycling) > objective(barely) > CYCLE_PENALTY > objective(poor) > \
+        objective(worst)
+    assert objective(barely) < FAILED_MARGIN
     # failed runs rank below every evaluable candidate, fewer failures first
     one = dict(worst, worst_margin=FAILED_MARGIN, failed_runs=[dict(reason='x')])
     two = dict(one, failed_runs=[dict(reason='x')] * 2)

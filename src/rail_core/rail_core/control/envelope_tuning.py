@@ -20,8 +20,9 @@ acceptance check (``rail evaluate --envelope``) uses the report seeds, which non
 The search is CMA-ES (the ``cma`` package: Hansen's reference implementation), an
 evolutionary optimiser for rugged, noisy objectives like this one (a max over runs of
 extreme-value statistics).  The objective of a candidate is its worst margin over the
-point's conditions x seeds and the four criteria (:data:`ENVELOPE_TARGETS`), plus a tenth
-of the margins (each counted down to -0.02 only, so no trade hides a violated target).
+point's conditions x seeds and the criteria (:data:`ENVELOPE_TARGETS`), plus a tenth of the
+margins (each counted down to -0.02 only, so no trade hides a violated target); a candidate
+left in a limit cycle by the kicks ranks below every one that comes to rest.
 A generation's candidates x runs go to the :class:`~rail_core.control.sweep.Executor`
 together (a local or a running Dask cluster); the search is seeded, so the result is the
 same serially and in parallel.
@@ -42,7 +43,7 @@ import numpy as np
 
 from rail_core.control.controller_file import Controller, scheduled_controller
 from rail_core.control.envelope import (CRITERIA, DESIGN_SEEDS, ENVELOPE, ENVELOPE_TARGETS,
-                                        FAILED_MARGIN, Condition, evaluate_envelope)
+                                        FAILED_MARGIN, ROUNDING, Condition, evaluate_envelope)
 from rail_core.control.h2 import H2_DEFAULTS, design_h2
 from rail_core.control.skyhook import SkyhookGains, design_skyhook
 from rail_core.control.sweep import Executor, Progress
@@ -81,12 +82,21 @@ def comfort_score(worst: dict, targets=ENVELOPE_TARGETS) -> float:
                worst['wz_comfort_points'] / targets['wz_comfort_points'])
 
 
+#: What a limit cycle adds to a candidate's objective: more than any margin of comfort,
+#: deflection or force of an evaluable candidate (ratios to the passive vehicle of a few at
+#: most), less than a failed run's :data:`~rail_core.control.envelope.FAILED_MARGIN`.
+CYCLE_PENALTY = 5.0
+
+
 def objective(worst: dict) -> float:
     """What the search minimises (<= 0: every target met on every run): the worst margin
     + 0.1 x the margins counted down to -0.02.  A candidate with failed runs (an unstable
     loop on some condition) ranks below every evaluable one, :data:`FAILED_MARGIN` + the
     number of its failed runs + a tenth of its runs' objective (clipped to -1..5), so that
-    the search still sees which failing candidate is nearer to working."""
+    the search still sees which failing candidate is nearer to working.  A limit cycle
+    after the kicks is no trade: a candidate with one (any share of a rest at a limit)
+    gets :data:`CYCLE_PENALTY` more, so that it ranks below every candidate that comes to
+    rest whatever their comfort and deflection."""
     failed = len(worst.get('failed_runs') or ())
     margins = worst.get('margins') or {}
     if any(margins.get(k) is None for k in CRITERIA):
@@ -94,6 +104,8 @@ def objective(worst: dict) -> float:
     else:
         m = np.array([margins[k] for k in CRITERIA])
         base = float(m.max() + 0.1 * np.maximum(m, -0.02).sum())
+        if margins['limit_cycle'] > ROUNDING:
+            base += CYCLE_PENALTY
     if failed or worst['worst_margin'] >= FAILED_MARGIN:
         return FAILED_MARGIN + max(failed, 1) + 0.1 * min(max(base, -1.0), 5.0)
     return base
