@@ -174,6 +174,12 @@ def test_criteria_margin_and_objective():
     r['criteria'] = c
     # a violated target always dominates the small bonus of the others
     assert objective_from_results([r]) > 0.09
+    # and a limit cycle after the kicks (any share of a rest at a limit) outweighs them all
+    from rail_core.control.tuning import CYCLE_PENALTY
+    cyc = dict(r, limit_cycle=0.003)
+    cyc['criteria'] = criteria_margin(cyc)
+    assert cyc['criteria']['margins']['limit_cycle'] == 0.003 and not cyc['criteria']['all_met']
+    assert objective_from_results([r, cyc]) > CYCLE_PENALTY > objective_from_results([r])
 
 
 @pytest.mark.parametrize('name, scenario', [('best-parallel', 'parallel'),

@@ -47,7 +47,7 @@ from rail_core.control.envelope import (CRITERIA, DESIGN_SEEDS, ENVELOPE, ENVELO
 from rail_core.control.h2 import H2_DEFAULTS, design_h2
 from rail_core.control.skyhook import SkyhookGains, design_skyhook
 from rail_core.control.sweep import Executor, Progress
-from rail_core.control.tuning import Parameterisation, default_skyhook_start
+from rail_core.control.tuning import CYCLE_PENALTY, Parameterisation, default_skyhook_start
 from rail_core.plotting import Curve, Panel, figure
 
 __all__ = ['condition_speed', 'schedule_speeds', 'conditions_at', 'PointResult',
@@ -82,12 +82,6 @@ def comfort_score(worst: dict, targets=ENVELOPE_TARGETS) -> float:
                worst['wz_comfort_points'] / targets['wz_comfort_points'])
 
 
-#: What a limit cycle adds to a candidate's objective: more than any margin of comfort,
-#: deflection or force of an evaluable candidate (ratios to the passive vehicle of a few at
-#: most), less than a failed run's :data:`~rail_core.control.envelope.FAILED_MARGIN`.
-CYCLE_PENALTY = 5.0
-
-
 def objective(worst: dict) -> float:
     """What the search minimises (<= 0: every target met on every run): the worst margin
     + 0.1 x the margins counted down to -0.02.  A candidate with failed runs (an unstable
@@ -96,7 +90,8 @@ def objective(worst: dict) -> float:
     the search still sees which failing candidate is nearer to working.  A limit cycle
     after the kicks is no trade: a candidate with one (any share of a rest at a limit)
     gets :data:`CYCLE_PENALTY` more, so that it ranks below every candidate that comes to
-    rest whatever their comfort and deflection."""
+    rest whatever their comfort and deflection (and less than a failed run's
+    :data:`~rail_core.control.envelope.FAILED_MARGIN`)."""
     failed = len(worst.get('failed_runs') or ())
     margins = worst.get('margins') or {}
     if any(margins.get(k) is None for k in CRITERIA):

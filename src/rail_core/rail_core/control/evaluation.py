@@ -371,7 +371,8 @@ def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, mea
     the unlimited loop's largest force is that many times ``limit``), each kick followed by
     :data:`REST_S` of no input at all, with the force limit ``limit`` and the rate limit
     ``rate_limit`` (N/s) applied at every sample.  The kicks of a stretch run one after the
-    other in one simulation: a loop that came to rest is at rest for the next.
+    other in one simulation: a loop that came to rest starts the next one nearly at rest
+    (its slowest modes still decaying), a loop in a limit cycle is caught by the first.
 
     Returns ``limit_cycle``: the largest share, over the kicks, of the samples after
     :data:`SETTLE_S` of rest at which a limit is active (0: the loop came to rest every

@@ -55,8 +55,16 @@ class TuneResult:
     history: list[float] = field(default_factory=list)
 
 
+#: What a limit cycle after the kicks (:func:`rail_core.control.evaluation.limit_cycle_check`)
+#: adds to a candidate's objective: more than any margin of comfort, deflection or force of
+#: a candidate that comes to rest (ratios to the passive vehicle of a few at most), so that
+#: no comfort buys one.
+CYCLE_PENALTY = 5.0
+
+
 def objective_from_results(results: Sequence[dict]) -> float:
-    """Worst margin over specs and criteria (<= 0: all targets met) + 0.1 x the others.
+    """Worst margin over specs and criteria (<= 0: all targets met) + 0.1 x the others,
+    + :data:`CYCLE_PENALTY` when a run's loop was left in a limit cycle by the kicks.
 
     The others count only down to -0.02 each, so that no trade of one criterion against
     another can hide a violated target (the bonus is at most 0.008).
@@ -65,7 +73,9 @@ def objective_from_results(results: Sequence[dict]) -> float:
                                                          'deflection', 'force')]
                   for r in results])
     worst = m.max(axis=0)
-    return float(worst.max() + 0.1 * np.maximum(worst, -0.02).sum())
+    cycling = any(r['criteria']['margins'].get('limit_cycle', 0.0) > 0 for r in results)
+    return float(worst.max() + 0.1 * np.maximum(worst, -0.02).sum()
+                 + (CYCLE_PENALTY if cycling else 0.0))
 
 
 def evaluate_or_reason(controller: Controller, spec: EvalSpec, cache=None):
