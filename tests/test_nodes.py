@@ -1070,12 +1070,18 @@ def _declared_parameters(node, spin_until, name):
     client = AsyncParameterClient(node, name)
     assert spin_until(client.services_are_ready, 60), f'no parameter services of {name}'
 
-    def call(future):
-        assert spin_until(future.done, 90), f'{name}: no answer from its parameter services'
-        return future.result()
-    names = list(call(client.list_parameters()).result.names)
-    descriptors = call(client.describe_parameters(names)).descriptors
-    values = call(client.get_parameters(names)).values
+    def call(request):
+        # The services' readiness says the request's way is matched, not yet the reply's:
+        # a request sent in between gets no answer (seen once in a whole suite's run), so an
+        # unanswered one is sent again (these requests only read).
+        for _ in range(6):
+            future = request()
+            if spin_until(future.done, 15):
+                return future.result()
+        raise AssertionError(f'{name}: no answer from its parameter services in 6 tries')
+    names = list(call(client.list_parameters).result.names)
+    descriptors = call(lambda: client.describe_parameters(names)).descriptors
+    values = call(lambda: client.get_parameters(names)).values
     return client, {n: (d, parameter_value_to_python(v))
                     for n, d, v in zip(names, descriptors, values)}
 
