@@ -1,8 +1,8 @@
 """Benchmark: what the limit-cycle kick adds to one ``rail evaluate`` run.
 
 Every :func:`rail_core.control.evaluation.evaluate` run ends with the kick of
-:func:`~rail_core.control.evaluation.limit_cycle_check` (two stretches of the run's track,
-each run unlimited to find its scale, then limited with 5 s of rest). Timed in the same
+:func:`~rail_core.control.evaluation.limit_cycle_check` (stretches of the run's track, each
+run unlimited to find its scale, then limited with a rest after each kick). Timed in the same
 process, alternated, best of ``--rounds``, on a warm cache (the passive reference, the
 track inputs and the plant taken from it, as in a sweep or a tuning run):
 

@@ -120,7 +120,7 @@ def test_limited_closed_loop_is_the_textbook_loop_in_any_chunking(monkeypatch, c
     np.testing.assert_allclose(Y, Yr, rtol=1e-9, atol=1e-9 * np.abs(Yr).max())
 
 
-#: the 160 km/h design of the skyhook schedule shipped before the kick check: a loop that,
+#: a 160 km/h design of an earlier skyhook schedule: a loop that,
 #: once kicked into its limits, stays in a warp limit cycle at about 20 Hz
 CYCLING_160 = {
     "c_sky": [233396.25284985144, 198779.58675384524, 1004711.8944726661, 6932047.695597883],

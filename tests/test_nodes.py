@@ -1072,7 +1072,7 @@ def _declared_parameters(node, spin_until, name):
 
     def call(request):
         # The services' readiness says the request's way is matched, not yet the reply's:
-        # a request sent in between gets no answer (seen once in a whole suite's run), so an
+        # a request sent in between gets no answer, so an
         # unanswered one is sent again (these requests only read).
         for _ in range(6):
             future = request()

@@ -65,9 +65,8 @@ TARGETS = dict(wz_ratio_positions=0.80, wz_ratio_comfort_points=0.85, deflection
 #: Hz, have time constants of 2-3 s, but at a few kN from 2 s on they are far from both
 #: limits).
 KICK_S, KICK_OVERDRIVE, REST_S, SETTLE_S = 2.0, (2.0, 3.0, 5.0), 4.0, 2.0
-#: Stretches of track per run, ending at 1/KICKS, 2/KICKS, ... of the run.  With two
-#: stretches and one size of kick, a schedule tuned on four seeds still cycled after 4 of
-#: 20 other seeds' kicks.
+#: Stretches of track per run, ending at 1/KICKS, 2/KICKS, ... of the run: like the sizes,
+#: several stretches leave several patterns of forces, and a cycle is reached from few.
 KICKS = 3
 SCENARIOS = {'parallel': 'passive', '1': 'scenario1', 'scenario1': 'scenario1'}
 
