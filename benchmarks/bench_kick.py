@@ -8,7 +8,8 @@ track inputs and the plant taken from it, as in a sweep or a tuning run):
 
 - without the kick (the baseline): ``evaluate`` with the check replaced by one that
   returns at once;
-- with the kick: ``evaluate`` as it is.
+- with the kick: ``evaluate`` as it is (the kicks at every gain of ``KICK_GAINS``);
+- with the kicks at one gain (the controller as designed only), for what the margin costs.
 
 Prints both times, the ratio and the kick's share of a run; checks that the two give the
 same figures but for the kick's. No timing assertions.
@@ -18,6 +19,7 @@ Run:  .venv/bin/python benchmarks/bench_kick.py [--length 2000] [--speed 200] [-
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import tempfile
 import time
@@ -47,11 +49,13 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as d:
         cache = Path(d)
         ev.evaluate(ctrl, spec, cache=cache)            # fill the cache, compile the kernels
-        best = {'without': float('inf'), 'with': float('inf')}
+        variants = {'without': _no_kick, 'with': real,
+                    'one gain': functools.partial(real, gains=(1.0,))}
+        best = {name: float('inf') for name in variants}
         out = {}
         for _ in range(args.rounds):
-            for name in ('without', 'with'):
-                ev.limit_cycle_check = _no_kick if name == 'without' else real
+            for name, check in variants.items():
+                ev.limit_cycle_check = check
                 try:
                     t0 = time.perf_counter()
                     out[name] = ev.evaluate(ctrl, spec, cache=cache)
@@ -66,10 +70,14 @@ def main(argv=None) -> int:
           f'cache, best of {args.rounds}:')
     print(f'  without the kick {best["without"] * 1e3:8.1f} ms')
     print(f'  with the kick    {best["with"] * 1e3:8.1f} ms   (limit_cycle '
-          f'{b["limit_cycle"]:.2f}; same figures otherwise: {same})')
+          f'{b["limit_cycle"]:.2f}; same figures otherwise: {same}; '
+          f'{b["kick"]["kicks"]} kicks at force x {", ".join(f"{g:g}" for g in ev.KICK_GAINS)})')
+    print(f'  at one gain      {best["one gain"] * 1e3:8.1f} ms   (the controller as designed '
+          f'only: {out["one gain"]["kick"]["kicks"]} kicks)')
     ratio = best['with'] / best['without']
     print(f'RATIO with / without the kick: {ratio:.2f}x; the kick {100 * (1 - 1 / ratio):.0f} '
           f'% of a run')
+    print(f'RATIO every gain / one gain: {best["with"] / best["one gain"]:.2f}x')
     return 0 if same else 1
 
 

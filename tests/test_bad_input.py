@@ -96,6 +96,13 @@ def files(tmp_path_factory) -> Path:
     _ros_mcap(d / 'run.mcap', 2000, 1_000_000)
     _ros_mcap(d / 'names8_values7.mcap', 2000, 1_000_000, values=7)
     (d / 'params_bad.toml').write_text('this is = not [ toml')
+    (d / 'front_text.pareto.json').write_text(
+        '{"front": {"points": {"80": [[1.0, "a"]]}, "envelope": []}}')
+    (d / 'front_nan.pareto.json').write_text(
+        '{"front": {"points": {}, "envelope": [[NaN, 1.0]]}}')
+    (d / 'front_shape.pareto.json').write_text(
+        '{"front": {"points": {}, "envelope": [[1.0, 1.0, 1.0]]}}')
+    (d / 'front_none.pareto.json').write_text('{"label": "x"}')
     return d
 
 
@@ -361,6 +368,16 @@ ROWS = [
     ('tune-start-missing', ['tune', '--start', '{d}/nope.json', '--out', '{d}/t.json'],
      r'nope.json'),
     ('tune-method', ['tune', '--method', 'lq-thesis', '--out', '{d}/t.json'], r'invalid choice'),
+    # ------------------------------------------------------------------ pareto
+    ('pareto-none', ['pareto'], r'required: FILE.pareto.json'),
+    ('pareto-missing', ['pareto', '{d}/nope.pareto.json'], r'rail pareto .*nope.pareto.json'),
+    ('pareto-text', ['pareto', '{d}/front_text.pareto.json'], r'not a pareto file.*float'),
+    ('pareto-nan', ['pareto', '{d}/front_nan.pareto.json'], r'finite \[comfort, deflection'),
+    ('pareto-shape', ['pareto', '{d}/front_shape.pareto.json'], r'finite \[comfort, def'),
+    ('pareto-no-front', ['pareto', '{d}/front_none.pareto.json'], r"KeyError: 'front'"),
+    ('pareto-not-json', ['pareto', '{d}/w_broken.json'], r'not a pareto file.*JSON'),
+    ('pareto-out-svg', ['pareto', '{ctrl}', '--out', '{d}/f.svg'], r'--out must end in .png'),
+    ('pareto-out-nowrite', ['pareto', '{ctrl}', '--out', '{nw}/f.png'], r'cannot write in'),
     ('tune-h2-alone', ['tune', '--method', 'h2', '--out', '{d}/t.json'],
      r'--method h2 is tuned with --envelope only'),
     # ------------------------------------------------------------------ bag

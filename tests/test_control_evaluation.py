@@ -153,13 +153,38 @@ def test_the_kick_finds_a_limit_cycle_and_a_loop_that_comes_to_rest():
     # at rest the force decays (the slow modes still carry some of the hardest kick's):
     # well below the limit cycle's, which holds its amplitude
     assert resting['kick']['tail_rms_force_n'] < 0.5 * cycling['kick']['tail_rms_force_n']
-    assert resting['kick']['kicks'] == cycling['kick']['kicks'] == 9
+    assert resting['kick']['kicks'] == cycling['kick']['kicks'] == 18    # 9 per kick gain
+    assert resting['kick']['limit_cycle_by_gain'] == {1.0: 0.0, 1.25: 0.0}
     for r in (cycling, resting):
         assert r['kick']['kick_max_force_n'] == r['force_limit_n']
         assert r['kick']['kick_scale'] > 1
     # the passive vehicle (a controller that never pushes) is not kicked
     z = evaluate(zero_controller(), spec)['kick']
     assert z['limit_cycle'] == 0.0 and z['kick_scale'] == 0.0
+
+
+def test_the_kicks_with_a_quarter_more_gain_find_a_design_at_the_edge_of_a_cycle():
+    """Between the cycling design and the halved one lie designs that come to rest as
+    designed but cycle with their force a quarter higher (the kicks' gain margin): they
+    count as cycling. The second kick gain is the controller's force scaled, nothing else:
+    a controller file scaled by 1.25 shows, as designed, what the kicks at 1.25 showed."""
+    import dataclasses
+    spec = EvalSpec(speed_kmh=160.0, length_m=300.0)
+
+    def warp_scaled(f):
+        return design_skyhook(SkyhookGains.from_dict(dict(CYCLING_160, c_sky=list(
+            np.array(CYCLING_160['c_sky']) * [1, 1, 1, f]))))
+    edge = evaluate(warp_scaled(0.9), spec)
+    assert edge['kick']['limit_cycle_by_gain'][1.0] == 0.0
+    assert edge['kick']['limit_cycle_by_gain'][1.25] > 0.9
+    assert edge['limit_cycle'] > 0.9 and edge['kick']['gain'] == 1.25
+    assert not edge['criteria']['all_met']
+    # a share between 0 and 1 (a cycle that starts late), met again to the last digit
+    c = warp_scaled(0.7)
+    part = evaluate(c, spec)['kick']['limit_cycle_by_gain']
+    assert 0.0 == part[1.0] < part[1.25] < 1.0
+    up = dataclasses.replace(c, Cc=c.Cc * 1.25, Dc=c.Dc * 1.25)
+    assert evaluate(up, spec)['kick']['limit_cycle_by_gain'][1.0] == part[1.25]
 
 
 def test_criteria_margin_and_objective():
@@ -213,8 +238,9 @@ def test_shipped_best_controllers_are_envelope_schedules_their_record_reproduces
 @pytest.mark.parametrize('name, scenario', [('best-parallel', 'parallel'),
                                             ('best-scenario1', '1')])
 def test_shipped_schedules_come_to_rest_after_a_kick_at_every_speed(name, scenario):
-    """No design of a shipped schedule is left in a limit cycle by a hard kick (two
-    stretches of ERRI high track driven past the force limit, then silence)."""
+    """No design of a shipped schedule is left in a limit cycle by the kicks (stretches of
+    ERRI high track driven past the force limit, then silence; as designed and with a
+    quarter more force)."""
     ctrl = load_controller(f'ros2_ws/controllers/{name}.json')
     for v in ctrl.schedule_speeds_kmh:
         r = evaluate(ctrl, EvalSpec(speed_kmh=v, scenario=scenario, length_m=300.0))

@@ -2,6 +2,9 @@
 the Pareto front of what the search saw, both families; short runs (300 m) keep it fast."""
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -12,6 +15,7 @@ from rail_core.control.envelope_tuning import (PointResult, comfort_score, condi
                                                schedule_speeds, tune_envelope)
 
 SHORT = dict(length_m=300.0)
+REPO = Path(__file__).resolve().parents[1]
 
 
 def test_every_envelope_condition_lies_on_one_schedule_point():
@@ -160,3 +164,29 @@ def test_cli_tune_envelope_refuses_bad_input_before_any_work(argv, message, caps
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith('rail: error: ') and message in err[0], err
     assert not (tmp_path / 'o.json').exists()
+
+
+def test_rail_pareto_lists_the_point_nearest_the_targets_and_draws_the_fronts(tmp_path, capsys):
+    """``rail pareto``: per front the point whose larger coordinate is smallest, whether it
+    meets every target (both <= 1), the drawing; two files of one label stay two fronts."""
+    from rail_core.cli import main
+    fronts = {'a': [[1.2, 0.9], [1.05, 1.07], [0.9, 1.3]], 'b': [[0.99, 0.97], [0.9, 1.2]]}
+    paths = []
+    for name, env in fronts.items():
+        paths.append(tmp_path / f'{name}.pareto.json')
+        paths[-1].write_text(json.dumps(dict(label='same', controller=f'{name}.json',
+                                             front=dict(points={'all': env}, envelope=env))))
+    png = tmp_path / 'f.png'
+    assert main(['pareto', *map(str, paths), '--out', str(png), '--json']) == 0
+    out = json.loads(capsys.readouterr().out)
+    a, b = out['fronts']
+    assert (a['label'], b['label']) == ('same', 'same #2')
+    assert a['nearest'] == [1.05, 1.07] and not a['meets_targets']
+    assert b['nearest'] == [0.99, 0.97] and b['meets_targets']
+    assert png.stat().st_size > 10_000
+    # the shipped fronts, as the README draws them
+    shipped = sorted(str(p) for p in REPO.glob('ros2_ws/controllers/*.pareto.json'))
+    assert len(shipped) >= 3
+    assert main(['pareto', *shipped]) == 0
+    text = capsys.readouterr().out
+    assert 'nearest' in text and text.count('| no ') + text.count('| yes ') == len(shipped)

@@ -79,6 +79,7 @@ class Panel:
     band: tuple | None = None
     band_label: str | None = None
     xlim: tuple | None = None
+    ylim: tuple | None = None
     legend: dict | None = dataclasses.field(default_factory=dict)
 
 
@@ -96,6 +97,8 @@ def _draw(ax, panel: Panel) -> None:
     ax.set_yscale(panel.yscale)
     if panel.xlim is not None:
         ax.set_xlim(*panel.xlim)
+    if panel.ylim is not None:
+        ax.set_ylim(*panel.ylim)
     ax.grid(True, which='both', alpha=0.3)
     if panel.title:
         ax.set_title(panel.title, fontsize=TITLE_SIZE)

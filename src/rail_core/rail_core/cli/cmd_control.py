@@ -13,8 +13,8 @@ from rail_core.cli import envelope as envelope_cli
 from rail_core.cli import tune_envelope as tune_envelope_cli
 from rail_core.control.controller_file import ControllerFileError, load_controller, save_controller
 from rail_core.control.envelope_tuning import start_gains
-from rail_core.control.evaluation import (KICK_OVERDRIVE, KICK_S, REST_S, RUN_IN_S, SETTLE_S,
-                                         EvalSpec, evaluate)
+from rail_core.control.evaluation import (KICK_GAINS, KICK_OVERDRIVE, KICK_S, REST_S,
+                                         RUN_IN_S, SETTLE_S, EvalSpec, evaluate)
 from rail_core.control.registry import check_options, get_method, method_names, options_help
 from rail_core.control.sweep import Call, Executor, Progress, SweepError
 from rail_core.control.target_lqg import deflection_floor
@@ -125,6 +125,19 @@ def register(sub) -> None:
     add_cluster_flags(t)
     t.add_argument('--json', action='store_true')
     t.set_defaults(func=_tune)
+
+    pa = sub.add_parser('pareto', help='list and draw the Pareto fronts of rail tune '
+                                       '--envelope runs',
+                        description='The fronts of <out>.pareto.json files of rail tune '
+                                    '--envelope (e.g. ros2_ws/controllers/*.pareto.json: one '
+                                    'per family and scenario), worst comfort ratio over its '
+                                    'target against worst max-deflection ratio over the '
+                                    'envelope, listed with the point nearest the targets and '
+                                    'drawn side by side with --out.')
+    pa.add_argument('fronts', nargs='+', metavar='FILE.pareto.json')
+    pa.add_argument('--out', metavar='FILE.png', help='draw the fronts to this PNG')
+    pa.add_argument('--json', action='store_true')
+    pa.set_defaults(func=tune_envelope_cli.show_fronts)
 
 
 def add_cluster_flags(p) -> None:
@@ -377,9 +390,11 @@ def print_result(result: dict) -> None:
     if 'kick_scale' in k:
         print(f"kicks ({k['kicks']}: {KICK_S:g} s stretches of the run's track driven "
               f"{', '.join(f'{v:g}' for v in KICK_OVERDRIVE)} times past the force limit, each "
-              f"then {REST_S:g} s without input): " +
-              (f"LIMIT CYCLE: at a limit in {100 * k['limit_cycle']:.0f} % of the samples "
-               f"after {SETTLE_S:g} s of rest, rms force {k['tail_rms_force_n'] / 1e3:.1f} kN"
+              f"then {REST_S:g} s without input, with the controller's force "
+              f"x {' and x '.join(f'{g:g}' for g in KICK_GAINS)}): " +
+              (f"LIMIT CYCLE (force x {k['gain']:g}): at a limit in "
+               f"{100 * k['limit_cycle']:.0f} % of the samples after {SETTLE_S:g} s of rest, "
+               f"rms force {k['tail_rms_force_n'] / 1e3:.1f} kN"
                if k['limit_cycle'] > 0 else
                f"comes to rest every time (no limit active after {SETTLE_S:g} s of rest)"))
     print(f"targets (Wz ratio <= 0.80 positions, <= 0.85 comfort points, deflection ratio <= 1.0, "

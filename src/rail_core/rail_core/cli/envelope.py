@@ -12,6 +12,7 @@ from rail_core.cli import CliError, checks
 from rail_core.control.controller_file import ControllerFileError, load_controller
 from rail_core.control.envelope import (CRITERIA, DESIGN_SEEDS, ENVELOPE, ENVELOPE_TARGETS,
                                         REPORT_SEEDS, WZ_COMFORT_POINTS, evaluate_envelope)
+from rail_core.control.evaluation import KICK_GAINS
 from rail_core.control.sweep import Progress, SweepError
 from rail_core.report import format_table, print_json
 from rail_core.track.irregularities import TrackFileError
@@ -182,7 +183,8 @@ def print_table(results: list[dict], seeds, seed_set, length_m) -> None:
           f"the seeds.  Targets: Wz ratio <= {t['wz_positions']:.2f} at the actuator positions, "
           f"<= {t['wz_comfort_points']:.2f} at {', '.join(WZ_COMFORT_POINTS)}; max-deflection "
           f"ratio <= {t['deflection']:.2f} at every point; max force <= the force limit; "
-          f"no limit cycle (the share of a rest after a hard kick spent at a limit is 0).")
+          f"no limit cycle (the share of a rest after a hard kick spent at a limit is 0, with the "
+          f"controller's force x {' and x '.join(f'{g:g}' for g in KICK_GAINS)}).")
     rows = []
     for i, cond in enumerate(results[0]['conditions']):
         for r in results:

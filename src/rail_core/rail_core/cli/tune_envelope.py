@@ -5,12 +5,14 @@ report of ``rail tune`` (:mod:`rail_core.cli.cmd_control`); the search is
 :func:`rail_core.control.envelope_tuning.tune_envelope`.  Besides the controller file it
 writes ``<out>.pareto.json`` (what the search saw: the non-dominated worst comfort and
 deflection figures per point and over the envelope), which ``--compare`` of another run
-draws beside its own.
+draws beside its own, and ``rail pareto`` lists and draws.
 """
 from __future__ import annotations
 
 import json
 from pathlib import Path
+
+import numpy as np
 
 from rail_core.cli import CliError, checks
 from rail_core.cli.envelope import parse_seeds
@@ -22,7 +24,7 @@ from rail_core.control.envelope_tuning import (FAMILIES, conditions_at, pareto_f
 from rail_core.control.sweep import Progress, SweepError
 from rail_core.report import format_table, print_json
 
-__all__ = ['add_flags', 'check_args', 'pareto_path', 'run']
+__all__ = ['add_flags', 'check_args', 'load_front', 'pareto_path', 'run', 'show_fronts']
 
 
 def add_flags(p) -> None:
@@ -49,16 +51,86 @@ def pareto_path(out) -> Path:
     return out.with_name(out.stem + '.pareto.json')
 
 
-def _load_front(path: str) -> tuple[str, dict]:
-    p = checks.input_file(path, '--compare')
+def _pairs(value, where: str) -> list:
+    """``value`` as a list of finite (comfort score, deflection ratio) pairs, or ValueError."""
+    a = np.asarray(value, dtype=float)
+    if a.size == 0:
+        return []
+    if a.ndim != 2 or a.shape[1] != 2 or not np.isfinite(a).all():
+        raise ValueError(f'{where} must be a list of finite [comfort, deflection] pairs')
+    return a.tolist()
+
+
+def load_front(path: str, flag: str = '--compare') -> tuple[str, dict, dict]:
+    """``(label, front, file)`` of a ``<out>.pareto.json`` of ``rail tune --envelope``,
+    its pairs checked; a missing or malformed file is a :class:`CliError` naming ``flag``."""
+    p = checks.input_file(path, flag)
     try:
         d = json.loads(p.read_text())
         front = d['front']
-        front['points'], front['envelope']     # noqa: B018  (both must be there)
-        return d.get('label') or p.stem, front
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CliError(f'--compare {path}: not a pareto file of rail tune --envelope '
+        front = dict(points={str(k): _pairs(v, f'front.points[{k!r}]')
+                             for k, v in front['points'].items()},
+                     envelope=_pairs(front['envelope'], 'front.envelope'))
+        label = d.get('label') or p.stem
+        if not isinstance(label, str):
+            raise TypeError('label must be text')
+        return label, front, d
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise CliError(f'{flag} {path}: not a pareto file of rail tune --envelope '
                        f'({type(exc).__name__}: {exc})') from None
+
+
+def _load_front(path: str) -> tuple[str, dict]:
+    label, front, _ = load_front(path, '--compare')
+    return label, front
+
+
+def _unique(label: str, taken) -> str:
+    """``label``, or ``label #2``, ``#3`` ... where it is taken: two runs stay two curves."""
+    name, n = label, 2
+    while name in taken:
+        name, n = f'{label} #{n}', n + 1
+    return name
+
+
+def show_fronts(args) -> int:
+    """``rail pareto``: list the envelope fronts of tuning runs and draw them."""
+    if args.out:
+        checks.output_file(args.out, '--out', ('.png',))
+    fronts, listed = {}, []
+    for path in args.fronts:
+        label, front, d = load_front(path, 'rail pareto')
+        label = _unique(label, fronts)
+        fronts[label] = front
+        env = front['envelope']
+        # the point nearest the targets (1, 1): the smallest of its larger coordinate
+        near = min(env, key=lambda cd: (max(cd), cd[0])) if env else None
+        listed.append(dict(label=label, path=str(path), controller=d.get('controller'),
+                           envelope=env, nearest=near,
+                           meets_targets=bool(near is not None and max(near) <= 1.0)))
+    if args.json:
+        print_json(dict(fronts=listed, out=args.out))
+    else:
+        rows = [[f['label'], len(f['envelope'])] +
+                (list(f['nearest']) if f['nearest'] else ['-', '-']) +
+                [min((c for c, _ in f['envelope']), default='-'),
+                 min((dd for _, dd in f['envelope']), default='-'),
+                 'yes' if f['meets_targets'] else 'no'] for f in listed]
+        print(format_table(['front', 'points', 'nearest: comfort / target',
+                            'nearest: deflection ratio', 'best comfort / target',
+                            'best deflection ratio', 'every target met'], rows,
+                           floatfmt='.3f',
+                           title='Pareto fronts over the envelope (worst comfort ratio / its '
+                                 'target, worst max-deflection ratio; design seeds of each '
+                                 'search; <= 1 meets)'))
+        print('nearest: the point of a front whose larger coordinate is smallest. The fronts '
+              "are what each search saw on its design seeds; our own vehicle model and "
+              "generated tracks, not the thesis's.")
+    if args.out:
+        plot_pareto(args.out, fronts)
+        if not args.json:
+            print(f'wrote {args.out}')
+    return 0
 
 
 def check_args(args) -> dict:
@@ -153,10 +225,7 @@ def run(args, executor) -> int:
     if args.pareto:
         fronts = {label: front}
         for other, fr in cfg['compare']:
-            name, n = other, 2
-            while name in fronts:               # two runs of one label stay two curves
-                name, n = f'{other} #{n}', n + 1
-            fronts[name] = fr
+            fronts[_unique(other, fronts)] = fr
         plot_pareto(args.pareto, fronts)
     def names(p):
         if len(p.conditions) == len(ENVELOPE) and p.speed_kmh is None:

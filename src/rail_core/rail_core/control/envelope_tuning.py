@@ -432,24 +432,27 @@ def plot_pareto(path, fronts: dict, title: str | None = None):
                 continue             # the points of the first run; of the others the envelope
             a = np.array(pts, dtype=float).reshape(-1, 2)
             if a.size:
-                name = label if point == 'all' else f'{label} {point} km/h'
+                # the panel's title names the run: its points need only their speed
+                name = label if point == 'all' else f'{point} km/h'
                 per.append(Curve(a[:, 1], a[:, 0], name, dict(marker='.', ms=3, lw=0.8)))
     xs = np.concatenate([[1.0]] + [c.x for c in env + per])
     ys = np.concatenate([[1.0]] + [c.y for c in env + per])
     lo_x, hi_x = xs.min() - 0.05, xs.max() + 0.05
     lo_y, hi_y = ys.min() - 0.05, ys.max() + 0.05
     style = dict(color='0.5', ls=':', lw=1)
-    target = [Curve(np.array([1.0, 1.0]), np.array([lo_y, hi_y]), None, style),
+    # room above the curves for the legends (upper right), so they hide no point
+    top = hi_y + 0.6 * (hi_y - lo_y)
+    target = [Curve(np.array([1.0, 1.0]), np.array([lo_y, top]), None, style),
               Curve(np.array([lo_x, hi_x]), np.array([1.0, 1.0]), 'target (1, 1)', style)]
     labels = dict(xlabel='worst max-deflection ratio (active / passive)',
                   ylabel='worst Wz ratio / its target', xscale='linear', yscale='linear',
-                  xlim=(lo_x, hi_x))
+                  xlim=(lo_x, hi_x), ylim=(lo_y, top))
     panels = [Panel(curves=target + env, title='over the envelope (worst point of a schedule)',
-                    **labels),
+                    legend=dict(loc='upper right'), **labels),
               Panel(curves=target + per, title=f'per schedule point of {next(iter(fronts))}'
                                                if len(fronts) > 1 else
                                                'per schedule point (or the one design)',
-                    legend=dict(ncol=2), **labels)]
+                    legend=dict(ncol=2, loc='upper right'), **labels)]
     return figure(path, panels, ncols=2, title=title or 'Pareto fronts of the tuning searches '
                   '(design seeds; below and left of (1, 1): every target met)',
                   footnote='Our own vehicle model (MBV1 extended) and generated tracks, not '

@@ -20,7 +20,11 @@ stretches spread over the run), scaled so that the unlimited loop's force would 
 :data:`KICK_OVERDRIVE` times the force limit (2, 3 and 5 times), then :data:`REST_S` without
 any input.  Without input the state of a stable loop decays, so a limit still active after
 :data:`SETTLE_S` of rest is a sustained oscillation; ``limit_cycle`` is the largest share of
-a rest's last seconds at a limit (0: the loop came to rest after every kick).
+a rest's last seconds at a limit (0: the loop came to rest after every kick).  The kicks are
+run on the loop as designed and again with the controller's force :data:`KICK_GAINS` times
+larger (1.25): a loop that cycles once the gain is a quarter higher is no robust design, for
+the force gain of a real actuator varies by that much, and a design at the edge of a limit
+cycle on the seeds it was tuned on will meet one on other tracks.
 """
 from __future__ import annotations
 
@@ -49,7 +53,7 @@ from rail_core.track.layout import thesis_case
 __all__ = ['EvalSpec', 'evaluate', 'POSITIONS', 'COMFORT_POINTS', 'TARGETS',
            'passive_run', 'passive_reference', 'reference_statistics', 'criteria_margin',
            'secondary_stroke_m', 'RUN_IN_S', 'limit_cycle_check', 'KICK_S', 'KICK_OVERDRIVE',
-           'REST_S', 'SETTLE_S', 'KICKS']
+           'REST_S', 'SETTLE_S', 'KICKS', 'KICK_GAINS']
 
 # where the deflection of a comfort point is read
 _CP_DEFL = {'B1_C': ('defl_b1_centre',), 'C_C': ('defl_b1_centre', 'defl_b2_centre'),
@@ -68,6 +72,11 @@ KICK_S, KICK_OVERDRIVE, REST_S, SETTLE_S = 2.0, (2.0, 3.0, 5.0), 4.0, 2.0
 #: Stretches of track per run, ending at 1/KICKS, 2/KICKS, ... of the run: like the sizes,
 #: several stretches leave several patterns of forces, and a cycle is reached from few.
 KICKS = 3
+#: Gains on the controller's force under which the kicks run: as designed, and a quarter
+#: higher (a gain margin against limit cycles). A design tuned with the nominal kicks alone
+#: sat at their edge: 10 % more gain made it cycle on design seeds at 200 km/h, and on 3 of
+#: 20 other seeds it cycled as it was (Scenario 1 at 200 km/h, the bending-mode loop).
+KICK_GAINS = (1.0, 1.25)
 SCENARIOS = {'parallel': 'passive', '1': 'scenario1', 'scenario1': 'scenario1'}
 
 
@@ -360,7 +369,8 @@ def _closed_loop_run(dplant, dctrl, seen, W, outs, fs, lim, rlim, preview: bool,
 
 
 def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, measured,
-                      W_track: np.ndarray, limit: float, rate_limit: float) -> dict:
+                      W_track: np.ndarray, limit: float, rate_limit: float,
+                      gains=KICK_GAINS) -> dict:
     """Kick the limited closed loop hard, then let it rest: does it come to rest?
 
     From each of :data:`KICKS` stretches of the track disturbances ``W_track`` (rows of the
@@ -372,22 +382,35 @@ def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, mea
     ``rate_limit`` (N/s) applied at every sample.  The kicks of a stretch run one after the
     other in one simulation: a loop that came to rest starts the next one nearly at rest
     (its slowest modes still decaying), a loop in a limit cycle is caught by the first.
+    All of it once per gain of ``gains`` on the controller's force (its output matrices
+    scaled; the limits stay).
 
     Returns ``limit_cycle``: the largest share, over the kicks, of the samples after
     :data:`SETTLE_S` of rest at which a limit is active (0: the loop came to rest every
-    time; a sustained oscillation at the limits gives about 1), with that kick's
+    time; a sustained oscillation at the limits gives about 1), with that kick's ``gain``,
     ``tail_rms_force_n`` (over the same samples), ``kick_scale`` (the factor on the track)
-    and ``kick_max_force_n``, and ``kicks``, how many there were.
+    and ``kick_max_force_n``; ``kicks``, how many there were, and ``limit_cycle_by_gain``,
+    the largest share per gain (``{gain: share}``).
     """
     fs = 1.0 / dplant.dt
     nk, nr, ns = (int(round(v * fs)) for v in (KICK_S, REST_S, SETTLE_S))
     W_track = np.asarray(W_track, dtype=float)
     n = W_track.shape[0]
     ends = sorted({max(n * j // KICKS, nk) for j in range(1, KICKS + 1)})
-    kicks = [k for e in ends for k in _kicks(dplant, dcontroller, measured,
-                                             W_track[e - nk:e], nk, nr, ns, limit, rate_limit)]
-    worst = max(kicks, key=lambda k: (k['limit_cycle'], k['tail_rms_force_n']))
-    return dict(worst, kicks=len(kicks))
+    kicks = []
+    for g in gains:
+        if not (np.isfinite(g) and g > 0):
+            raise ValueError(f'a kick gain must be positive and finite, got {g!r}')
+        dc = dcontroller if g == 1.0 else dcontroller.with_(
+            C=dcontroller.C * g, D=dcontroller.D * g, M=dcontroller.M * g)
+        kicks += [dict(k, gain=float(g)) for e in ends
+                  for k in _kicks(dplant, dc, measured, W_track[e - nk:e], nk, nr, ns,
+                                  limit, rate_limit)]
+    # the worst kick; of equal shares the one at the lowest gain (a cycle as designed first)
+    worst = max(kicks, key=lambda k: (k['limit_cycle'], -k['gain'], k['tail_rms_force_n']))
+    by_gain = {float(g): max(k['limit_cycle'] for k in kicks if k['gain'] == float(g))
+               for g in gains}
+    return dict(worst, kicks=len(kicks), limit_cycle_by_gain=by_gain)
 
 
 def _kicks(dplant, dcontroller, measured, seg, nk, nr, ns, limit, rate_limit) -> list[dict]:
