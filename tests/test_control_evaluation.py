@@ -153,6 +153,10 @@ def test_the_kick_finds_a_limit_cycle_and_a_loop_that_comes_to_rest():
     # at rest the force decays (the slow modes still carry some of the hardest kick's):
     # well below the limit cycle's, which holds its amplitude
     assert resting['kick']['tail_rms_force_n'] < 0.5 * cycling['kick']['tail_rms_force_n']
+    # a limit cycle holds its amplitude, a resting loop's response dies out
+    from rail_core.control.evaluation import KICK_SUSTAIN
+    assert cycling['kick']['sustain'] > 0.95
+    assert resting['kick']['sustain'] < KICK_SUSTAIN
     assert resting['kick']['kicks'] == cycling['kick']['kicks'] == 18    # 9 per kick gain
     assert resting['kick']['limit_cycle_by_gain'] == {1.0: 0.0, 1.25: 0.0}
     for r in (cycling, resting):
@@ -185,6 +189,32 @@ def test_the_kicks_with_a_quarter_more_gain_find_a_design_at_the_edge_of_a_cycle
     assert 0.0 == part[1.0] < part[1.25] < 1.0
     up = dataclasses.replace(c, Cc=c.Cc * 1.25, Dc=c.Dc * 1.25)
     assert evaluate(up, spec)['kick']['limit_cycle_by_gain'][1.0] == part[1.25]
+
+
+#: a weak Scenario 1 design at 87 km/h (a schedule's gains scaled to a quarter): without
+#: passive dampers, kicked some twenty times the track's size to reach the force limit, it is
+#: still ringing down at a limit after 2 s of rest
+WEAK_SCENARIO1_87 = {
+    "c_sky": [51222.73130997946, 49543.756298537446, 187703.5446960433, 33268.67605459732],
+    "c_rel": [11887.468403866738, 17005.979952587284, 16232.574035799395, 8587.17392919752],
+    "k_rel": [-56868.19961873736, 134939.70320161336, 832502.4580099803, -175343.98008082944],
+    "hp_hz": 0.14645854188311513, "deriv_hz": 30.0, "c_flex": 201624.48461722364,
+    "flex_hz": 7.958447155445597, "flex_q": 2.509828711713623,
+    "c_hf": [1957.8849711352395, -14787.987053903606, 3995.425197570434, 7343.8405257180275],
+    "hf_hz": 0.7883239294353228,
+    "k_hf": [-29547.165956830147, 101509.09813300174, 46802.51852030021, -23949.892363136994],
+    "hp_order": 1, "follow": 0.9416046381138663}
+
+
+def test_a_response_dying_out_at_a_limit_is_no_limit_cycle():
+    """A loop still at a limit after 2 s of rest whose force dies out (the rms of the last
+    second well below the second before's) comes to rest: no limit cycle."""
+    from rail_core.control.envelope import condition_by_name
+    from rail_core.control.evaluation import KICK_SUSTAIN
+    spec = condition_by_name('case 3').spec(seed=2, scenario='1', length_m=500.0)
+    k = evaluate(design_skyhook(SkyhookGains.from_dict(WEAK_SCENARIO1_87)), spec)['kick']
+    assert k['at_limit'] > 0.05 and k['sustain'] < 0.8 * KICK_SUSTAIN
+    assert k['limit_cycle'] == 0.0 and max(k['limit_cycle_by_gain'].values()) == 0.0
 
 
 def test_criteria_margin_and_objective():
@@ -227,7 +257,7 @@ def test_shipped_best_controllers_are_envelope_schedules_their_record_reproduces
     point = tuned['points'][0]
     assert point['speed_kmh'] == ctrl.schedule_speeds_kmh[0]
     r = evaluate_envelope(ctrl, tuned['seeds'], conditions=conditions_at(point['speed_kmh']),
-                          length_m=tuned['length_m'])[0]
+                          length_m=tuned['length_m'], kick_gains=tuned['kick_gains'])[0]
     for k, v in point['worst'].items():
         assert r['worst'][k] == pytest.approx(v, rel=1e-9, abs=0), k
     # and it beats the passive vehicle there on comfort, with the force within its limit
@@ -285,10 +315,30 @@ def test_tune_cli_improves_or_keeps_its_start_and_writes_a_loadable_file(tmp_pat
                  'ros2_ws/controllers/best-parallel.json', '--evaluations', '4',
                  '--out', str(out), '--json']) == 0
     res = json.loads(capsys.readouterr().out)
-    start = evaluate(load_controller('ros2_ws/controllers/best-parallel.json'), EvalSpec())
+    from rail_core.control.tuning import TUNE_KICK_GAINS
+    # the start is a candidate, judged as the tuner judges (its kicks' gains)
+    start = evaluate(load_controller('ros2_ws/controllers/best-parallel.json'),
+                     EvalSpec(kick_gains=TUNE_KICK_GAINS))
     assert res['objective'] <= objective_from_results([start]) + 1e-12
     tuned = load_controller(out)
     assert tuned.provenance['tuned']['evaluations'] == res['evaluations']
+
+
+def test_a_tuner_kicks_with_more_margin_than_the_acceptance_check():
+    """rail tune's runs kick the loop at TUNE_KICK_GAINS (1, 1.25, 1.5) whatever their
+    specs say; an evaluation at KICK_GAINS (1, 1.25); bad gains are refused."""
+    from rail_core.control.evaluation import KICK_GAINS
+    from rail_core.control.tuning import TUNE_KICK_GAINS, skyhook_parameterisation, tune
+    assert set(KICK_GAINS) < set(TUNE_KICK_GAINS) and max(TUNE_KICK_GAINS) > max(KICK_GAINS)
+    spec = EvalSpec(**SHORT)
+    assert spec.kick_gains == KICK_GAINS
+    r = tune(skyhook_parameterisation(), [spec], 1)
+    kick = r.results[0]['kick']
+    assert sorted(kick['limit_cycle_by_gain']) == list(TUNE_KICK_GAINS)
+    assert kick['kicks'] == 9 * len(TUNE_KICK_GAINS)
+    for bad in [(), (0.0,), (1.0, float('nan')), ('x',), None]:
+        with pytest.raises(ValueError, match='kick_gains'):
+            EvalSpec(kick_gains=bad)
 
 
 def test_unstable_closed_loop_is_refused_with_a_reason():

@@ -10,6 +10,7 @@ import pytest
 
 from rail_core.control.envelope import (ENVELOPE, ENVELOPE_TARGETS, FAILED_MARGIN,
                                         condition_by_name)
+from rail_core.control.evaluation import KICK_GAINS
 from rail_core.control.envelope_tuning import (PointResult, comfort_score, conditions_at,
                                                condition_speed, objective, pareto_front,
                                                schedule_speeds, tune_envelope)
@@ -74,7 +75,10 @@ def test_the_pareto_front_keeps_the_non_dominated_and_combines_points_by_their_w
 def test_a_schedule_is_tuned_point_by_point_and_the_search_only_improves_on_its_start():
     conds = [condition_by_name('erri-high 120'), condition_by_name('erri-high 200')]
     lines = []
-    r = tune_envelope(conditions=conds, seeds=(1,), evaluations=3, note=lines.append, **SHORT)
+    # the kicks at the acceptance check's gains (a tuner's default asks for more margin,
+    # which the default start lacks on this short track: it would be no point of the front)
+    r = tune_envelope(conditions=conds, seeds=(1,), evaluations=3, note=lines.append,
+                      kick_gains=KICK_GAINS, **SHORT)
     c = r.controller
     assert c.scheduled and c.schedule_speeds_kmh == (120.0, 200.0)
     for p in r.points:
@@ -84,6 +88,7 @@ def test_a_schedule_is_tuned_point_by_point_and_the_search_only_improves_on_its_
         assert p.conditions == [f'erri-high {p.speed_kmh:g}']
     tuned = c.provenance['tuned']
     assert [q['speed_kmh'] for q in tuned['points']] == [120.0, 200.0]
+    assert tuned['kick_gains'] == list(KICK_GAINS)
     assert any(line.startswith('120 km/h: candidate 1:') for line in lines)
     # the schedule's designs are the points' best, and its top-level design the fastest
     for got, m in zip(c.matrices_at(120.0), ('Ac', 'Bc', 'Cc', 'Dc')):
@@ -126,6 +131,8 @@ def test_cli_tune_envelope_writes_the_schedule_its_front_and_the_picture(tmp_pat
     r = json.loads(capsys.readouterr().out)
     c = load_controller(out)
     assert c.schedule_speeds_kmh == (120.0, 200.0) and r['seeds'] == [1, 2]
+    from rail_core.control.tuning import TUNE_KICK_GAINS
+    assert c.provenance['tuned']['kick_gains'] == list(TUNE_KICK_GAINS)  # more than the check's
     assert [p['speed_kmh'] for p in r['points']] == [120.0, 200.0]
     front = json.loads((tmp_path / 'sky.pareto.json').read_text())
     assert front['front'] == json.loads(json.dumps(r['front']))

@@ -22,7 +22,8 @@ evolutionary optimiser for rugged, noisy objectives like this one (a max over ru
 extreme-value statistics).  The objective of a candidate is its worst margin over the
 point's conditions x seeds and the criteria (:data:`ENVELOPE_TARGETS`), plus a tenth of the
 margins (each counted down to -0.02 only, so no trade hides a violated target); a candidate
-left in a limit cycle by the kicks ranks below every one that comes to rest.
+left in a limit cycle by the kicks ranks below every one that comes to rest; the kicks of
+a tuning run ask for more margin than the acceptance check (:data:`TUNE_KICK_GAINS`).
 A generation's candidates x runs go to the :class:`~rail_core.control.sweep.Executor`
 together (a local or a running Dask cluster); the search is seeded, so the result is the
 same serially and in parallel.
@@ -47,7 +48,8 @@ from rail_core.control.envelope import (CRITERIA, DESIGN_SEEDS, ENVELOPE, ENVELO
 from rail_core.control.h2 import H2_DEFAULTS, design_h2
 from rail_core.control.skyhook import SkyhookGains, design_skyhook
 from rail_core.control.sweep import Executor, Progress
-from rail_core.control.tuning import CYCLE_PENALTY, Parameterisation, default_skyhook_start
+from rail_core.control.tuning import (CYCLE_PENALTY, TUNE_KICK_GAINS, Parameterisation,
+                                      default_skyhook_start)
 from rail_core.plotting import Curve, Panel, figure
 
 __all__ = ['condition_speed', 'schedule_speeds', 'conditions_at', 'PointResult',
@@ -342,8 +344,10 @@ def tune_envelope(*, family: str = 'skyhook', scenario: str = 'parallel',
     if family not in FAMILIES:
         raise ValueError(f'family must be one of {sorted(FAMILIES)}, got {family!r}')
     t0 = time.monotonic()
+    common.setdefault('kick_gains', TUNE_KICK_GAINS)
     kw = dict(seeds=seeds, evaluations=evaluations, popsize=popsize, search_seed=search_seed,
               executor=executor, bar=bar, note=note, cache=cache, **common)
+    gains = [float(g) for g in common['kick_gains']]
     if family == 'h2':
         if speeds:
             raise ValueError('the h2 family is one design for every speed: no speeds')
@@ -351,7 +355,7 @@ def tune_envelope(*, family: str = 'skyhook', scenario: str = 'parallel',
         p = tune_point(param, list(conditions), label='all speeds', **kw)
         p.controller.provenance.update(tuned=dict(
             search='CMA-ES (cma)', seeds=list(seeds), evaluations=p.evaluations,
-            objective=p.objective, conditions=p.conditions,
+            kick_gains=gains, objective=p.objective, conditions=p.conditions,
             worst={k: p.worst[k] for k in CRITERIA}))
         return EnvelopeTuneResult(p.controller, [p], time.monotonic() - t0)
     speeds = sorted(float(v) for v in (speeds or schedule_speeds(conditions)))
@@ -373,7 +377,7 @@ def tune_envelope(*, family: str = 'skyhook', scenario: str = 'parallel',
         {p.speed_kmh: p.controller for p in points}, default_kmh=max(speeds),
         method='skyhook', tuned_for_scenario=scenario,
         tuned=dict(search='CMA-ES (cma)', seeds=list(seeds), evaluations_per_point=evaluations,
-                   points=[dict(speed_kmh=p.speed_kmh, conditions=p.conditions,
+                   kick_gains=gains, points=[dict(speed_kmh=p.speed_kmh, conditions=p.conditions,
                                 objective=p.objective, evaluations=p.evaluations,
                                 worst={k: p.worst[k] for k in CRITERIA})
                            for p in points]))

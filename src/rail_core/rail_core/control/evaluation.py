@@ -19,7 +19,8 @@ track defect then starts.  Every run is therefore followed by a kick
 stretches spread over the run), scaled so that the unlimited loop's force would reach
 :data:`KICK_OVERDRIVE` times the force limit (2, 3 and 5 times), then :data:`REST_S` without
 any input.  Without input the state of a stable loop decays, so a limit still active after
-:data:`SETTLE_S` of rest is a sustained oscillation; ``limit_cycle`` is the largest share of
+:data:`SETTLE_S` of rest, with a force no smaller in the last second than in the one before
+(:data:`KICK_SUSTAIN`), is a sustained oscillation; ``limit_cycle`` is the largest share of
 a rest's last seconds at a limit (0: the loop came to rest after every kick).  The kicks are
 run on the loop as designed and again with the controller's force :data:`KICK_GAINS` times
 larger (1.25): a loop that cycles once the gain is a quarter higher is no robust design, for
@@ -53,7 +54,7 @@ from rail_core.track.layout import thesis_case
 __all__ = ['EvalSpec', 'evaluate', 'POSITIONS', 'COMFORT_POINTS', 'TARGETS',
            'passive_run', 'passive_reference', 'reference_statistics', 'criteria_margin',
            'secondary_stroke_m', 'RUN_IN_S', 'limit_cycle_check', 'KICK_S', 'KICK_OVERDRIVE',
-           'REST_S', 'SETTLE_S', 'KICKS', 'KICK_GAINS']
+           'REST_S', 'SETTLE_S', 'KICKS', 'KICK_GAINS', 'KICK_SUSTAIN']
 
 # where the deflection of a comfort point is read
 _CP_DEFL = {'B1_C': ('defl_b1_centre',), 'C_C': ('defl_b1_centre', 'defl_b2_centre'),
@@ -77,6 +78,14 @@ KICKS = 3
 #: sat at their edge: 10 % more gain made it cycle on design seeds at 200 km/h, and on 3 of
 #: 20 other seeds it cycled as it was (Scenario 1 at 200 km/h, the bending-mode loop).
 KICK_GAINS = (1.0, 1.25)
+#: A limit cycle sustains itself: the rms force of the last second of a rest is at least
+#: this share of the second before's. A stable loop's response dies out: its slowest
+#: closed-loop modes (the skyhook's leaky integrators at 0.05-0.1 Hz, time constants of 2-3
+#: s) lose a third or more of their amplitude per second. Without this test a weak
+#: controller in Scenario 1 (no passive dampers), kicked twenty times the track's size to
+#: reach the force limit, was still ringing down at a limit after 2 s of rest, and counted
+#: as cycling, more so the weaker it was.
+KICK_SUSTAIN = 0.9
 SCENARIOS = {'parallel': 'passive', '1': 'scenario1', 'scenario1': 'scenario1'}
 
 
@@ -99,10 +108,21 @@ class EvalSpec:
     noise_seed: int = 7
     #: simulated before t = 0 on the same track (active and passive alike), not evaluated
     run_in_s: float = RUN_IN_S
+    #: the gains on the controller's force under which the kicks run (:data:`KICK_GAINS`;
+    #: a tuner asks for more margin than the acceptance check: TUNE_KICK_GAINS of tuning)
+    kick_gains: tuple = KICK_GAINS
 
     def __post_init__(self):
         if self.scenario not in SCENARIOS:
             raise ValueError(f"scenario must be 'parallel' or '1', got {self.scenario!r}")
+        try:
+            gains = tuple(float(g) for g in self.kick_gains)
+        except (TypeError, ValueError):
+            gains = ()
+        if not gains or not all(np.isfinite(g) and g > 0 for g in gains):
+            raise ValueError(f'kick_gains must be positive finite numbers, got '
+                             f'{self.kick_gains!r}')
+        object.__setattr__(self, 'kick_gains', gains)
         if not (np.isfinite(self.speed_kmh) and self.speed_kmh > 0):
             raise ValueError(f'speed_kmh must be positive, got {self.speed_kmh!r}')
         run_in_samples(self.run_in_s, 1.0)
@@ -308,7 +328,8 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
     Y, U, limited, n_sat = _closed_loop_run(dplant, dctrl, seen, W, outs, fs, lim, rlim,
                                             bool(preview), say)
     say('kick: does the limited loop come to rest?')
-    kick = (limit_cycle_check(dplant, dctrl, seen, W_track, lim, rlim) if not preview else
+    kick = (limit_cycle_check(dplant, dctrl, seen, W_track, lim, rlim, spec.kick_gains)
+            if not preview else
             dict(limit_cycle=0.0, note='a controller fed track inputs runs linear: no kick'))
     k0 = run_in_samples(spec.run_in_s, fs)          # the run-in: simulated, not evaluated
     t, Y, U = t[k0:], Y[k0:], U[k0:]
@@ -386,8 +407,11 @@ def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, mea
     scaled; the limits stay).
 
     Returns ``limit_cycle``: the largest share, over the kicks, of the samples after
-    :data:`SETTLE_S` of rest at which a limit is active (0: the loop came to rest every
-    time; a sustained oscillation at the limits gives about 1), with that kick's ``gain``,
+    :data:`SETTLE_S` of rest at which a limit is active, where the oscillation sustains
+    itself (``sustain``, the rms force of the second half of those samples over the
+    first's, at least :data:`KICK_SUSTAIN`; a response dying out counts 0) (0: the loop came
+    to rest every time; a sustained oscillation at the limits gives about 1), with that
+    kick's ``gain``, ``sustain``, ``at_limit`` (the share whether sustained or not),
     ``tail_rms_force_n`` (over the same samples), ``kick_scale`` (the factor on the track)
     and ``kick_max_force_n``; ``kicks``, how many there were, and ``limit_cycle_by_gain``,
     the largest share per gain (``{gain: share}``).
@@ -406,8 +430,10 @@ def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, mea
         kicks += [dict(k, gain=float(g)) for e in ends
                   for k in _kicks(dplant, dc, measured, W_track[e - nk:e], nk, nr, ns,
                                   limit, rate_limit)]
-    # the worst kick; of equal shares the one at the lowest gain (a cycle as designed first)
-    worst = max(kicks, key=lambda k: (k['limit_cycle'], -k['gain'], k['tail_rms_force_n']))
+    # the worst kick; of equal shares the one at the lowest gain (a cycle as designed first),
+    # then the one longest at a limit
+    worst = max(kicks, key=lambda k: (k['limit_cycle'], -k['gain'], k['at_limit'],
+                                      k['tail_rms_force_n']))
     by_gain = {float(g): max(k['limit_cycle'] for k in kicks if k['gain'] == float(g))
                for g in gains}
     return dict(worst, kicks=len(kicks), limit_cycle_by_gain=by_gain)
@@ -424,8 +450,8 @@ def _kicks(dplant, dcontroller, measured, seg, nk, nr, ns, limit, rate_limit) ->
     if not np.isfinite(peak):
         raise ValueError('the kick of the limit-cycle check diverged in the unlimited loop')
     if peak == 0.0:      # a controller that never pushes cannot be kicked into its limits
-        return [dict(limit_cycle=0.0, tail_rms_force_n=0.0, kick_scale=0.0,
-                     kick_max_force_n=0.0)]
+        return [dict(limit_cycle=0.0, at_limit=0.0, tail_rms_force_n=0.0, sustain=0.0,
+                     kick_scale=0.0, kick_max_force_n=0.0)]
     scales = [od * limit / peak for od in KICK_OVERDRIVE]
     rows = np.zeros((n_one * len(scales), dplant.n_disturbances))
     for i, sc in enumerate(scales):
@@ -434,15 +460,22 @@ def _kicks(dplant, dcontroller, measured, seg, nk, nr, ns, limit, rate_limit) ->
                                measured[:1])
     du = np.abs(np.diff(U, axis=0, prepend=0.0))
     out = []
+    half = (nr - ns) // 2
     for i, sc in enumerate(scales):
         tail = slice(i * n_one + nk + ns, (i + 1) * n_one)
         # a limit is active where the force is at it or its step is the rate limit's (to the
         # rounding of the clip: exact equality in the kernel, 1e-9 relative here)
         at_force = (np.abs(U[tail]) >= limit * (1.0 - 1e-12)).any(axis=1)
         at_rate = (du[tail] >= rate_limit * dplant.dt * (1.0 - 1e-9)).any(axis=1)
-        out.append(dict(limit_cycle=float(np.mean(at_force | at_rate)),
+        # sustained or dying out: the rms force of the tail's second half over its first's
+        first = float(np.sqrt(np.mean(U[tail][:half] ** 2)))
+        second = float(np.sqrt(np.mean(U[tail][half:] ** 2)))
+        sustain = second / first if first > 0 else 0.0
+        at_limit = float(np.mean(at_force | at_rate))
+        out.append(dict(limit_cycle=at_limit if sustain >= KICK_SUSTAIN else 0.0,
+                        at_limit=at_limit,
                         tail_rms_force_n=float(np.sqrt(np.mean(U[tail] ** 2))),
-                        kick_scale=float(sc),
+                        sustain=sustain, kick_scale=float(sc),
                         kick_max_force_n=float(np.abs(U[i * n_one:i * n_one + nk]).max())))
     return out
 

@@ -12,6 +12,7 @@ go to a Dask cluster (:class:`rail_core.control.sweep.Executor`).
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Callable, Sequence
@@ -24,7 +25,8 @@ from rail_core.control.skyhook import SkyhookGains, design_skyhook
 from rail_core.control.sweep import Call, Executor, Progress
 
 __all__ = ['Parameterisation', 'TuneResult', 'objective_from_results', 'tune',
-           'skyhook_parameterisation', 'evaluate_or_reason']
+           'skyhook_parameterisation', 'evaluate_or_reason', 'CYCLE_PENALTY',
+           'TUNE_KICK_GAINS']
 
 
 @dataclass
@@ -60,6 +62,13 @@ class TuneResult:
 #: a candidate that comes to rest (ratios to the passive vehicle of a few at most), so that
 #: no comfort buys one.
 CYCLE_PENALTY = 5.0
+#: The gains on the controller's force under which a tuner's runs kick the loop: more
+#: margin than the acceptance check's (:data:`rail_core.control.evaluation.KICK_GAINS`,
+#: 1 and 1.25). A search ends at the edge of what it is checked on, and where a limit
+#: cycle begins differs from track to track: a Scenario 1 schedule tuned with the kicks at
+#: 1 and 1.25 on four seeds rested there but cycled at 1.25 on all three report seeds at
+#: 250 km/h.
+TUNE_KICK_GAINS = (1.0, 1.25, 1.5)
 
 
 def objective_from_results(results: Sequence[dict]) -> float:
@@ -185,6 +194,7 @@ def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: in
     best = {'j': np.inf}
     history = []
     t0 = time.monotonic()
+    specs = [dataclasses.replace(s, kick_gains=TUNE_KICK_GAINS) for s in specs]
     points = _Points(param, specs, executor, cache, bar)
 
     def J(x):
