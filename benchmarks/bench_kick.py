@@ -19,7 +19,7 @@ Run:  .venv/bin/python benchmarks/bench_kick.py [--length 2000] [--speed 200] [-
 from __future__ import annotations
 
 import argparse
-import functools
+import dataclasses
 import os
 import tempfile
 import time
@@ -49,16 +49,16 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as d:
         cache = Path(d)
         ev.evaluate(ctrl, spec, cache=cache)            # fill the cache, compile the kernels
-        variants = {'without': _no_kick, 'with': real,
-                    'one gain': functools.partial(real, gains=(1.0,))}
+        variants = {'without': (_no_kick, spec), 'with': (real, spec),
+                    'one gain': (real, dataclasses.replace(spec, kick_gains=(1.0,)))}
         best = {name: float('inf') for name in variants}
         out = {}
         for _ in range(args.rounds):
-            for name, check in variants.items():
+            for name, (check, run) in variants.items():
                 ev.limit_cycle_check = check
                 try:
                     t0 = time.perf_counter()
-                    out[name] = ev.evaluate(ctrl, spec, cache=cache)
+                    out[name] = ev.evaluate(ctrl, run, cache=cache)
                     best[name] = min(best[name], time.perf_counter() - t0)
                 finally:
                     ev.limit_cycle_check = real
