@@ -20,7 +20,8 @@ COMMANDS = {
     'bag': 'cmd_bag', 'bound': 'cmd_control', 'comfort': 'cmd_comfort', 'design': 'cmd_control',
     'evaluate': 'cmd_control', 'tune': 'cmd_control', 'coupling': 'cmd_coupling',
     'validity': 'cmd_coupling', 'model': 'cmd_model', 'reduce': 'cmd_reduce',
-    'pareto': 'cmd_control', 'requirements': 'cmd_requirements', 'simulate': 'cmd_simulate', 'track': 'cmd_track',
+    'pareto': 'cmd_control', 'requirements': 'cmd_requirements', 'simulate': 'cmd_simulate',
+    'track': 'cmd_track',
 }
 
 

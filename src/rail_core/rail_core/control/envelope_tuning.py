@@ -339,7 +339,8 @@ def tune_envelope(*, family: str = 'skyhook', scenario: str = 'parallel',
     combined into a scheduled controller; ``start``: a skyhook file (scheduled or not)
     whose gains start the searches.  ``h2``: one search of ``evaluations`` candidates on
     every condition x seed, the design model at ``design_speed_kmh``; ``start``: an h2
-    file whose weights start it.
+    file whose weights start it.  ``common``: further :class:`EvalSpec` fields of every run;
+    ``kick_gains`` defaults to :data:`TUNE_KICK_GAINS` (recorded in the tuned provenance).
     """
     if family not in FAMILIES:
         raise ValueError(f'family must be one of {sorted(FAMILIES)}, got {family!r}')
@@ -377,7 +378,8 @@ def tune_envelope(*, family: str = 'skyhook', scenario: str = 'parallel',
         {p.speed_kmh: p.controller for p in points}, default_kmh=max(speeds),
         method='skyhook', tuned_for_scenario=scenario,
         tuned=dict(search='CMA-ES (cma)', seeds=list(seeds), evaluations_per_point=evaluations,
-                   kick_gains=gains, points=[dict(speed_kmh=p.speed_kmh, conditions=p.conditions,
+                   kick_gains=gains,
+                   points=[dict(speed_kmh=p.speed_kmh, conditions=p.conditions,
                                 objective=p.objective, evaluations=p.evaluations,
                                 worst={k: p.worst[k] for k in CRITERIA})
                            for p in points]))
