@@ -13,8 +13,8 @@ from rail_core.cli import envelope as envelope_cli
 from rail_core.cli import tune_envelope as tune_envelope_cli
 from rail_core.control.controller_file import ControllerFileError, load_controller, save_controller
 from rail_core.control.envelope_tuning import start_gains
-from rail_core.control.evaluation import (KICK_GAINS, KICK_OVERDRIVE, KICK_S, REST_S,
-                                         RUN_IN_S, SETTLE_S, EvalSpec, evaluate)
+from rail_core.control.evaluation import (KICK_OVERDRIVE, KICK_S, REST_S, RUN_IN_S,
+                                         SETTLE_S, EvalSpec, evaluate)
 from rail_core.control.registry import check_options, get_method, method_names, options_help
 from rail_core.control.sweep import Call, Executor, Progress, SweepError
 from rail_core.control.target_lqg import deflection_floor
@@ -391,7 +391,7 @@ def print_result(result: dict) -> None:
         print(f"kicks ({k['kicks']}: {KICK_S:g} s stretches of the run's track driven "
               f"{', '.join(f'{v:g}' for v in KICK_OVERDRIVE)} times past the force limit, each "
               f"then {REST_S:g} s without input, with the controller's force "
-              f"x {' and x '.join(f'{g:g}' for g in KICK_GAINS)}): " +
+              f"x {' and x '.join(f'{g:g}' for g in result['spec']['kick_gains'])}): " +
               (f"LIMIT CYCLE (force x {k['gain']:g}): at a limit in "
                f"{100 * k['limit_cycle']:.0f} % of the samples after {SETTLE_S:g} s of rest, "
                f"rms force {k['tail_rms_force_n'] / 1e3:.1f} kN"

@@ -54,7 +54,7 @@ from rail_core.track.layout import thesis_case
 __all__ = ['EvalSpec', 'evaluate', 'POSITIONS', 'COMFORT_POINTS', 'TARGETS',
            'passive_run', 'passive_reference', 'reference_statistics', 'criteria_margin',
            'secondary_stroke_m', 'RUN_IN_S', 'limit_cycle_check', 'KICK_S', 'KICK_OVERDRIVE',
-           'REST_S', 'SETTLE_S', 'KICKS', 'KICK_GAINS', 'KICK_SUSTAIN']
+           'REST_S', 'SETTLE_S', 'KICKS', 'KICK_GAINS', 'KICK_SUSTAIN', 'kick_gains']
 
 # where the deflection of a comfort point is read
 _CP_DEFL = {'B1_C': ('defl_b1_centre',), 'C_C': ('defl_b1_centre', 'defl_b2_centre'),
@@ -74,19 +74,29 @@ KICK_S, KICK_OVERDRIVE, REST_S, SETTLE_S = 2.0, (2.0, 3.0, 5.0), 4.0, 2.0
 #: several stretches leave several patterns of forces, and a cycle is reached from few.
 KICKS = 3
 #: Gains on the controller's force under which the kicks run: as designed, and a quarter
-#: higher (a gain margin against limit cycles). A design tuned with the nominal kicks alone
-#: sat at their edge: 10 % more gain made it cycle on design seeds at 200 km/h, and on 3 of
-#: 20 other seeds it cycled as it was (Scenario 1 at 200 km/h, the bending-mode loop).
+#: higher (a gain margin against limit cycles: a real actuator's force gain varies by that
+#: much, and a design at the edge of a cycle on some tracks meets it on others).
 KICK_GAINS = (1.0, 1.25)
 #: A limit cycle sustains itself: the rms force of the last second of a rest is at least
 #: this share of the second before's. A stable loop's response dies out: its slowest
 #: closed-loop modes (the skyhook's leaky integrators at 0.05-0.1 Hz, time constants of 2-3
-#: s) lose a third or more of their amplitude per second. Without this test a weak
-#: controller in Scenario 1 (no passive dampers), kicked twenty times the track's size to
-#: reach the force limit, was still ringing down at a limit after 2 s of rest, and counted
-#: as cycling, more so the weaker it was.
+#: s) lose a third or more of their amplitude per second. A lightly damped loop (Scenario
+#: 1, no passive dampers) kicked many times the track's size can still be ringing down at
+#: a limit after SETTLE_S of rest: that is no cycle.
 KICK_SUSTAIN = 0.9
 SCENARIOS = {'parallel': 'passive', '1': 'scenario1', 'scenario1': 'scenario1'}
+
+
+def kick_gains(gains) -> tuple[float, ...]:
+    """``gains`` as a tuple of floats, or ValueError unless they are positive and finite
+    (one at least)."""
+    try:
+        out = tuple(float(g) for g in gains)
+    except (TypeError, ValueError):
+        out = ()
+    if not out or not all(np.isfinite(g) and g > 0 for g in out):
+        raise ValueError(f'kick_gains must be positive finite numbers, got {gains!r}')
+    return out
 
 
 @dataclass(frozen=True)
@@ -115,14 +125,7 @@ class EvalSpec:
     def __post_init__(self):
         if self.scenario not in SCENARIOS:
             raise ValueError(f"scenario must be 'parallel' or '1', got {self.scenario!r}")
-        try:
-            gains = tuple(float(g) for g in self.kick_gains)
-        except (TypeError, ValueError):
-            gains = ()
-        if not gains or not all(np.isfinite(g) and g > 0 for g in gains):
-            raise ValueError(f'kick_gains must be positive finite numbers, got '
-                             f'{self.kick_gains!r}')
-        object.__setattr__(self, 'kick_gains', gains)
+        object.__setattr__(self, 'kick_gains', kick_gains(self.kick_gains))
         if not (np.isfinite(self.speed_kmh) and self.speed_kmh > 0):
             raise ValueError(f'speed_kmh must be positive, got {self.speed_kmh!r}')
         run_in_samples(self.run_in_s, 1.0)
@@ -422,20 +425,18 @@ def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, mea
     n = W_track.shape[0]
     ends = sorted({max(n * j // KICKS, nk) for j in range(1, KICKS + 1)})
     kicks = []
-    for g in gains:
-        if not (np.isfinite(g) and g > 0):
-            raise ValueError(f'a kick gain must be positive and finite, got {g!r}')
+    for g in kick_gains(gains):
         dc = dcontroller if g == 1.0 else dcontroller.with_(
             C=dcontroller.C * g, D=dcontroller.D * g, M=dcontroller.M * g)
-        kicks += [dict(k, gain=float(g)) for e in ends
+        kicks += [dict(k, gain=g) for e in ends
                   for k in _kicks(dplant, dc, measured, W_track[e - nk:e], nk, nr, ns,
                                   limit, rate_limit)]
     # the worst kick; of equal shares the one at the lowest gain (a cycle as designed first),
     # then the one longest at a limit
     worst = max(kicks, key=lambda k: (k['limit_cycle'], -k['gain'], k['at_limit'],
                                       k['tail_rms_force_n']))
-    by_gain = {float(g): max(k['limit_cycle'] for k in kicks if k['gain'] == float(g))
-               for g in gains}
+    by_gain = {g: max(k['limit_cycle'] for k in kicks if k['gain'] == g)
+               for g in kick_gains(gains)}
     return dict(worst, kicks=len(kicks), limit_cycle_by_gain=by_gain)
 
 
@@ -463,18 +464,18 @@ def _kicks(dplant, dcontroller, measured, seg, nk, nr, ns, limit, rate_limit) ->
     half = (nr - ns) // 2
     for i, sc in enumerate(scales):
         tail = slice(i * n_one + nk + ns, (i + 1) * n_one)
+        Ut = U[tail]
         # a limit is active where the force is at it or its step is the rate limit's (to the
         # rounding of the clip: exact equality in the kernel, 1e-9 relative here)
-        at_force = (np.abs(U[tail]) >= limit * (1.0 - 1e-12)).any(axis=1)
+        at_force = (np.abs(Ut) >= limit * (1.0 - 1e-12)).any(axis=1)
         at_rate = (du[tail] >= rate_limit * dplant.dt * (1.0 - 1e-9)).any(axis=1)
         # sustained or dying out: the rms force of the tail's second half over its first's
-        first = float(np.sqrt(np.mean(U[tail][:half] ** 2)))
-        second = float(np.sqrt(np.mean(U[tail][half:] ** 2)))
+        first = float(np.sqrt(np.mean(Ut[:half] ** 2)))
+        second = float(np.sqrt(np.mean(Ut[half:] ** 2)))
         sustain = second / first if first > 0 else 0.0
         at_limit = float(np.mean(at_force | at_rate))
         out.append(dict(limit_cycle=at_limit if sustain >= KICK_SUSTAIN else 0.0,
-                        at_limit=at_limit,
-                        tail_rms_force_n=float(np.sqrt(np.mean(U[tail] ** 2))),
+                        at_limit=at_limit, tail_rms_force_n=float(np.sqrt(np.mean(Ut ** 2))),
                         sustain=sustain, kick_scale=float(sc),
                         kick_max_force_n=float(np.abs(U[i * n_one:i * n_one + nk]).max())))
     return out

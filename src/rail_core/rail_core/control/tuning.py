@@ -63,11 +63,9 @@ class TuneResult:
 #: no comfort buys one.
 CYCLE_PENALTY = 5.0
 #: The gains on the controller's force under which a tuner's runs kick the loop: more
-#: margin than the acceptance check's (:data:`rail_core.control.evaluation.KICK_GAINS`,
-#: 1 and 1.25). A search ends at the edge of what it is checked on, and where a limit
-#: cycle begins differs from track to track: a Scenario 1 schedule tuned with the kicks at
-#: 1 and 1.25 on four seeds rested there but cycled at 1.25 on all three report seeds at
-#: 250 km/h.
+#: margin than the acceptance check's (:data:`rail_core.control.evaluation.KICK_GAINS`).
+#: A search ends at the edge of what it is checked on, and where a limit cycle begins
+#: differs from track to track, so it is checked against more than it will be judged by.
 TUNE_KICK_GAINS = (1.0, 1.25, 1.5)
 
 
@@ -138,13 +136,15 @@ class _Points:
 
 def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: int = 300,
          progress: Callable[[str], None] | None = None, cache=None,
-         executor: Executor | None = None, bar: Progress | None = None) -> TuneResult:
+         executor: Executor | None = None, bar: Progress | None = None,
+         kick_gains: Sequence[float] = TUNE_KICK_GAINS) -> TuneResult:
     """Search a parameterised design for the best :func:`objective_from_results`.
 
     Nelder-Mead (adaptive) from ``param.x0`` with an initial simplex of one step
     ``param.step[i]`` along each parameter.  A point whose controller cannot be built or
     evaluated (``ValueError``, ``LinAlgError``: e.g. an unstable closed loop) or gives a
-    non-finite force scores 10 (a margin no usable controller has).  The runs of a point
+    non-finite force scores 10 (a margin no usable controller has).  Every run kicks the
+    loop at ``kick_gains``, whatever its spec says.  The runs of a point
     (one per spec) go to ``executor`` together, and so do the points of the initial
     simplex (the optimiser needs them all before its first step); the result is the same
     as a serial search.
@@ -166,6 +166,9 @@ def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: in
         Where the runs go (default: serially in this process).
     bar : Progress, optional
         Advanced at every finished run.
+    kick_gains : sequence of float
+        The gains on the force of the limit-cycle kicks (default :data:`TUNE_KICK_GAINS`,
+        more margin than the acceptance check's).
 
     Returns
     -------
@@ -194,7 +197,7 @@ def tune(param: Parameterisation, specs: Sequence[EvalSpec], max_evaluations: in
     best = {'j': np.inf}
     history = []
     t0 = time.monotonic()
-    specs = [dataclasses.replace(s, kick_gains=TUNE_KICK_GAINS) for s in specs]
+    specs = [dataclasses.replace(s, kick_gains=kick_gains) for s in specs]
     points = _Points(param, specs, executor, cache, bar)
 
     def J(x):
