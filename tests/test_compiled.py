@@ -19,18 +19,24 @@ def test_lti_limits_matches_numpy_with_and_without_active_limits(nx):
     fast, ref = _pair('lti_limits')
     rng = np.random.default_rng(nx)
     M = rng.standard_normal((4 + nx, nx + 8)) * (0.5 / np.sqrt(nx + 8))   # stable A_c
+    E = rng.standard_normal((nx, 4)) * 0.3                                  # anti-windup
     sat_seen = {0: 0, 1: 0}
     z1, z2 = np.zeros(nx + 8), np.zeros(nx + 8)
     u_prev = np.zeros(4)
     for k in range(200):
         y = rng.standard_normal(8) * (20.0 if k % 7 == 0 else 0.5)
         u1, u2 = np.empty(4), np.empty(4)
-        s1 = fast(M, z1, y, nx, u_prev, 1.5, 3.0, u1)
-        s2 = ref(M, z2, y, nx, u_prev, 1.5, 3.0, u2)
+        zy = np.r_[z1[:nx], y]
+        s1 = fast(M, E, z1, y, nx, u_prev, 1.5, 3.0, u1)
+        s2 = ref(M, E, z2, y, nx, u_prev, 1.5, 3.0, u2)
         assert s1 == s2
         sat_seen[s1] += 1
         np.testing.assert_allclose(u1, u2, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(z1, z2, rtol=1e-12, atol=1e-12)
+        # the definition: x+ = [Ac Bc] z + E (u - u_raw), the cut zero where no limit acts
+        cut = u1 - M[:4] @ zy
+        assert (np.abs(cut).max() > 1e-12 * (1.0 + np.abs(u1).max())) == bool(s1)
+        np.testing.assert_allclose(z1[:nx], M[4:] @ zy + E @ cut, rtol=1e-12, atol=1e-12)
         assert np.all(np.abs(u1 - u_prev) <= 1.5 + 1e-12) and np.all(np.abs(u1) <= 3.0)
         u_prev = u1
     assert sat_seen[0] > 10 and sat_seen[1] > 10        # both branches exercised
@@ -43,6 +49,7 @@ def test_checked_lti_limits_is_lti_limits_on_finite_input_and_writes_nothing_oth
     rng = np.random.default_rng(3)
     nx = 6
     M = rng.standard_normal((4 + nx, nx + 8)) * 0.15
+    E = rng.standard_normal((nx, 4)) * 0.3
     z1, z2 = np.zeros(nx + 8), np.zeros(nx + 8)
     u_prev = np.zeros(4)
     for step in range(60):
@@ -52,13 +59,13 @@ def test_checked_lti_limits_is_lti_limits_on_finite_input_and_writes_nothing_oth
         y.flags.writeable = step % 2 == 0           # message views are read-only
         u1, u2, y_keep = np.full(4, 7.0), np.empty(4), np.full(8, 7.0)
         z_before = z1.copy()
-        s1 = k(M, z1, y, nx, u_prev, 1.5, 3.0, u1, y_keep)
+        s1 = k(M, E, z1, y, nx, u_prev, 1.5, 3.0, u1, y_keep)
         if not np.isfinite(y).all():
             assert s1 == -1
             np.testing.assert_array_equal(z1, z_before)     # nothing written
             assert np.all(u1 == 7.0) and np.all(y_keep == 7.0)
             continue
-        s2 = plain(M, z2, y, nx, u_prev, 1.5, 3.0, u2)
+        s2 = plain(M, E, z2, y, nx, u_prev, 1.5, 3.0, u2)
         assert s1 == s2 and np.array_equal(y_keep, y)
         np.testing.assert_allclose(u1, u2, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(z1, z2, rtol=1e-12, atol=1e-12)
@@ -83,6 +90,7 @@ def test_frame_lti_limits_reads_the_bytes_like_checked_lti_limits_and_refuses_ot
     rng = np.random.default_rng(11)
     nx, at = 5, 44
     M = rng.standard_normal((4 + nx, nx + 8)) * 0.15
+    E = rng.standard_normal((nx, 4)) * 0.3
     tmpl = np.frombuffer(_frame(0, np.zeros(8)), np.uint8).copy()
     z1, z2 = np.zeros(nx + 8), np.zeros(nx + 8)
     u_prev = np.zeros(4)
@@ -107,11 +115,11 @@ def test_frame_lti_limits_reads_the_bytes_like_checked_lti_limits_and_refuses_ot
         bad.append((data[:4] + struct.pack('<iI', sec - 1, nsec + 1_000_000_000) + data[12:],
                     stamp))
         for d, st in bad:
-            assert k(d, tmpl, at, st, M, z1, nx, u_prev, 1.5, 3.0, u1, y1) == -2
+            assert k(d, tmpl, at, st, M, E, z1, nx, u_prev, 1.5, 3.0, u1, y1) == -2
             assert np.all(u1 == 7.0) and np.all(y1 == 7.0)
             np.testing.assert_array_equal(z1, z_before)
-        s1 = k(data, tmpl, at, stamp, M, z1, nx, u_prev, 1.5, 3.0, u1, y1)
-        s2 = plain(M, z2, y, nx, u_prev, 1.5, 3.0, u2, y2)
+        s1 = k(data, tmpl, at, stamp, M, E, z1, nx, u_prev, 1.5, 3.0, u1, y1)
+        s2 = plain(M, E, z2, y, nx, u_prev, 1.5, 3.0, u2, y2)
         assert s1 == s2
         if s1 == -1:                                         # not finite: no update
             np.testing.assert_array_equal(z1, z_before)
@@ -212,9 +220,10 @@ def _limited_case(seed=3, T=400):
             break
         Cc *= 0.7
         Dc *= 0.7
+    Ec = rng.standard_normal((nc, nu)) * 0.1           # an anti-windup, nonzero
     W = rng.standard_normal((T, nw))
     NW, MmW = W @ rng.standard_normal((nx, nw)).T, W @ rng.standard_normal((nm, nw)).T
-    return dict(Ad=Ad, bands=(d, e, f), rest=(Bd, Cm, Ac, Bc, Cc, Dc), NW=NW, MmW=MmW)
+    return dict(Ad=Ad, bands=(d, e, f), rest=(Bd, Cm, Ac, Bc, Cc, Dc, Ec), NW=NW, MmW=MmW)
 
 
 def _run_limited(fn, case, flim, du, banded=False):

@@ -26,8 +26,22 @@ def test_roundtrip_preserves_everything(tmp_path):
     assert back.provenance == {'method': 'test'}
 
 
+def test_the_anti_windup_survives_its_file_and_a_file_without_it_reads_as_zero(tmp_path):
+    c = _dynamic_controller()
+    assert not c.has_anti_windup and c.Ec.shape == (3, 4) and not c.Ec.any()
+    assert 'Ec' not in c.to_json()              # a design without it: the file as before
+    Ec = np.arange(12.0).reshape(3, 4) / 10.0
+    w = Controller(c.Ac, c.Bc, c.Cc, c.Dc, 1000.0, Ec=Ec)
+    back = load_controller(save_controller(w, tmp_path / 'w.json'))
+    assert back.has_anti_windup and np.array_equal(back.Ec, Ec)
+    assert np.array_equal(back.as_statespace().meta['anti_windup'], Ec)
+
+
 @pytest.mark.parametrize('mutate, message', [
     (lambda d: d.update(Ac=[[float('nan')] * 3] * 3), 'non-finite'),
+    (lambda d: d.update(Ec=[[0.0] * 4] * 2), r'Ec has shape (2, 4), expected (3, 4)'),
+    (lambda d: d.update(Ec=[[float('nan')] * 4] * 3), 'Ec contains non-finite'),
+    (lambda d: d.update(Ec='none'), 'Ec is not a numeric matrix'),
     (lambda d: d.update(Bc=[[0.0] * 7] * 3), 'Bc has shape'),
     (lambda d: d.update(rate_hz=0), 'rate_hz'),
     (lambda d: d.update(version=99), 'version 99'),

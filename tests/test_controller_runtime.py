@@ -261,3 +261,35 @@ def test_bursts_at_the_limits_below_the_share_do_not_trip_the_guard():
         rt.step_sample(y, k * DT_NS, k * 1e-3)
     # at the limit in every burst (its edges rate-limited too), less than half the time
     assert 4000 <= rt.saturations < 5000 and rt.limit_cycles == 0
+
+
+def test_the_runtime_applies_the_anti_windup_as_the_offline_loop_does():
+    """A dynamic controller with an anti-windup, its command cut by the force and rate
+    limits: every update of the runtime (lock-step ``step``) is the textbook recursion
+    ``u = clip(Cc x + Dc y)``, ``x+ = Ac x + Bc y + Ec (u - u_raw)``, and a runtime without
+    the anti-windup gives other forces."""
+    from rail_core.control.controller_file import Controller
+    rng = np.random.default_rng(8)
+    Ac = np.diag([0.99, 0.95, -0.3])
+    Bc, Cc = rng.normal(size=(3, 8)) * 0.5, rng.normal(size=(4, 3)) * 4e4
+    Dc = rng.normal(size=(4, 8)) * 2e4
+    Ec = 0.2 * np.linalg.pinv(Cc)       # at the limits the state moves by Ac - 0.2 I: stable
+    flim, rlim = 3e4, 2e6
+    c = Controller(Ac, Bc, Cc, Dc, 1000.0, force_limit_n=flim, rate_limit_n_per_s=rlim, Ec=Ec)
+    rt = ControllerRuntime(c, limit_cycle_window_s=0)
+    plain = ControllerRuntime(Controller(Ac, Bc, Cc, Dc, 1000.0, force_limit_n=flim,
+                                         rate_limit_n_per_s=rlim), limit_cycle_window_s=0)
+    t = np.arange(3000) * 1e-3
+    Y = np.sin(2 * np.pi * np.outer(t, rng.uniform(0.5, 3.0, 8)))
+    x, u_prev, du = np.zeros(3), np.zeros(4), rlim * 1e-3
+    differ = 0.0
+    for k, y in enumerate(Y):
+        raw = Cc @ x + Dc @ y
+        u = np.clip(np.clip(raw, u_prev - du, u_prev + du), -flim, flim)
+        x = Ac @ x + Bc @ y + Ec @ (u - raw)
+        got = rt.step(y, k * DT_NS, k * 1e-3)
+        np.testing.assert_allclose(got, u, rtol=1e-9, atol=1e-9 * flim)
+        differ = max(differ, np.abs(plain.step(y, k * DT_NS, k * 1e-3) - u).max())
+        u_prev = u
+    assert np.isfinite(x).all() and rt.saturations > len(Y) // 10
+    assert differ > 1e-3 * flim

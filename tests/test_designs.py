@@ -10,6 +10,8 @@ from rail_core.control import observer as ob
 from rail_core.sim.simulation import closed_loop, discretize, simulate
 from rail_core.statespace import NamedStateSpace
 
+EPS = np.finfo(float).eps
+
 
 def _random_stable(n, m, p, seed):
     rng = np.random.default_rng(seed)
@@ -182,6 +184,41 @@ def test_observer_compensator_equals_separation_poles():
     np.testing.assert_allclose(got, want, atol=1e-8)
     with pytest.raises(ValueError, match='L must be'):
         ob.observer_compensator(kf, np.ones((2, 4)), 100.0)
+
+
+def test_the_anti_windup_keeps_the_observer_error_independent_of_the_limits():
+    """Plant = the filter's model, driven by its process noise: the estimation error ``x -
+    x^[k|k-1]`` obeys ``e+ = A (I - K_f C) e + (process noise)``, whatever force acts, so
+    long as the filter is told the force that acted.  With the observer's anti-windup the
+    error of a run whose command is cut by the limits is that of the unlimited run (to
+    rounding); without it the filter predicts with the force it asked for, and the error
+    grows wherever a limit acts."""
+    from rail_core import compiled
+    d = _toy_discrete(5)
+    kf = ob.kalman_filter(d, ['y1', 'y2'], measurement_noise=[0.1, 0.1])
+    L, _, _ = lq.dlqr(d.A, d.B, np.eye(4), 1e-3 * np.eye(1))
+    c = ob.observer_compensator(kf, L, 100.0, output_names=('u1',), input_units=('', ''))
+    assert c.has_anti_windup
+    T = 400
+    W = np.random.default_rng(6).normal(size=(T, d.n_disturbances))
+    loop = compiled.REFERENCE['limited_loop']
+
+    def error(Ec, flim):
+        x, xc, up = np.zeros(4), np.zeros(4), np.zeros(1)
+        X, U = np.empty((T, 4)), np.empty((T, 1))
+        n_sat = loop(d.A, np.zeros(4), np.zeros(4), np.zeros(4), d.B, d.C, c.Ac, c.Bc, c.Cc,
+                     c.Dc, Ec, W @ d.N.T, W @ d.M.T, x, xc, up, flim, np.inf, X, U)
+        return x - xc, n_sat, U
+
+    e_free, n_free, U_free = error(c.Ec, np.inf)
+    assert n_free == 0
+    flim = 0.3 * np.abs(U_free).max()
+    e_aw, n_aw, _ = error(c.Ec, flim)
+    e_plain, n_plain, _ = error(np.zeros_like(c.Ec), flim)
+    assert n_aw > T // 10 and n_plain > T // 10                 # the limit acts, often
+    scale = np.abs(e_free).max()
+    assert np.abs(e_aw - e_free).max() <= 1e3 * EPS * T * max(scale, 1.0)
+    assert np.abs(e_plain - e_free).max() > 0.1 * scale
 
 
 # ---------------------------------------------------------------------- registered designs

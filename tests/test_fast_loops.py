@@ -111,6 +111,8 @@ def _loop_case():
                                  input_names=list(d.output_names[:4]),
                                  output_names=list(d.input_names))
     W = rng.standard_normal((2000, d.n_disturbances))
+    # an anti-windup on the controller's state (the loop below applies it where limits act)
+    ctrl = ctrl.with_(meta=dict(anti_windup=0.05 * rng.standard_normal((1, nu))))
     return d, ctrl, list(d.output_names[:4]), W, list(d.output_names[:p])
 
 
@@ -120,10 +122,11 @@ def _textbook(d, ctrl, measured, W, limit, du, outs):
     Y, U = [], []
     for w in W:
         ym = d.C[im] @ x + d.M[im] @ w
-        u = np.clip(np.clip(ctrl.C @ xc + ctrl.D @ ym, up - du, up + du), -limit, limit)
+        raw = ctrl.C @ xc + ctrl.D @ ym
+        u = np.clip(np.clip(raw, up - du, up + du), -limit, limit)
         Y.append(d.C[io] @ x + d.M[io] @ w)
         U.append(u)
-        xc = ctrl.A @ xc + ctrl.B @ ym
+        xc = ctrl.A @ xc + ctrl.B @ ym + ctrl.meta['anti_windup'] @ (u - raw)
         x = d.A @ x + d.B @ u + d.N @ w
         up = u
     return np.array(Y), np.array(U)
@@ -145,6 +148,10 @@ def test_limited_loop_reuses_the_modal_form_and_is_the_textbook_loop(monkeypatch
         assert 0 < n_sat < len(W)
         np.testing.assert_allclose(U, Ur, rtol=0, atol=1e-9 * np.abs(Ur).max())
         np.testing.assert_allclose(Y, Yr, rtol=0, atol=1e-9 * np.abs(Yr).max())
+    # the anti-windup is part of that loop: without it the run is another one
+    _, U_plain, _ = limited.simulate_limited(d, ctrl.with_(meta={}), measured, W, limit,
+                                             rate, outs)
+    assert np.abs(U_plain - Ur).max() > 1e-6 * np.abs(Ur).max()
 
 
 @pytest.mark.parametrize('kernel', ['compiled', 'numpy'])

@@ -3,6 +3,7 @@ evaluated at a given speed, and followed without a kick by the runtime when the 
 changes during a run (no ROS here; the node's speed topic is tested with the nodes)."""
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -74,6 +75,28 @@ def test_a_schedule_survives_its_file_and_a_bad_one_is_refused(tmp_path):
         A[0, 0] = 1.5                           # one design (and its interpolations) unstable
         d['schedule'][1]['Ac'] = A.tolist()
     refused(unstable, ['unstable', 'km/h'])
+
+
+def test_the_anti_windup_is_scheduled_with_the_designs_and_followed_by_the_runtime(tmp_path):
+    slow, fast = _designs()
+    rng = np.random.default_rng(5)
+    slow = dataclasses.replace(slow, Ec=rng.normal(size=slow.Ec.shape))
+    fast = dataclasses.replace(fast, Ec=rng.normal(size=fast.Ec.shape))
+    c = load_controller(save_controller(scheduled_controller({80: slow, 200: fast}),
+                                        tmp_path / 's.json'))
+    assert c.has_anti_windup and np.array_equal(c.Ec, fast.Ec)        # the default design
+    w = (140.0 - 80.0) / 120.0
+    ref = (1 - w) * slow.Ec + w * fast.Ec
+    got = c.anti_windup_at(140.0)
+    assert np.abs(got - ref).max() <= 4 * EPS * (np.abs(slow.Ec).max() + np.abs(fast.Ec).max())
+    assert np.array_equal(c.at_speed(140.0).Ec, got)
+    assert np.array_equal(c.anti_windup_at(50.0), slow.Ec)
+    assert np.array_equal(_runtime_at(c, 140.0)._E, got)
+    d = json.loads(json.dumps(c.to_json()))
+    d['schedule'][0]['Ec'] = [[1.0]]
+    (tmp_path / 'bad.json').write_text(json.dumps(d))
+    with pytest.raises(ControllerFileError, match=r'schedule point 0 \(80 km/h\): Ec has shape'):
+        load_controller(tmp_path / 'bad.json')
 
 
 def test_designs_of_another_shape_or_rate_make_no_schedule():

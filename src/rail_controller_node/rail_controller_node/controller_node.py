@@ -211,7 +211,9 @@ class ControllerNode(LifecycleNodeMixin, RailNode):
         c = self.controller
         self.get_logger().info(
             f"controller {p['controller_file']}: {c.n_states} states, {c.rate_hz:g} Hz, "
-            f"method {c.provenance.get('method', '?')}, limits {self.rt.force_limit_n:g} N / "
+            f"method {c.provenance.get('method', '?')}"
+            + (', anti-windup' if c.has_anti_windup else '')
+            + f', limits {self.rt.force_limit_n:g} N / '
             f'{self.rt.rate_limit_n_per_s:g} N/s, mode {self.mode}'
             + (f', trigger {self.trigger}' if self.mode == 'realtime' else '')
             + f', kernels {compiled.status()}')

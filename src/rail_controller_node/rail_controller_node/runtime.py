@@ -269,6 +269,8 @@ class ControllerRuntime:
         self._M = np.ascontiguousarray(np.block([[controller.Cc, controller.Dc],
                                                  [controller.Ac, controller.Bc]]))
         self._z = np.zeros(nx + self.n_in)     # [x_c; y], x_c is a view into it
+        # the anti-windup: where a limit cuts the command, x_c+ += Ec (u - u_raw)
+        self._E = np.ascontiguousarray(controller.Ec, dtype=float)
         # speed schedule: the speed the matrices in _M are for, and the one it moves to
         self.speed_kmh: float | None = None
         self.schedule_speed_kmh: float | None = (
@@ -574,7 +576,7 @@ class ControllerRuntime:
             # waiting (no update ran) and after a trip (zeroed by check_watchdog)
             self.xc[:] = 0.0
         y_own, u = np.empty(self.n_in), np.empty(self.n_out)
-        sat = self._k_step(self._M, self._z, v, self._nx, self.u, self._du,
+        sat = self._k_step(self._M, self._E, self._z, v, self._nx, self.u, self._du,
                            self.force_limit_n, u, y_own)
         if sat < 0:
             self._reject_non_finite(v)
@@ -603,6 +605,7 @@ class ControllerRuntime:
         self._M[:nu, nx:] = D
         self._M[nu:, :nx] = A
         self._M[nu:, nx:] = B
+        self._E[:] = self.c.anti_windup_at(v)
         self.schedule_speed_kmh = v
         self._sched_pending = v != self.speed_kmh
 
@@ -663,8 +666,8 @@ class ControllerRuntime:
                 return None                     # step() tells why
         stamp_ns = self.y_stamp_ns + self.dt_ns
         y_own, u = np.empty(self.n_in), np.empty(self.n_out)
-        sat = self._k_frame(data, template, at, stamp_ns, self._M, self._z, self._nx, self.u,
-                            self._du, self.force_limit_n, u, y_own)
+        sat = self._k_frame(data, template, at, stamp_ns, self._M, self._E, self._z, self._nx,
+                            self.u, self._du, self.force_limit_n, u, y_own)
         if sat < 0:
             return None
         self.frame_steps += 1
@@ -755,7 +758,7 @@ class ControllerRuntime:
         if self._sched_pending:
             self._advance_schedule()
         u = np.empty(self.n_out)
-        sat = self._k_lti(self._M, self._z, self.y, self._nx, self.u, self._du,
+        sat = self._k_lti(self._M, self._E, self._z, self.y, self._nx, self.u, self._du,
                           self.force_limit_n, u)
         if sat:
             self.saturations += 1

@@ -19,17 +19,19 @@ results agree to rounding, not bit for bit). Compiled code is cached on disk (nu
 
 Kernels
 
-``lti_limits(M, z, y, nx, u_prev, du, f, u_out) -> int``
+``lti_limits(M, E, z, y, nx, u_prev, du, f, u_out) -> int``
     One step of the discrete controller ``[u_raw; x+] = M [x; y]`` with ``z = [x; y]``
     (``z[:nx]`` is the controller state, updated in place; ``y`` is copied into
     ``z[nx:]``), then the limits ``u = clip(u_raw, max(u_prev - du, -f),
-    min(u_prev + du, f))`` written to ``u_out``. Returns 1 when a limit was active
-    (``u != u_raw``), else 0. ``y`` must be finite (checked by the caller).
-``checked_lti_limits(M, z, y, nx, u_prev, du, f, u_out, y_keep) -> int``
+    min(u_prev + du, f))`` written to ``u_out``, and where they cut the command the
+    anti-windup ``x+ += E (u - u_raw)`` (``E``: ``nx x nu``, the controller file's ``Ec``).
+    Returns 1 when a limit was active (``u != u_raw``), else 0. ``y`` must be finite
+    (checked by the caller).
+``checked_lti_limits(M, E, z, y, nx, u_prev, du, f, u_out, y_keep) -> int``
     ``lti_limits`` on a measurement ``y`` not yet checked: -1 with nothing written when
     an element of ``y`` is not finite, else ``y`` copied to ``y_keep`` and ``lti_limits``'s
     result. The measurement-triggered update in one call.
-``frame_lti_limits(data, tmpl, at, stamp_ns, M, z, nx, u_prev, du, f, u_out, y_keep) -> int``
+``frame_lti_limits(data, tmpl, at, stamp_ns, M, E, z, nx, u_prev, du, f, u_out, y_keep)``
     ``checked_lti_limits`` on a measurement still in its message bytes ``data`` (a
     serialized, little-endian CDR ``sensor_msgs/msg/JointState``): -2 with nothing written
     unless ``data`` is the template ``tmpl`` (uint8) in every byte but the stamp (bytes
@@ -47,11 +49,12 @@ Kernels
     scratch of length ``ABN.shape[1]``). Returns ``1 * force_limited + 2 * rate_limited``.
 ``matvec2(A, x, B, w, out) -> None``
     ``out = A x + B w`` (outputs of a state-space model at one sample).
-``limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev, flim, du, X, U) -> int``
+``limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, Ec, NW, MmW, x, xc, u_prev, flim, du,
+X, U) -> int``
     The offline closed loop of a discrete plant and controller with the command limited
     (force ``+-flim``, rate ``+-du`` per sample): per sample ``y_m = C_m x + MmW[k]``,
-    ``u = clip(C_c x_c + D_c y_m)``, ``X[k] = x``, ``U[k] = u``, ``x_c <- A_c x_c + B_c
-    y_m``, ``x <- A x + B_d u + NW[k]``. ``A`` is ``Ad`` when it has rows, else the
+    ``u_raw = C_c x_c + D_c y_m``, ``u = clip(u_raw)``, ``X[k] = x``, ``U[k] = u``, ``x_c
+    <- A_c x_c + B_c y_m + E_c (u - u_raw)``, ``x <- A x + B_d u + NW[k]``. ``A`` is ``Ad`` when it has rows, else the
     banded matrix of a real modal form (diagonal ``d``, superdiagonal ``e[i]`` at ``(i,
     i+1)``, subdiagonal ``f[i]`` at ``(i, i-1)``: the 2x2 blocks of complex pairs), whose
     product costs O(n) instead of O(n^2). The disturbance's share (``NW = W N_d'``, ``MmW =
@@ -88,7 +91,7 @@ __all__ = ['get', 'numba_enabled', 'status', 'warm_up', 'REFERENCE', 'OFFLINE']
 
 
 # ---------------------------------------------------------------------------- numpy twins
-def _lti_limits_np(M, z, y, nx, u_prev, du, f, u_out):
+def _lti_limits_np(M, E, z, y, nx, u_prev, du, f, u_out):
     nu = u_out.shape[0]
     z[nx:] = y
     out = M @ z
@@ -97,21 +100,25 @@ def _lti_limits_np(M, z, y, nx, u_prev, du, f, u_out):
     lo = np.maximum(u_prev - du, -f)
     hi = np.minimum(u_prev + du, f)
     np.minimum(np.maximum(u_raw, lo), hi, out=u_out)
-    return int((u_out != u_raw).any())
+    sat = int((u_out != u_raw).any())
+    if sat:
+        z[:nx] += E @ (u_out - u_raw)
+    return sat
 
 
 def _all_finite_np(v):
     return bool(np.isfinite(v).all())
 
 
-def _checked_lti_limits_np(M, z, y, nx, u_prev, du, f, u_out, y_keep):
+def _checked_lti_limits_np(M, E, z, y, nx, u_prev, du, f, u_out, y_keep):
     if not np.isfinite(y).all():
         return -1                        # nothing written
     y_keep[:] = y
-    return _lti_limits_np(M, z, y, nx, u_prev, du, f, u_out)
+    return _lti_limits_np(M, E, z, y, nx, u_prev, du, f, u_out)
 
 
-def _frame_lti_limits_np(data, tmpl, at, stamp_ns, M, z, nx, u_prev, du, f, u_out, y_keep):
+def _frame_lti_limits_np(data, tmpl, at, stamp_ns, M, E, z, nx, u_prev, du, f, u_out,
+                         y_keep):
     b = np.frombuffer(data, np.uint8)
     n8 = 8 * y_keep.shape[0]
     if b.shape[0] != tmpl.shape[0] or at < 12 or at + n8 > b.shape[0] or \
@@ -122,7 +129,7 @@ def _frame_lti_limits_np(data, tmpl, at, stamp_ns, M, z, nx, u_prev, du, f, u_ou
     if nanosec >= 1_000_000_000 or sec * 1_000_000_000 + nanosec != stamp_ns:
         return -2
     y_keep[:] = b[at:at + n8].view('<f8')
-    return _checked_lti_limits_np(M, z, y_keep, nx, u_prev, du, f, u_out, y_keep)
+    return _checked_lti_limits_np(M, E, z, y_keep, nx, u_prev, du, f, u_out, y_keep)
 
 
 def _plant_step_np(ABN, z, x, u, w, nu, f, du):
@@ -143,8 +150,8 @@ def _matvec2_np(A, x, B, w, out):
     np.add(A @ x, B @ w, out=out)
 
 
-def _limited_loop_np(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev, flim, du,
-                     X, U):
+def _limited_loop_np(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, Ec, NW, MmW, x, xc, u_prev, flim,
+                     du, X, U):
     n_sat = 0
     for k in range(NW.shape[0]):
         ym = Cm @ x + MmW[k]
@@ -153,7 +160,7 @@ def _limited_loop_np(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev
         n_sat += int(np.any(u_lim != u))
         X[k] = x
         U[k] = u_lim
-        xc[:] = Ac @ xc + Bc @ ym
+        xc[:] = Ac @ xc + Bc @ ym + Ec @ (u_lim - u)
         if Ad.shape[0]:
             Ax = Ad @ x
         else:
@@ -230,13 +237,14 @@ def _jit():
 # _nb_<name> by its numba dispatcher, so a kernel calling another (``checked_lti_limits``
 # calls ``lti_limits``) refers to a module global, which numba's on-disk cache accepts (a
 # kernel that calls a jitted closure is compiled anew in every process).
-def _nb_lti_limits(M, z, y, nx, u_prev, du, f, u_out):
+def _nb_lti_limits(M, E, z, y, nx, u_prev, du, f, u_out):
     nu = u_out.shape[0]
     ny = y.shape[0]
     nc = M.shape[1]
     for i in range(ny):
         z[nx + i] = y[i]
     sat = 0
+    cut = np.empty(nu)                 # applied - asked, the anti-windup's input
     for r in range(nu):
         s = 0.0
         for c in range(nc):
@@ -247,11 +255,15 @@ def _nb_lti_limits(M, z, y, nx, u_prev, du, f, u_out):
         if v != s:
             sat = 1
         u_out[r] = v
+        cut[r] = v - s
     xn = np.empty(nx)
     for r in range(nx):
         s = 0.0
         for c in range(nc):
             s += M[nu + r, c] * z[c]
+        if sat:
+            for i in range(nu):
+                s += E[r, i] * cut[i]
         xn[r] = s
     for r in range(nx):
         z[r] = xn[r]
@@ -265,7 +277,7 @@ def _nb_all_finite(v):
     return True
 
 
-def _nb_checked_lti_limits(M, z, y, nx, u_prev, du, f, u_out, y_keep):
+def _nb_checked_lti_limits(M, E, z, y, nx, u_prev, du, f, u_out, y_keep):
     # the measurement's finiteness check, its copy and the update in one call: after
     # the loop's sleep a call costs more than the arithmetic it does
     for i in range(y.shape[0]):
@@ -273,10 +285,11 @@ def _nb_checked_lti_limits(M, z, y, nx, u_prev, du, f, u_out, y_keep):
             return -1                # nothing written
     for i in range(y.shape[0]):
         y_keep[i] = y[i]
-    return _nb_lti_limits(M, z, y, nx, u_prev, du, f, u_out)
+    return _nb_lti_limits(M, E, z, y, nx, u_prev, du, f, u_out)
 
 
-def _nb_frame_lti_limits(data, tmpl, at, stamp_ns, M, z, nx, u_prev, du, f, u_out, y_keep):
+def _nb_frame_lti_limits(data, tmpl, at, stamp_ns, M, E, z, nx, u_prev, du, f, u_out,
+                         y_keep):
     # the message's parse and checked_lti_limits in one call (little-endian host: the
     # values are copied byte for byte into y_keep's float64)
     nb = len(data)
@@ -305,7 +318,7 @@ def _nb_frame_lti_limits(data, tmpl, at, stamp_ns, M, z, nx, u_prev, du, f, u_ou
     yb = y_keep.view(np.uint8)
     for i in range(n8):
         yb[i] = data[at + i]
-    return _nb_checked_lti_limits(M, z, y_keep, nx, u_prev, du, f, u_out, y_keep)
+    return _nb_checked_lti_limits(M, E, z, y_keep, nx, u_prev, du, f, u_out, y_keep)
 
 
 def _nb_plant_step(ABN, z, x, u, w, nu, f, du):
@@ -388,8 +401,8 @@ def _nb_ym(Cm, xp, MmW, k, ym):
         i += 1
 
 
-def _nb_limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev, flim, du,
-                     X, U):
+def _nb_limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, Ec, NW, MmW, x, xc, u_prev, flim,
+                     du, X, U):
     # The products that update a vector are taken column by column on transposed copies:
     # each inner loop updates the whole vector elementwise, which the compiler vectorises
     # without reordering any sum (a row-by-row dot product is one chain of dependent
@@ -419,6 +432,7 @@ def _nb_limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev
     ym = np.empty(nm)
     out = np.empty(nu + nc)
     xn = np.empty(nx)
+    EcT = np.ascontiguousarray(Ec.T)
     n_sat = 0
     for k in range(NW.shape[0]):
         for r in range(nx):
@@ -438,6 +452,10 @@ def _nb_limited_loop(Ad, d, e, f, Bd, Cm, Ac, Bc, Cc, Dc, NW, MmW, x, xc, u_prev
             v = min(max(min(max(raw, u_prev[i] - du), u_prev[i] + du), -flim), flim)
             if v != raw:
                 sat = True
+                # anti-windup: the controller's state learns the force applied
+                cut = v - raw
+                for r in range(nc):
+                    out[nu + r] += EcT[i, r] * cut
             U[k, i] = v
             u_prev[i] = v
         n_sat += 1 if sat else 0
@@ -651,14 +669,15 @@ def warm_up() -> None:
         return
     k = _compiled
     M, z, y = np.zeros((3, 3)), np.zeros(3), np.zeros(2)
-    k['lti_limits'](M, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2))
+    E = np.zeros((1, 2))
+    k['lti_limits'](M, E, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2))
     k['all_finite'](y)
-    k['checked_lti_limits'](M, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2), np.zeros(2))
+    k['checked_lti_limits'](M, E, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2), np.zeros(2))
     y.flags.writeable = False                 # a view of message bytes is read-only: its
     k['all_finite'](y)                        # own specialisation, compiled here too
-    k['checked_lti_limits'](M, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2), np.zeros(2))
+    k['checked_lti_limits'](M, E, z, y, 1, np.zeros(2), 1.0, 1.0, np.zeros(2), np.zeros(2))
     frame = bytes(12) + np.zeros(2).tobytes()
-    k['frame_lti_limits'](frame, np.frombuffer(frame, np.uint8).copy(), 12, 0, M, z, 1,
+    k['frame_lti_limits'](frame, np.frombuffer(frame, np.uint8).copy(), 12, 0, M, E, z, 1,
                           np.zeros(2), 1.0, 1.0, np.zeros(2), np.zeros(2))
     k['plant_step'](np.zeros((2, 4)), np.zeros(4), np.zeros(2), np.zeros(1), np.zeros(1),
                     1, 1.0, 1.0)

@@ -217,7 +217,8 @@ def _design(args) -> int:
         ctrl.provenance['bound'] = 'NOT REALISABLE: upper bound only'
     path = save_controller(ctrl, args.out)
     info = dict(path=str(path), method=args.method, states=ctrl.n_states, rate_hz=ctrl.rate_hz,
-                inputs=list(ctrl.input_names), bound=method.bound)
+                inputs=list(ctrl.input_names), bound=method.bound,
+                anti_windup=ctrl.has_anti_windup)
     pred = ctrl.provenance.get('predicted')
     if pred:
         info['predicted'] = pred
@@ -225,6 +226,7 @@ def _design(args) -> int:
         print_json(info)
         return 0
     print(f'wrote {path}: {args.method}, {ctrl.n_states} states at {ctrl.rate_hz:g} Hz'
+          + (', with anti-windup' if ctrl.has_anti_windup else '')
           + ('  [UPPER BOUND, NOT REALISABLE]' if method.bound else ''))
     if pred:
         _print_predicted(pred)
@@ -373,8 +375,9 @@ def table_rows(result: dict):
 def print_result(result: dict) -> None:
     s = result['spec']
     c = result['controller']
-    print(f"{c['method']} controller ({c['states']} states, {c['rate_hz']:g} Hz) on the full "
-          f"model ({result['plant_states']} states), scenario {s['scenario']}, "
+    aw = ', anti-windup' if c.get('anti_windup') else ''
+    print(f"{c['method']} controller ({c['states']} states, {c['rate_hz']:g} Hz{aw}) on the "
+          f"full model ({result['plant_states']} states), scenario {s['scenario']}, "
           f"{s['speed_kmh']:g} km/h, {s['spectrum'] if not s['track_file'] else s['track_file']}"
           f" x {s['irregularity_factor']:g}, seed {s['seed']}, payload {s['payload']}, "
           f"noise {'on' if s['noise'] else 'off'}")

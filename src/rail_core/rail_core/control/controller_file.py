@@ -2,8 +2,8 @@
 
 The controller is
 
-    x_c[k+1] = Ac x_c[k] + Bc y_m[k]
     u[k]     = Cc x_c[k] + Dc y_m[k]
+    x_c[k+1] = Ac x_c[k] + Bc y_m[k] + Ec (u_a[k] - u[k])
 
 at ``rate_hz``, with ``y_m`` the measured channels named in ``input_names`` (by default the
 eight measurements of thesis eq. 4.2) and ``u`` the actuator forces named in
@@ -11,10 +11,20 @@ eight measurements of thesis eq. 4.2) and ``u`` the actuator forces named in
 written in this form (the observer state is ``x_c``).  Optional extra inputs (e.g. a track
 preview channel) are appended to ``input_names``.
 
+``u_a`` is the command as applied, after the runtime's rate and force limits, and ``Ec``
+(``nx x nu``, zero by default) the anti-windup: where a limit cuts the command, the
+controller's state learns the force the actuators were actually given.  For an observer-
+based design ``Ec`` is the observer's input matrix (its model then predicts with the force
+that acted, not with the one it asked for: the observer approach to windup, Astrom &
+Wittenmark, Computer-Controlled Systems, 3rd ed., ch. 9), and for a design that holds the
+command as a state it also resets that state to the applied command.  Where no limit acts,
+``u_a = u`` and ``Ec`` changes nothing: the linear loop is the same with or without it.
+
 File format (``.json``, human-readable): ``{"format": "rail-controller", "version": 1,
 "rate_hz", "input_names", "input_units", "output_names", "output_units", "Ac", "Bc", "Cc",
 "Dc", "limits": {"force_limit_n", "rate_limit_n_per_s"}, "provenance": {...}}``, and
-optionally ``"schedule": [{"speed_kmh", "Ac", "Bc", "Cc", "Dc"}, ...]``.
+optionally ``"Ec"`` and ``"schedule": [{"speed_kmh", "Ac", "Bc", "Cc", "Dc"[, "Ec"]}, ...]``
+(a missing ``Ec`` is zero).
 
 Speed schedule: a train's speed is known on board, and a wavelength of the track is a
 frequency only at a given speed, so a controller may hold designs at speed points (two or
@@ -72,18 +82,19 @@ class SchedulePoint:
     Bc: np.ndarray
     Cc: np.ndarray
     Dc: np.ndarray
+    Ec: np.ndarray | None = None
 
     def to_json(self) -> dict:
         return dict(speed_kmh=self.speed_kmh, Ac=self.Ac.tolist(), Bc=self.Bc.tolist(),
-                    Cc=self.Cc.tolist(), Dc=self.Dc.tolist())
+                    Cc=self.Cc.tolist(), Dc=self.Dc.tolist(), **_ec_json(self.Ec))
 
 
 @dataclass
 class Controller:
     """A discrete LTI controller with its rate, channels, limits and provenance.
 
-    ``x_c[k+1] = Ac x_c[k] + Bc y_m[k]``, ``u[k] = Cc x_c[k] + Dc y_m[k]`` at ``rate_hz``
-    (see the module docstring).  Construction validates everything (as
+    ``u[k] = Cc x_c[k] + Dc y_m[k]``, ``x_c[k+1] = Ac x_c[k] + Bc y_m[k] + Ec (u_a[k] -
+    u[k])`` at ``rate_hz``, ``u_a`` the command after the limits (see the module docstring).  Construction validates everything (as
     :func:`load_controller` does for a file), converts the matrices to float arrays and
     the channel lists to tuples.
 
@@ -107,6 +118,8 @@ class Controller:
     schedule : sequence of SchedulePoint, optional
         Designs at two or more running speeds (module docstring); None: one design for
         every speed.
+    Ec : array_like, optional
+        ``nx x nu`` anti-windup (module docstring); None: zero.
 
     Raises
     ------
@@ -138,6 +151,7 @@ class Controller:
     rate_limit_n_per_s: float = 2e6
     provenance: dict = field(default_factory=dict)
     schedule: tuple | None = None
+    Ec: np.ndarray | None = None
 
     def __post_init__(self):
         _validate(self, 'controller')
@@ -158,23 +172,32 @@ class Controller:
         """``(Ac, Bc, Cc, Dc)`` for running at ``speed_kmh``: interpolated linearly
         between the two schedule points around it, the first or last point's outside
         them, the top-level matrices without a schedule."""
+        return self._at(speed_kmh, ('Ac', 'Bc', 'Cc', 'Dc'))
+
+    def anti_windup_at(self, speed_kmh: float) -> np.ndarray:
+        """``Ec`` for running at ``speed_kmh``, interpolated as :meth:`matrices_at`."""
+        return self._at(speed_kmh, ('Ec',))[0]
+
+    def _at(self, speed_kmh: float, names: tuple) -> tuple[np.ndarray, ...]:
         if not self.schedule:
-            return self.Ac, self.Bc, self.Cc, self.Dc
+            return tuple(getattr(self, m) for m in names)
         v = float(speed_kmh)
         if not math.isfinite(v):
             raise ValueError(f'speed_kmh must be finite, got {speed_kmh!r}')
         pts = self.schedule
         if v <= pts[0].speed_kmh:
-            p = pts[0]
-            return p.Ac, p.Bc, p.Cc, p.Dc
+            return tuple(getattr(pts[0], m) for m in names)
         if v >= pts[-1].speed_kmh:
-            p = pts[-1]
-            return p.Ac, p.Bc, p.Cc, p.Dc
+            return tuple(getattr(pts[-1], m) for m in names)
         i = int(np.searchsorted([q.speed_kmh for q in pts], v)) - 1
         a, b = pts[i], pts[i + 1]
         w = (v - a.speed_kmh) / (b.speed_kmh - a.speed_kmh)
-        return tuple((1.0 - w) * getattr(a, m) + w * getattr(b, m)
-                     for m in ('Ac', 'Bc', 'Cc', 'Dc'))
+        return tuple((1.0 - w) * getattr(a, m) + w * getattr(b, m) for m in names)
+
+    @property
+    def has_anti_windup(self) -> bool:
+        """Whether any design's ``Ec`` is nonzero."""
+        return bool(np.any(self.Ec) or any(np.any(p.Ec) for p in self.schedule or ()))
 
     def at_speed(self, speed_kmh: float) -> 'Controller':
         """The unscheduled controller for running at ``speed_kmh`` (:meth:`matrices_at`);
@@ -185,7 +208,8 @@ class Controller:
         return Controller(Ac, Bc, Cc, Dc, self.rate_hz, self.input_names, self.input_units,
                           self.output_names, self.output_units, self.force_limit_n,
                           self.rate_limit_n_per_s,
-                          dict(self.provenance, scheduled_at_kmh=float(speed_kmh)))
+                          dict(self.provenance, scheduled_at_kmh=float(speed_kmh)),
+                          Ec=self.anti_windup_at(speed_kmh))
 
     @property
     def n_states(self) -> int:
@@ -206,16 +230,25 @@ class Controller:
                     Dc=self.Dc.tolist(),
                     limits=dict(force_limit_n=self.force_limit_n,
                                 rate_limit_n_per_s=self.rate_limit_n_per_s),
-                    provenance=self.provenance,
+                    provenance=self.provenance, **_ec_json(self.Ec),
                     **({} if self.schedule is None else
                        dict(schedule=[p.to_json() for p in self.schedule])))
 
     def as_statespace(self) -> NamedStateSpace:
-        """The controller as a discrete :class:`NamedStateSpace` (provenance in ``meta``)."""
+        """The controller as a discrete :class:`NamedStateSpace` (provenance in ``meta``,
+        and ``Ec`` as ``meta['anti_windup']``, which the limited loop applies:
+        :func:`rail_core.sim.limited.simulate_limited`)."""
         return NamedStateSpace.build(self.Ac, self.Bc, None, self.Cc, self.Dc, None,
                                      input_names=self.input_names, output_names=self.output_names,
                                      input_units=self.input_units, output_units=self.output_units,
-                                     dt=self.dt, meta=dict(provenance=self.provenance))
+                                     dt=self.dt, meta=dict(provenance=self.provenance,
+                                                           anti_windup=self.Ec))
+
+
+def _ec_json(Ec) -> dict:
+    """``{'Ec': ...}`` for a nonzero anti-windup, else nothing (a file without it reads as
+    zero, and a design without it writes the file it always wrote)."""
+    return dict(Ec=Ec.tolist()) if Ec is not None and np.any(Ec) else {}
 
 
 def _matrix(name, value, where) -> np.ndarray:
@@ -269,6 +302,20 @@ def _validate(c: Controller, where: str) -> None:
     c.input_names, c.output_names = tuple(c.input_names), tuple(c.output_names)
     c.input_units, c.output_units = tuple(c.input_units), tuple(c.output_units)
     c.rate_hz = float(c.rate_hz)
+    c.Ec = _anti_windup(c.Ec, (nx, nu), where)
+
+
+def _anti_windup(Ec, shape: tuple, where: str) -> np.ndarray:
+    """``Ec`` checked against ``shape`` (``nx x nu``); None is zero."""
+    if Ec is None:
+        return np.zeros(shape)
+    arr = _matrix('Ec', Ec, where)
+    if arr.size == 0 and shape[0] == 0:
+        arr = arr.reshape(shape)
+    if arr.shape != shape:
+        raise ControllerFileError(f'{where}: Ec has shape {arr.shape}, expected {shape} for '
+                                  f'{shape[0]} states, {shape[1]} outputs')
+    return arr
 
 
 def _validate_schedule(c: Controller, schedule, where: str) -> tuple:
@@ -279,7 +326,7 @@ def _validate_schedule(c: Controller, schedule, where: str) -> tuple:
             missing = [k for k in ('speed_kmh', 'Ac', 'Bc', 'Cc', 'Dc') if k not in p]
             if missing:
                 raise ControllerFileError(f'{where}: schedule point {i} lacks {missing}')
-            p = SchedulePoint(p['speed_kmh'], p['Ac'], p['Bc'], p['Cc'], p['Dc'])
+            p = SchedulePoint(p['speed_kmh'], p['Ac'], p['Bc'], p['Cc'], p['Dc'], p.get('Ec'))
         if not isinstance(p, SchedulePoint):
             raise ControllerFileError(f'{where}: schedule point {i} is not a design')
         v = p.speed_kmh
@@ -298,7 +345,7 @@ def _validate_schedule(c: Controller, schedule, where: str) -> tuple:
                 raise ControllerFileError(f'{here}: {m} has shape {arr.shape}, the '
                                           f'controller\'s is {ref.shape}: every design of '
                                           f'a schedule has the same shape')
-        pts.append(SchedulePoint(float(v), *mats))
+        pts.append(SchedulePoint(float(v), *mats, _anti_windup(p.Ec, c.Ec.shape, here)))
     if len(pts) < 2:
         raise ControllerFileError(f'{where}: a schedule needs two or more speed points, '
                                   f'got {len(pts)}')
@@ -349,8 +396,8 @@ def scheduled_controller(designs, default_kmh: float | None = None, **provenance
     return Controller(top.Ac, top.Bc, top.Cc, top.Dc, first.rate_hz, first.input_names,
                       first.input_units, first.output_names, first.output_units,
                       first.force_limit_n, first.rate_limit_n_per_s, prov,
-                      schedule=tuple(SchedulePoint(float(v), d.Ac, d.Bc, d.Cc, d.Dc)
-                                     for v, d in items))
+                      schedule=tuple(SchedulePoint(float(v), d.Ac, d.Bc, d.Cc, d.Dc, d.Ec)
+                                     for v, d in items), Ec=top.Ec)
 
 
 def _check_units(c: Controller, where: str) -> None:
@@ -494,7 +541,8 @@ def load_controller(path: str | Path, design_model=None,
                        tuple(d['output_names']),
                        tuple(d.get('output_units', ('N',) * len(d['output_names']))),
                        limits.get('force_limit_n', 37e3), limits.get('rate_limit_n_per_s', 2e6),
-                       d.get('provenance', {}), _schedule_field(d.get('schedule'), where))
+                       d.get('provenance', {}), _schedule_field(d.get('schedule'), where),
+                       d.get('Ec'))
     except ControllerFileError as exc:
         raise ControllerFileError(str(exc).replace('controller:', f'{where}:', 1)) from None
     if rate_hz is not None:

@@ -342,7 +342,8 @@ def evaluate(controller: Controller, spec: EvalSpec | None = None, *,
     result = dict(
         controller=dict(method=controller.provenance.get('method'),
                         rate_hz=controller.rate_hz, states=controller.n_states,
-                        scheduled_at_kmh=scheduled_at),
+                        scheduled_at_kmh=scheduled_at,
+                        anti_windup=controller.has_anti_windup),
         spec=dataclasses.asdict(spec), plant_states=plant.n_states,
         design_model_states=controller.provenance.get('design_model_states'),
         positions=positions,
@@ -406,8 +407,8 @@ def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, mea
     ``rate_limit`` (N/s) applied at every sample.  The kicks of a stretch run one after the
     other in one simulation: a loop that came to rest starts the next one nearly at rest
     (its slowest modes still decaying), a loop in a limit cycle is caught by the first.
-    All of it once per gain of ``gains`` on the controller's force (its output matrices
-    scaled; the limits stay).
+    All of it once per gain of ``gains`` on the controller's force (:func:`_with_gain`; the
+    limits stay).
 
     Returns ``limit_cycle``: the largest share, over the kicks, of the samples after
     :data:`SETTLE_S` of rest at which a limit is active, where the oscillation sustains
@@ -426,8 +427,7 @@ def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, mea
     ends = sorted({max(n * j // KICKS, nk) for j in range(1, KICKS + 1)})
     kicks = []
     for g in kick_gains(gains):
-        dc = dcontroller if g == 1.0 else dcontroller.with_(
-            C=dcontroller.C * g, D=dcontroller.D * g, M=dcontroller.M * g)
+        dc = dcontroller if g == 1.0 else _with_gain(dcontroller, g)
         kicks += [dict(k, gain=g) for e in ends
                   for k in _kicks(dplant, dc, measured, W_track[e - nk:e], nk, nr, ns,
                                   limit, rate_limit)]
@@ -438,6 +438,18 @@ def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, mea
     by_gain = {g: max(k['limit_cycle'] for k in kicks if k['gain'] == g)
                for g in kick_gains(gains)}
     return dict(worst, kicks=len(kicks), limit_cycle_by_gain=by_gain)
+
+
+def _with_gain(dcontroller: NamedStateSpace, g: float) -> NamedStateSpace:
+    """The controller with its force ``g`` times larger: an actuator of gain ``g`` behind
+    the controller as designed.  Its output matrices scale by ``g``; its anti-windup by
+    ``1/g``, so that its state learns the applied force in its own units (the applied over
+    ``g``) as the design's does."""
+    meta = dict(dcontroller.meta)
+    if meta.get('anti_windup') is not None:
+        meta['anti_windup'] = np.asarray(meta['anti_windup'], dtype=float) / g
+    return dcontroller.with_(C=dcontroller.C * g, D=dcontroller.D * g, M=dcontroller.M * g,
+                             meta=meta)
 
 
 def _kicks(dplant, dcontroller, measured, seg, nk, nr, ns, limit, rate_limit) -> list[dict]:

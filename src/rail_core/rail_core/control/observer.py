@@ -535,6 +535,9 @@ def observer_compensator(kf: KalmanFilter, L: np.ndarray, rate_hz: float, *,
 
     ``L`` has one row per control input of the filter's model (a design that leaves an
     actuator unused gives it a zero row).  The inputs of the controller are ``kf.measured``.
+    The anti-windup ``Ec = B - A K_f D`` (the prediction's input matrix) makes the filter
+    predict with the force applied where a limit cuts the command
+    (:mod:`rail_core.control.controller_file`).
     """
     L = np.asarray(L, float)
     A, B, C, D, K = kf.A, kf.B, kf.C, kf.D, kf.K_f
@@ -566,4 +569,4 @@ def observer_compensator(kf: KalmanFilter, L: np.ndarray, rate_hz: float, *,
                       input_units=tuple(input_units), output_names=tuple(output_names),
                       output_units=('N',) * len(output_names),
                       force_limit_n=force_limit_n, rate_limit_n_per_s=rate_limit_n_per_s,
-                      provenance=prov)
+                      provenance=prov, Ec=Bu)

@@ -337,7 +337,8 @@ def _discrete_controller(p: TargetProblem, lam: np.ndarray, rate_hz: float, prov
                          force_limit_n: float, rate_limit_n_per_s: float) -> Controller:
     """The discrete LQG of ``lam``: current-form Kalman filter of the plant (the command is
     known to it) and ``v = -Kx x^[k|k] - Ku u[k-1]``, ``u[k] = u[k-1] + dt v``; designed in
-    the scaled coordinates, returned in physical ones (state ``[x^; u]``, forces in N)."""
+    the scaled coordinates, returned in physical ones (state ``[x^; u]``, forces in N),
+    with the anti-windup that gives the filter and the command state the applied force."""
     dt = 1.0 / rate_hz
     n, m = p.A.shape[0], p.n_inputs
     # ZOH of the scaled plant and Van Loan of the Kalman filter's noise
@@ -366,10 +367,14 @@ def _discrete_controller(p: TargetProblem, lam: np.ndarray, rate_hz: float, prov
         np.vstack([Bd, np.eye(m)]) @ Cc
     Bc = np.vstack([Ad @ Kf, np.zeros((m, len(MEASURED_OUTPUTS)))]) + \
         np.vstack([Bd, np.eye(m)]) @ Dc
+    # anti-windup: with the command u~ applied in place of the one asked for, the filter
+    # predicts with it and the command state holds it (s+ gains [Bd; I] (u~_a - u~))
+    Ec = np.vstack([Bd, np.eye(m)])
     # physical coordinates: state [x^; u] = T s, u[k] = force_rms u~[k]
     T = np.concatenate([p.state_scale, np.full(m, p.force_rms)])
     Ac, Bc = Ac * T[:, None] / T[None, :], Bc * T[:, None]
     Cc, Dc = p.force_rms * Cc / T[None, :], p.force_rms * Dc
+    Ec = Ec * T[:, None] / p.force_rms
     prov = dict(provenance)
     prov['controller_spectral_radius'] = float(np.max(np.abs(np.linalg.eigvals(Ac))))
     if prov['controller_spectral_radius'] >= 1.0:
@@ -378,7 +383,7 @@ def _discrete_controller(p: TargetProblem, lam: np.ndarray, rate_hz: float, prov
                       output_names=tuple(DEFAULT_OUTPUTS),
                       output_units=('N',) * len(DEFAULT_OUTPUTS),
                       force_limit_n=force_limit_n, rate_limit_n_per_s=rate_limit_n_per_s,
-                      provenance=prov)
+                      provenance=prov, Ec=Ec)
 
 
 def _noise_factor(p: TargetProblem) -> np.ndarray:

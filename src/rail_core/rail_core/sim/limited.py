@@ -8,11 +8,13 @@ rate):
 .. math::
 
     y_m = C_m x_k + M_m w_k, \\qquad
-    u_k = \\mathrm{clip}(C_c x_{c,k} + D_c y_m), \\qquad
-    x_{c,k+1} = A_c x_{c,k} + B_c y_m, \\qquad
+    u_k = \\mathrm{clip}(\\hat u_k), \\quad \\hat u_k = C_c x_{c,k} + D_c y_m, \\qquad
+    x_{c,k+1} = A_c x_{c,k} + B_c y_m + E_c (u_k - \\hat u_k), \\qquad
     x_{k+1} = A_d x_k + B_d u_k + N_d w_k
 
-with the clip first to ``u_{k-1} +- rate * dt``, then to ``+- limit``. What does not
+with the clip first to ``u_{k-1} +- rate * dt``, then to ``+- limit``, and ``E_c`` the
+controller's anti-windup (``meta['anti_windup']`` of the controller model, zero without it:
+:mod:`rail_core.control.controller_file`). What does not
 depend on the recursion is taken out of it: the disturbance's share ``N_d w_k``, ``M_m
 w_k`` and the outputs ``C_o x_k + M_o w_k`` are matrix products over a chunk of samples.
 The recursion runs in the compiled kernel ``limited_loop`` (:mod:`rail_core.compiled`),
@@ -29,7 +31,7 @@ import numpy as np
 from rail_core import compiled
 from rail_core.statespace import NamedStateSpace
 
-__all__ = ['simulate_limited', 'real_modal_form', 'CHUNK', 'COND_LIMIT', 'CHECK_TOL']
+__all__ = ['simulate_limited', 'anti_windup', 'real_modal_form', 'CHUNK', 'COND_LIMIT', 'CHECK_TOL']
 
 #: Samples per chunk: the disturbance's share and the state trajectory of a chunk are held
 #: at a time (under 1 MB each for the vehicle model, so they stay in the processor's
@@ -92,7 +94,8 @@ def simulate_limited(dplant: NamedStateSpace, dcontroller: NamedStateSpace, meas
     ----------
     dplant, dcontroller : NamedStateSpace
         Discrete plant (inputs u = the commands) and controller (inputs = the plant
-        outputs ``measured``, outputs = u), same sample time.
+        outputs ``measured``, outputs = u), same sample time; the controller's
+        ``meta['anti_windup']`` (``n_states x n_outputs``), when there, is its ``E_c``.
     measured : sequence of str
         Plant outputs the controller reads, in its input order.
     W : ndarray, shape (T, n_disturbances)
@@ -114,7 +117,8 @@ def simulate_limited(dplant: NamedStateSpace, dcontroller: NamedStateSpace, meas
     """
     im, io = dplant.output_index(measured), dplant.output_index(outputs)
     kernel = compiled.get('limited_loop', compiled=use_compiled)
-    ctrl = [_own(a) for a in (dcontroller.A, dcontroller.B, dcontroller.C, dcontroller.D)]
+    ctrl = [_own(a) for a in (dcontroller.A, dcontroller.B, dcontroller.C, dcontroller.D,
+                              anti_windup(dcontroller))]
     W = np.ascontiguousarray(W, dtype=float)
     dense = _Plant(dplant.A, None, dplant.B, dplant.C[im], dplant.N, dplant.M[im],
                    dplant.C[io], dplant.M[io])
@@ -140,6 +144,18 @@ def simulate_limited(dplant: NamedStateSpace, dcontroller: NamedStateSpace, meas
                            float(rate_limit * dplant.dt), work, U[k0:k0 + len(Wk)])
         plant.outputs(Wk, work, Y[k0:k0 + len(Wk)])
     return Y, U, n_sat
+
+
+def anti_windup(dcontroller: NamedStateSpace) -> np.ndarray:
+    """The controller model's anti-windup ``E_c`` (``meta['anti_windup']``; zero without)."""
+    shape = (dcontroller.n_states, dcontroller.n_outputs)
+    Ec = dcontroller.meta.get('anti_windup')
+    if Ec is None:
+        return np.zeros(shape)
+    Ec = np.asarray(Ec, dtype=float)
+    if Ec.shape != shape:
+        raise ValueError(f"the controller's anti_windup has shape {Ec.shape}, expected {shape}")
+    return Ec
 
 
 def _own(a) -> np.ndarray:
