@@ -129,7 +129,8 @@ def test_the_ascent_keeps_its_best_point_and_reports_a_dual_below_it(problem):
     ({'input_noise_n': -1.0}, 'input_noise_n'), ({'scenario': 'both'}, 'scenario'),
     ({'payload': 'half'}, 'payload'), ({'spectrum': 'fra-4'}, 'spectrum'),
     ({'preview': 'yes'}, 'preview'), ({'vehicle': [1]}, 'vehicle'),
-    ({'speed': 200}, 'unknown'), ({'speed_kmh': True}, 'speed_kmh')])
+    ({'speed': 200}, 'unknown'), ({'speed_kmh': True}, 'speed_kmh'),
+    ({'anti_windup': 'both'}, 'anti_windup')])
 def test_bad_options_are_refused_by_name(bad, msg):
     with pytest.raises(ValueError, match=msg):
         check_target_options(bad)
@@ -147,6 +148,22 @@ def test_the_controller_reads_the_eight_measurements_and_holds_the_command(desig
     pred = design.provenance['predicted']
     assert set(pred['wz_ratio']) == set(ACC_CHANNELS)
     assert 0 < pred['force_rms_n'] < 37e3 / 3 * math.sqrt(pred['worst_normalised']) * 1.0001
+
+
+def test_the_anti_windup_gives_the_filter_and_the_command_state_the_applied_force(design):
+    """Ec = [B_d; I] in the controller's state [x^; u]: where a limit cuts the command the
+    filter's prediction takes the applied force (B_d, the sampled plant's input matrix)
+    and the command state holds it (I)."""
+    from rail_core.control.target_lqg import target_problem
+    from rail_core.sim.simulation import discretize
+    from rail_core.statespace import NamedStateSpace
+    assert design.has_anti_windup
+    n = design.n_states - 4
+    np.testing.assert_allclose(design.Ec[n:], np.eye(4), rtol=0, atol=1e-12)
+    p = target_problem(design.provenance['options'])
+    Bd = discretize(NamedStateSpace.build(p.A, p.B, None, p.Cm, None, None), 1e-3).B
+    want = Bd * p.state_scale[:, None] / p.force_rms          # in the physical states
+    np.testing.assert_allclose(design.Ec[:n], want, rtol=0, atol=1e-9 * np.abs(want).max())
 
 
 def test_the_discrete_controller_does_what_the_continuous_design_predicts(design):

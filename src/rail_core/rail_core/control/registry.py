@@ -73,6 +73,9 @@ _TARGET_LQG_OPTIONS = {
     'input_noise_n': 'fictitious force noise at the commands in the Kalman filter, N '
                      '(robustness to model error; 0: none)',
     'measurement_noise_scale': 'Kalman measurement noise factor',
+    'anti_windup': "where a limit cuts the command: 'observer' (the filter predicts with the "
+                   "force applied), 'model-recovery' (a copy of the plant driven by the cut "
+                   "corrects the measurements) or 'none'",
     'vehicle': 'further vehicle model settings, e.g. {"flex_vertical": 4}',
     'iterations': 'dual ascent iterations', 'step': 'dual ascent step',
 }

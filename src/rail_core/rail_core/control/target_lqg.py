@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rail_core.control.anti_windup import model_recovery
 from rail_core.control.controller_file import DEFAULT_OUTPUTS, Controller
 from rail_core.control.h2 import weighted_plant
 from rail_core.control.lq import dlqr
@@ -54,7 +55,7 @@ from rail_core.sim.simulation import discretize
 from rail_core.statespace import NamedStateSpace
 
 __all__ = ['ACC_CHANNELS', 'DEFL_CHANNELS', 'PEAK_FACTOR', 'RATE_PEAK_FACTOR',
-           'TARGET_LQG_DEFAULTS', 'CERTIFICATE_OPTIONS', 'TargetProblem',
+           'TARGET_LQG_DEFAULTS', 'ANTI_WINDUP', 'CERTIFICATE_OPTIONS', 'TargetProblem',
            'check_target_options', 'target_problem', 'target_scale', 'lqg_variances',
            'target_weights', 'design_target_lqg', 'deflection_floor']
 
@@ -82,7 +83,10 @@ TARGET_LQG_DEFAULTS = dict(speed_kmh=200.0, scenario='parallel', payload='empty'
                            force_peak_factor=PEAK_FACTOR, rate_peak_factor=RATE_PEAK_FACTOR,
                            actuator_bandwidth_hz=20.0, pade_section_m=1.11, pade_order=2,
                            preview=True, input_noise_n=300.0, measurement_noise_scale=1.0,
-                           vehicle={}, iterations=30, step=1.0)
+                           vehicle={}, iterations=30, step=1.0, anti_windup='observer')
+#: how the design learns the force applied where a limit cuts its command
+#: (:mod:`rail_core.control.anti_windup`)
+ANTI_WINDUP = ('observer', 'model-recovery', 'none')
 
 
 @dataclass
@@ -145,12 +149,18 @@ def _scenario(name: str) -> str:
             'scenario1': 'scenario1'}[name]
 
 
+def _vehicle_plant(scenario: str, opts: dict) -> NamedStateSpace:
+    """The vehicle with the actuator lag, from the force commands (no track model)."""
+    veh = build_vehicle_model(scenario=_scenario(scenario), payload=opts['payload'],
+                              speed_kmh=float(opts['speed_kmh']), form='eq43',
+                              **dict(opts['vehicle']))
+    return with_actuator_dynamics(veh, ActuatorModel(
+        bandwidth_hz=float(opts['actuator_bandwidth_hz'])))
+
+
 def _plant(scenario: str, opts: dict) -> tuple[NamedStateSpace, np.ndarray, np.ndarray]:
     speed = float(opts['speed_kmh'])
-    veh = build_vehicle_model(scenario=_scenario(scenario), payload=opts['payload'],
-                              speed_kmh=speed, form='eq43', **dict(opts['vehicle']))
-    pl = with_actuator_dynamics(veh, ActuatorModel(
-        bandwidth_hz=float(opts['actuator_bandwidth_hz'])))
+    pl = _vehicle_plant(scenario, opts)
     keep = list(dict.fromkeys(list(MEASURED_OUTPUTS) + list(ACC_CHANNELS) +
                               list(DEFL_CHANNELS)))
     pl = pl.select(outputs=keep)
@@ -158,7 +168,7 @@ def _plant(scenario: str, opts: dict) -> tuple[NamedStateSpace, np.ndarray, np.n
     # a fixed length of track (the phase error depends on the wavelength, not the speed)
     section = float(opts['pade_section_m']) / (speed / 3.6)
     dist = track_disturbance_model(speed / 3.6, opts['spectrum'], preview=bool(opts['preview']),
-                                   delays_s=veh.meta['wheelset_delays_s'],
+                                   delays_s=pl.meta['wheelset_delays_s'],
                                    pade_section_s=section, lateral=True,
                                    pade_order=int(opts['pade_order']),
                                    disturbance_names=pl.disturbance_names)
@@ -205,6 +215,9 @@ def check_target_options(options: dict | None) -> dict:
     if not str(opts['spectrum']).startswith('erri-'):
         raise ValueError(f"option spectrum must be an ERRI spectrum (erri-low, erri-high), got "
                          f"{opts['spectrum']!r}")
+    if opts['anti_windup'] not in ANTI_WINDUP:
+        raise ValueError(f"option anti_windup must be one of {list(ANTI_WINDUP)}, got "
+                         f"{opts['anti_windup']!r}")
     if not isinstance(opts['vehicle'], dict):
         raise ValueError(f"option vehicle must be a mapping of vehicle model settings, got "
                          f"{opts['vehicle']!r}")
@@ -419,8 +432,14 @@ def design_target_lqg(options: dict, rate_hz: float = 1000.0, progress=None) -> 
                           'filtered accelerations at the positions and B1_C, C_C, B2_C, '
                           'deflections, force and force rate',
                 predicted=_report(p, res))
-    return _discrete_controller(p, res['lam'], rate_hz, prov, float(opts['force_limit_n']),
-                                float(opts['rate_limit_n_per_s']))
+    c = _discrete_controller(p, res['lam'], rate_hz, prov, float(opts['force_limit_n']),
+                             float(opts['rate_limit_n_per_s']))
+    if opts['anti_windup'] == 'none':
+        return dataclasses.replace(c, Ec=None)
+    if opts['anti_windup'] == 'model-recovery':
+        plant = _vehicle_plant(str(opts['scenario']), opts)
+        return model_recovery(c, plant.select(outputs=list(MEASURED_OUTPUTS)))
+    return c
 
 
 #: what a deflection floor search sets: the dual is a bound only with the Kalman filter of
