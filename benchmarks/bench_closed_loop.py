@@ -12,7 +12,9 @@ enough that the limits act. Timed in the same process, alternated, best of ``--r
   ``rail evaluate`` runs when the form is well conditioned, with its set-up (the modal
   form computed afresh: the cache of forms emptied before each run);
 - compiled modal, form cached: the same run again on the same plant, the form taken from
-  the cache (what a tuning run or a sweep over seeds or controllers repeats).
+  the cache (what a tuning run or a sweep over seeds or controllers repeats);
+- modal, anti-windup: that run with the controller's anti-windup ``Ec`` nonzero (1e-12 in
+  every entry: the work of a real one, where a limit acts, at no change to the run).
 
 Each includes the check of the modal path against the dense one and the chunked products
 (disturbance share, outputs). Prints the real-time factor of each (simulated seconds per
@@ -65,18 +67,22 @@ def main(argv=None) -> int:
           f'kernels {compiled.status()}')
     variants = {'numpy': dict(use_compiled=False, modal=False),
                 'compiled dense': dict(modal=False), 'compiled modal': dict(modal=True),
-                'modal, cached': dict(modal=True)}
-    for kw in variants.values():                                   # compile once
-        simulate_limited(plant, dctrl, measured, W[:10], args.force_limit, 2e6, outs, **kw)
+                'modal, cached': dict(modal=True), 'modal, anti-windup': dict(modal=True)}
+    with_aw = dctrl.with_(meta=dict(dctrl.meta, anti_windup=np.full(
+        (dctrl.n_states, dctrl.n_outputs), 1e-12)))
+    ctrl_of = {name: with_aw if name == 'modal, anti-windup' else dctrl for name in variants}
+    for name, kw in variants.items():                              # compile once
+        simulate_limited(plant, ctrl_of[name], measured, W[:10], args.force_limit, 2e6, outs,
+                         **kw)
     best = {name: np.inf for name in variants}
     results = {}
     for _ in range(max(args.rounds, 1)):
         for name, kw in variants.items():
-            if name != 'modal, cached':
+            if name not in ('modal, cached', 'modal, anti-windup'):
                 limited._MODAL_CACHE.clear()
             t0 = time.perf_counter()
-            _, U, n_sat = simulate_limited(plant, dctrl, measured, W, args.force_limit, 2e6,
-                                           outs, **kw)
+            _, U, n_sat = simulate_limited(plant, ctrl_of[name], measured, W, args.force_limit,
+                                           2e6, outs, **kw)
             best[name] = min(best[name], time.perf_counter() - t0)
             results[name] = (U, n_sat)
     sim_s = len(W) / ctrl.rate_hz
@@ -89,6 +95,8 @@ def main(argv=None) -> int:
     print(f'RATIO numpy / compiled modal: {best["numpy"] / best["compiled modal"]:.2f}x; '
           f'real-time factor {sim_s / best["compiled modal"]:.1f}x; form cached '
           f'{sim_s / best["modal, cached"]:.1f}x')
+    print(f'RATIO anti-windup / without (both modal, form cached): '
+          f'{best["modal, anti-windup"] / best["modal, cached"]:.2f}x')
     return 0
 
 

@@ -88,3 +88,21 @@ def test_a_reduction_it_cannot_do_is_refused():
                           provenance=dict(allow_unstable_controller=True))
     with pytest.raises(ValueError, match='not stable on its own'):
         reduce_controller(unstable, 1)
+
+
+def test_rail_reduce_controller_writes_a_reduced_schedule(tmp_path, capsys):
+    import json
+    from pathlib import Path
+    from rail_core.cli import main as rail_main
+    from rail_core.control.controller_file import load_controller
+    shipped = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'controllers' / 'best-parallel.json'
+    c = load_controller(shipped)
+    out = tmp_path / 'r.json'
+    assert rail_main(['reduce', '--controller', str(shipped), '--order', '10', '--out', str(out),
+                      '--json']) == 0
+    info = json.loads(capsys.readouterr().out)
+    red = load_controller(out)
+    assert red.n_states == info['order'] == 10 and info['full_order'] == c.n_states
+    assert red.schedule_speeds_kmh == c.schedule_speeds_kmh and info['scheduled']
+    assert info['hsv_relative'][0] == 1.0 and 0 < info['relative_bound'] < 2 * c.n_states
+    assert red.provenance['reduction']['full_order'] == c.n_states

@@ -22,6 +22,7 @@ from rail_bringup.launcher import catches_stop_requests
 from rail_core import compiled
 from rail_core.control.controller_file import (Controller, load_controller, save_controller,
                                                static_gain_controller)
+from rail_core.sim.limited import simulate_limited
 from rail_core.sim.simulation import closed_loop, simulate
 from rail_core.statespace import NamedStateSpace
 from rail_controller_node.params import RECONFIGURABLE as CTL_RECONFIGURABLE
@@ -713,6 +714,63 @@ def test_lockstep_through_ros_equals_offline_closed_loop(ros_ctx, procs, tmp_pat
         scale = np.max(np.abs(want), axis=0)
         err = np.max(np.abs(got - want), axis=0) / scale
         print(f'lock-step vs offline, {name}: max relative error {err.max():.2e}')
+        assert np.all(err < 1e-9), f'{name}: relative error {err}'
+
+
+def _windup_controller(g=TEST_GAIN, force_limit_n=37e3):
+    """The gain controller plus four filter states of the accelerations it feeds back, with
+    an anti-windup on them (stable at the limits: Ac - Ec Cc = 0.85 I)."""
+    Dc = _gain_controller(g).Dc
+    Bc = np.zeros((4, 8))
+    for j, i in enumerate((0, 1, 4, 5)):
+        Bc[j, i] = 0.05
+    return Controller(0.95 * np.eye(4), Bc, 0.5 * g * np.eye(4), Dc, 1000.0,
+                      force_limit_n=force_limit_n, Ec=0.2 / g * np.eye(4))
+
+
+@ros
+def test_lockstep_with_the_limits_cutting_equals_the_offline_limited_loop(ros_ctx, procs,
+                                                                          tmp_path):
+    """A controller with states and an anti-windup, its force limit well inside what it
+    asks for: the lock-step run through ROS is the offline limited loop
+    (rail_core.sim.limited) sample for sample, the anti-windup included."""
+    node, spin_until = ros_ctx
+    p = defaults()
+    plant, feed, _ = build_plant(p)
+    W = np.array([feed.w(k) for k in range(N_LOCKSTEP)])
+    out = list(MEASURED) + [f'applied_{a}' for a in ACTS]
+    free = _windup_controller()
+    _, U0, _ = simulate_limited(plant.dmodel, free.as_statespace(), list(MEASURED), W, np.inf,
+                                np.inf, out)
+    ctl = _windup_controller(force_limit_n=0.4 * float(np.abs(U0).max()))
+    ctl_file = save_controller(ctl, tmp_path / 'windup.json')
+    ref_y, ref_u, n_sat = simulate_limited(plant.dmodel, ctl.as_statespace(), list(MEASURED),
+                                           W, ctl.force_limit_n, ctl.rate_limit_n_per_s, out)
+    _, plain_u, _ = simulate_limited(plant.dmodel, ctl.as_statespace().with_(meta={}),
+                                     list(MEASURED), W, ctl.force_limit_n,
+                                     ctl.rate_limit_n_per_s, out)
+    assert n_sat > N_LOCKSTEP // 10                  # the limit cuts the command often
+    assert np.abs(plain_u - ref_u).max() > 1e-3 * np.abs(ref_u).max()   # and Ec matters
+    ys, s1 = _collector(node, tp.MEASUREMENTS, 'lockstep', 'position')
+    us, s2 = _collector(node, tp.ACTUATOR_FORCES_STAMPED, 'lockstep', 'effort')
+    procs(CTL + _args(controller_file=ctl_file, mode='lockstep'), 'ctl')
+    assert spin_until(lambda: node.count_publishers(tp.ACTUATOR_FORCES_STAMPED) >= 1, 20)
+    spin_until(lambda: False, 0.3)
+    sim = procs(SIM + _args(mode='lockstep', duration_s=N_LOCKSTEP / 1000.0, run_in_s=0.0,
+                            min_subscribers=2, start_settle_s=0.3), 'sim')
+    assert spin_until(lambda: len(us) >= N_LOCKSTEP and sim.p.poll() is not None, 60), \
+        f'lock-step run incomplete: {len(ys)} y, {len(us)} u\n{sim.output()}'
+    spin_until(lambda: False, 0.2)
+    for s in (s1, s2):
+        node.destroy_subscription(s)
+    assert sim.p.returncode == 0, sim.output()
+    Y, U = dict(ys), dict(us)
+    stamps = sorted(Y)
+    assert stamps == [k * 10 ** 6 for k in range(N_LOCKSTEP)]
+    Y = np.array([Y[s] for s in stamps])
+    U = np.array([U[s] for s in stamps])
+    for name, got, want in (('y', Y, ref_y[:, :8]), ('u', U, ref_u)):
+        err = np.max(np.abs(got - want), axis=0) / np.max(np.abs(want), axis=0)
         assert np.all(err < 1e-9), f'{name}: relative error {err}'
 
 

@@ -130,7 +130,7 @@ def test_the_ascent_keeps_its_best_point_and_reports_a_dual_below_it(problem):
     ({'payload': 'half'}, 'payload'), ({'spectrum': 'fra-4'}, 'spectrum'),
     ({'preview': 'yes'}, 'preview'), ({'vehicle': [1]}, 'vehicle'),
     ({'speed': 200}, 'unknown'), ({'speed_kmh': True}, 'speed_kmh'),
-    ({'anti_windup': 'both'}, 'anti_windup')])
+    ({'anti_windup': 'both'}, 'anti_windup'), ({'alignment': 'no'}, 'alignment')])
 def test_bad_options_are_refused_by_name(bad, msg):
     with pytest.raises(ValueError, match=msg):
         check_target_options(bad)
@@ -209,6 +209,7 @@ def test_rail_design_writes_a_target_lqg_file(tmp_path, capsys):
     c = load_controller(out)
     assert c.provenance['method'] == 'target-lqg'
     assert c.provenance['options']['speed_kmh'] == 120.0
+    assert c.has_anti_windup and 'with anti-windup' in capsys.readouterr().out
 
 
 def test_an_impossible_target_is_proven_out_of_reach_and_a_loose_one_is_met(capsys):

@@ -243,8 +243,13 @@ def _nb_lti_limits(M, E, z, y, nx, u_prev, du, f, u_out):
     nc = M.shape[1]
     for i in range(ny):
         z[nx + i] = y[i]
+    xn = np.empty(nx)
+    for r in range(nx):
+        s = 0.0
+        for c in range(nc):
+            s += M[nu + r, c] * z[c]
+        xn[r] = s
     sat = 0
-    cut = np.empty(nu)                 # applied - asked, the anti-windup's input
     for r in range(nu):
         s = 0.0
         for c in range(nc):
@@ -254,17 +259,10 @@ def _nb_lti_limits(M, E, z, y, nx, u_prev, du, f, u_out):
         v = min(max(s, lo), hi)
         if v != s:
             sat = 1
+            cut = v - s                 # applied - asked: the anti-windup's input
+            for i in range(nx):
+                xn[i] += E[i, r] * cut
         u_out[r] = v
-        cut[r] = v - s
-    xn = np.empty(nx)
-    for r in range(nx):
-        s = 0.0
-        for c in range(nc):
-            s += M[nu + r, c] * z[c]
-        if sat:
-            for i in range(nu):
-                s += E[r, i] * cut[i]
-        xn[r] = s
     for r in range(nx):
         z[r] = xn[r]
     return sat

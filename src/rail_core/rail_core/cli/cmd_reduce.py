@@ -5,10 +5,14 @@
     rail reduce [--model FILE] --method tailored-a|tailored-b|bt|fwbt
                 (--order N | --f-max HZ --obs-limit X --ctrb-limit X) --out FILE.mat [--json]
     rail reduce [--model FILE] --compare [--orders 9,15,21] --out-dir DIR [--json]
+    rail reduce --controller FILE.json --order N --out FILE.json [--json]
 
 ``--model`` is read with ``NamedStateSpace.load`` (our export, or any ``.mat``/``.npz``
 with ``A``, ``B``, ``C``; ``C = B'`` when missing); without it the vehicle model of
-``rail_core.model.vehicle.build_vehicle_model()`` is used.
+``rail_core.model.vehicle.build_vehicle_model()`` is used.  ``--controller`` reduces a
+controller file instead (``rail_core.control.controller_reduction``: balanced truncation of
+its map from the measurements and the anti-windup's cut to the forces; a schedule with one
+basis for all its designs).
 """
 from __future__ import annotations
 
@@ -22,6 +26,9 @@ import numpy as np
 from rail_core import reduction as red
 from rail_core.cli import CliError, checks
 from rail_core.cli.cmd_control import add_cluster_flags, executor_from_args
+from rail_core.control.controller_file import (ControllerFileError, load_controller,
+                                               save_controller)
+from rail_core.control.controller_reduction import reduce_controller
 from rail_core.control.sweep import Call, Progress, SweepError
 from rail_core.model import vehicle
 from rail_core.report import format_table, print_json, to_jsonable
@@ -42,6 +49,8 @@ def register(subparsers) -> None:
                     'Section 8.3.3); or --compare all of them at several orders.')
     p.add_argument('--model', type=Path, help='model file (.mat/.npz); default: the '
                    'vehicle model of rail_core.model.vehicle')
+    p.add_argument('--controller', type=Path, help='reduce this controller file (JSON) by '
+                   'balanced truncation to --order states, written to --out FILE.json')
     p.add_argument('--method', choices=METHODS, help='reduction method')
     p.add_argument('--order', type=int, help='target order (tailored: at most this order)')
     p.add_argument('--f-max', type=float, default=40.0, dest='f_max',
@@ -147,7 +156,46 @@ def _check_common(args) -> None:
         checks.input_file(args.model, '--model')
 
 
+def _run_controller(args) -> int:
+    """``rail reduce --controller``: a controller file balanced and truncated."""
+    clash = [f for f, on in (('--model', args.model is not None), ('--method', args.method),
+                             ('--compare', args.compare)) if on]
+    if clash:
+        raise CliError(f'--controller reduces a controller file: {", ".join(clash)} is for '
+                       f'models')
+    if args.order is None or args.order < 1:
+        raise CliError('--controller needs --order N (N >= 1 states)')
+    if args.out is None:
+        raise CliError('give --out FILE.json for the reduced controller')
+    checks.output_file(args.out, '--out', ('.json',))
+    try:
+        c = load_controller(checks.input_file(args.controller, '--controller'))
+        red_c, report = reduce_controller(c, int(args.order))
+    except (ControllerFileError, ValueError) as exc:
+        raise CliError(str(exc)) from exc
+    save_controller(red_c, args.out)
+    hsv = report['hsv']
+    info = dict(out=str(args.out), full_order=report['full_order'], order=report['order'],
+                relative_bound=report['relative_bound'], error_bound=report['error_bound'],
+                scheduled=c.scheduled, anti_windup=red_c.has_anti_windup,
+                hsv_relative=[h / hsv[0] for h in hsv] if hsv else [])
+    if args.json:
+        print_json(info)
+        return 0
+    r = report['order']
+    print(f"wrote {args.out}: {report['full_order']} -> {r} states"
+          + (' (one basis for every design of the schedule)' if c.scheduled else '')
+          + (', anti-windup kept' if red_c.has_anti_windup else ''))
+    if r < len(hsv):
+        print(f'first Hankel singular value left out: {hsv[r] / hsv[0]:.3g} of the largest; '
+              f'2 x the sum left out: {report["relative_bound"]:.3g} of it'
+              + (' (Glover\'s bound on the run-scaled map)' if not c.scheduled else ''))
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.controller is not None:
+        return _run_controller(args)
     _check_common(args)
     if args.compare:
         return _run_compare(args)

@@ -8,6 +8,10 @@
 - :mod:`~rail_core.control.design_model` -- the reduced design model, the track-model
   augmentation, the Kalman filter and the provenance the model-based designs share.
 - :mod:`~rail_core.control.observer` -- track disturbance model and Kalman observer.
+- :mod:`~rail_core.control.anti_windup` -- the force applied where a limit cuts the
+  command, fed back to a controller (model recovery).
+- :mod:`~rail_core.control.controller_reduction` -- balanced truncation of a controller
+  file (its anti-windup kept, a schedule in one basis).
 - :mod:`~rail_core.control.evaluation` -- a controller on the full model against the
   passive vehicle (Table 9.2 criteria).
 - :mod:`~rail_core.control.tuning` -- tuning a design's parameters on those criteria.

@@ -70,6 +70,8 @@ _TARGET_LQG_OPTIONS = {
     'pade_section_m': 'track length per Pade section of the delay line, m',
     'pade_order': 'order of each Pade section, 1 or 2',
     'preview': 'delay line from the front wheelset (true) or independent wheelsets',
+    'alignment': 'the track model has the alignment (true: it rolls the car body) or the '
+                 'vertical and cross-level only',
     'input_noise_n': 'fictitious force noise at the commands in the Kalman filter, N '
                      '(robustness to model error; 0: none)',
     'measurement_noise_scale': 'Kalman measurement noise factor',

@@ -32,7 +32,11 @@ track model of :mod:`rail_core.control.observer` with the alignment and the dela
 the front wheelset to the others (sections of a fixed length of track).  The command is the integral of the LQ input (the controller holds ``u`` as a state), so
 its rate is a criterion and the sensor noise is not fed through to the force.  The
 continuous-time problem chooses the weights; the controller is the discrete LQG with those
-weights at the controller rate (:func:`design_target_lqg`).
+weights at the controller rate (:func:`design_target_lqg`).  Where the runtime's limits cut
+the command, option ``anti_windup`` says how the controller learns the force applied
+(:mod:`rail_core.control.anti_windup`): ``'observer'`` (the filter predicts with it and the
+command state holds it), ``'model-recovery'`` (a copy of the vehicle driven by the cut) or
+``'none'``.
 """
 from __future__ import annotations
 
@@ -82,7 +86,8 @@ TARGET_LQG_DEFAULTS = dict(speed_kmh=200.0, scenario='parallel', payload='empty'
                            deflection=1.0, force_limit_n=37e3, rate_limit_n_per_s=2e6,
                            force_peak_factor=PEAK_FACTOR, rate_peak_factor=RATE_PEAK_FACTOR,
                            actuator_bandwidth_hz=20.0, pade_section_m=1.11, pade_order=2,
-                           preview=True, input_noise_n=300.0, measurement_noise_scale=1.0,
+                           preview=True, alignment=True, input_noise_n=300.0,
+                           measurement_noise_scale=1.0,
                            vehicle={}, iterations=30, step=1.0, anti_windup='observer')
 #: how the design learns the force applied where a limit cuts its command
 #: (:mod:`rail_core.control.anti_windup`)
@@ -169,7 +174,7 @@ def _plant(scenario: str, opts: dict) -> tuple[NamedStateSpace, np.ndarray, np.n
     section = float(opts['pade_section_m']) / (speed / 3.6)
     dist = track_disturbance_model(speed / 3.6, opts['spectrum'], preview=bool(opts['preview']),
                                    delays_s=pl.meta['wheelset_delays_s'],
-                                   pade_section_s=section, lateral=True,
+                                   pade_section_s=section, lateral=bool(opts['alignment']),
                                    pade_order=int(opts['pade_order']),
                                    disturbance_names=pl.disturbance_names)
     aug = augment_with_disturbance_model(pl, dist, track_outputs=False)
@@ -205,8 +210,9 @@ def check_target_options(options: dict | None) -> dict:
         raise ValueError(f'option iterations must be a positive integer, got {it!r}')
     if opts['pade_order'] not in (1, 2) or isinstance(opts['pade_order'], bool):
         raise ValueError(f"option pade_order must be 1 or 2, got {opts['pade_order']!r}")
-    if not isinstance(opts['preview'], bool):
-        raise ValueError(f"option preview must be true or false, got {opts['preview']!r}")
+    for k in ('preview', 'alignment'):
+        if not isinstance(opts[k], bool):
+            raise ValueError(f'option {k} must be true or false, got {opts[k]!r}')
     if opts['scenario'] not in ('parallel', '1', 'scenario1'):
         raise ValueError(f"option scenario must be 'parallel' or '1', got "
                          f"{opts['scenario']!r}")
