@@ -14,7 +14,7 @@ enough that the limits act. Timed in the same process, alternated, best of ``--r
 - compiled modal, form cached: the same run again on the same plant, the form taken from
   the cache (what a tuning run or a sweep over seeds or controllers repeats);
 - modal, anti-windup: that run with the controller's anti-windup ``Ec`` nonzero (1e-12 in
-  every entry: the work of a real one, where a limit acts, at no change to the run).
+  every entry: the work of a real one where a limit acts, the run all but unchanged).
 
 Each includes the check of the modal path against the dense one and the chunked products
 (disturbance share, outputs). Prints the real-time factor of each (simulated seconds per

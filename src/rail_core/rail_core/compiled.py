@@ -54,10 +54,10 @@ X, U) -> int``
     The offline closed loop of a discrete plant and controller with the command limited
     (force ``+-flim``, rate ``+-du`` per sample): per sample ``y_m = C_m x + MmW[k]``,
     ``u_raw = C_c x_c + D_c y_m``, ``u = clip(u_raw)``, ``X[k] = x``, ``U[k] = u``, ``x_c
-    <- A_c x_c + B_c y_m + E_c (u - u_raw)``, ``x <- A x + B_d u + NW[k]``. ``A`` is ``Ad`` when it has rows, else the
-    banded matrix of a real modal form (diagonal ``d``, superdiagonal ``e[i]`` at ``(i,
-    i+1)``, subdiagonal ``f[i]`` at ``(i, i-1)``: the 2x2 blocks of complex pairs), whose
-    product costs O(n) instead of O(n^2). The disturbance's share (``NW = W N_d'``, ``MmW =
+    <- A_c x_c + B_c y_m + E_c (u - u_raw)``, ``x <- A x + B_d u + NW[k]``. ``A`` is ``Ad``
+    when it has rows, else the banded matrix of a real modal form (diagonal ``d``,
+    superdiagonal ``e[i]`` at ``(i, i+1)``, subdiagonal ``f[i]`` at ``(i, i-1)``: the 2x2
+    blocks of complex pairs), whose product costs O(n) instead of O(n^2). The disturbance's share (``NW = W N_d'``, ``MmW =
     W M_m'``) and the outputs (from ``X``) are matrix products done by the caller. ``x``,
     ``xc`` and ``u_prev`` carry the state in and out (a long run goes chunk by chunk);
     returns the number of samples at which a limit was active. Not part of

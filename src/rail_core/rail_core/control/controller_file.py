@@ -94,9 +94,9 @@ class Controller:
     """A discrete LTI controller with its rate, channels, limits and provenance.
 
     ``u[k] = Cc x_c[k] + Dc y_m[k]``, ``x_c[k+1] = Ac x_c[k] + Bc y_m[k] + Ec (u_a[k] -
-    u[k])`` at ``rate_hz``, ``u_a`` the command after the limits (see the module docstring).  Construction validates everything (as
-    :func:`load_controller` does for a file), converts the matrices to float arrays and
-    the channel lists to tuples.
+    u[k])`` at ``rate_hz``, ``u_a`` the command after the limits (see the module
+    docstring).  Construction validates everything (as :func:`load_controller` does for a
+    file), converts the matrices to float arrays and the channel lists to tuples.
 
     Parameters
     ----------

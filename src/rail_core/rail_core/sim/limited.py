@@ -14,9 +14,9 @@ rate):
 
 with the clip first to ``u_{k-1} +- rate * dt``, then to ``+- limit``, and ``E_c`` the
 controller's anti-windup (``meta['anti_windup']`` of the controller model, zero without it:
-:mod:`rail_core.control.controller_file`). What does not
-depend on the recursion is taken out of it: the disturbance's share ``N_d w_k``, ``M_m
-w_k`` and the outputs ``C_o x_k + M_o w_k`` are matrix products over a chunk of samples.
+:mod:`rail_core.control.controller_file`). What does not depend on the recursion is taken
+out of it: the disturbance's share ``N_d w_k``, ``M_m w_k`` and the outputs ``C_o x_k + M_o
+w_k`` are matrix products over a chunk of samples.
 The recursion runs in the compiled kernel ``limited_loop`` (:mod:`rail_core.compiled`),
 and the plant in real modal form when that form is well conditioned: ``x = T z`` with
 ``T^-1 A_d T`` block diagonal (1x1 blocks of real eigenvalues, 2x2 blocks ``[[a, b], [-b,
