@@ -57,11 +57,11 @@ X, U) -> int``
     <- A_c x_c + B_c y_m + E_c (u - u_raw)``, ``x <- A x + B_d u + NW[k]``. ``A`` is ``Ad``
     when it has rows, else the banded matrix of a real modal form (diagonal ``d``,
     superdiagonal ``e[i]`` at ``(i, i+1)``, subdiagonal ``f[i]`` at ``(i, i-1)``: the 2x2
-    blocks of complex pairs), whose product costs O(n) instead of O(n^2). The disturbance's share (``NW = W N_d'``, ``MmW =
-    W M_m'``) and the outputs (from ``X``) are matrix products done by the caller. ``x``,
-    ``xc`` and ``u_prev`` carry the state in and out (a long run goes chunk by chunk);
-    returns the number of samples at which a limit was active. Not part of
-    :func:`warm_up`: no node calls it.
+    blocks of complex pairs), whose product costs O(n) instead of O(n^2). The
+    disturbance's share (``NW = W N_d'``, ``MmW = W M_m'``) and the outputs (from ``X``)
+    are matrix products done by the caller. ``x``, ``xc`` and ``u_prev`` carry the state in
+    and out (a long run goes chunk by chunk); returns the number of samples at which a
+    limit was active. Not part of :func:`warm_up`: no node calls it.
 ``modal_scan(lr, cr, ci, G, z) -> None``
     The decoupled first-order recursions of a modal simulation over a chunk, in place:
     ``z <- lam * z + G[t]; G[t] = z`` for ``t = 0 .. len(G) - 1``, in real numbers: the

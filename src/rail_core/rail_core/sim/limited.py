@@ -31,7 +31,8 @@ import numpy as np
 from rail_core import compiled
 from rail_core.statespace import NamedStateSpace
 
-__all__ = ['simulate_limited', 'anti_windup', 'real_modal_form', 'CHUNK', 'COND_LIMIT', 'CHECK_TOL']
+__all__ = ['simulate_limited', 'anti_windup', 'real_modal_form', 'CHUNK', 'COND_LIMIT',
+           'CHECK_TOL']
 
 #: Samples per chunk: the disturbance's share and the state trajectory of a chunk are held
 #: at a time (under 1 MB each for the vehicle model, so they stay in the processor's
