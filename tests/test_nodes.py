@@ -670,10 +670,11 @@ def _diag_collector(node, name_prefix):
     return got, sub
 
 
-@ros
-def test_lockstep_through_ros_equals_offline_closed_loop(ros_ctx, procs, tmp_path):
+def _lockstep_run(ros_ctx, procs, ctl_file):
+    """A lock-step run of N_LOCKSTEP samples (no run-in) of the simulator and a controller
+    node on ``ctl_file``: the measurements, the commands and the plant's applied forces per
+    sample, de-duplicated (a re-sent sample is identical) and ordered by stamp."""
     node, spin_until = ros_ctx
-    ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')
     ys, s1 = _collector(node, tp.MEASUREMENTS, 'lockstep', 'position')
     us, s2 = _collector(node, tp.ACTUATOR_FORCES_STAMPED, 'lockstep', 'effort')
     fs, s3 = _collector(node, tp.PLANT_FORCES, 'lockstep', 'effort')
@@ -682,7 +683,6 @@ def test_lockstep_through_ros_equals_offline_closed_loop(ros_ctx, procs, tmp_pat
     # only waits for its own measurement subscribers), else stamp 0 is lost to this test
     assert spin_until(lambda: node.count_publishers(tp.ACTUATOR_FORCES_STAMPED) >= 1, 20)
     spin_until(lambda: False, 0.3)
-    # no run-in: the run is the N_LOCKSTEP samples compared below
     sim = procs(SIM + _args(mode='lockstep', duration_s=N_LOCKSTEP / 1000.0, run_in_s=0.0,
                             min_subscribers=2, start_settle_s=0.3), 'sim')
     assert spin_until(lambda: len(us) >= N_LOCKSTEP and sim.p.poll() is not None, 60), \
@@ -691,15 +691,16 @@ def test_lockstep_through_ros_equals_offline_closed_loop(ros_ctx, procs, tmp_pat
     for s in (s1, s2, s3):
         node.destroy_subscription(s)
     assert sim.p.returncode == 0, sim.output()
-    # de-duplicate (a re-sent sample is identical), order by stamp
-    Y = dict(ys)
-    U = dict(us)
-    F = dict(fs)
+    Y, U, F = dict(ys), dict(us), dict(fs)
     stamps = sorted(Y)
     assert stamps == [k * 10 ** 6 for k in range(N_LOCKSTEP)]
-    Y = np.array([Y[s] for s in stamps])
-    U = np.array([U[s] for s in stamps])
-    F = np.array([F[s] for s in stamps])
+    return tuple(np.array([d[s] for s in stamps]) for d in (Y, U, F))
+
+
+@ros
+def test_lockstep_through_ros_equals_offline_closed_loop(ros_ctx, procs, tmp_path):
+    ctl_file = save_controller(_gain_controller(TEST_GAIN), tmp_path / 'gain.json')
+    Y, U, F = _lockstep_run(ros_ctx, procs, ctl_file)
     # offline: the same discrete plant and controller, closed by rail_core.sim.simulation
     p = defaults()
     plant, feed, _ = build_plant(p)
@@ -734,7 +735,6 @@ def test_lockstep_with_the_limits_cutting_equals_the_offline_limited_loop(ros_ct
     """A controller with states and an anti-windup, its force limit well inside what it
     asks for: the lock-step run through ROS is the offline limited loop
     (rail_core.sim.limited) sample for sample, the anti-windup included."""
-    node, spin_until = ros_ctx
     p = defaults()
     plant, feed, _ = build_plant(p)
     W = np.array([feed.w(k) for k in range(N_LOCKSTEP)])
@@ -751,24 +751,7 @@ def test_lockstep_with_the_limits_cutting_equals_the_offline_limited_loop(ros_ct
                                      ctl.rate_limit_n_per_s, out)
     assert n_sat > N_LOCKSTEP // 10                  # the limit cuts the command often
     assert np.abs(plain_u - ref_u).max() > 1e-3 * np.abs(ref_u).max()   # and Ec matters
-    ys, s1 = _collector(node, tp.MEASUREMENTS, 'lockstep', 'position')
-    us, s2 = _collector(node, tp.ACTUATOR_FORCES_STAMPED, 'lockstep', 'effort')
-    procs(CTL + _args(controller_file=ctl_file, mode='lockstep'), 'ctl')
-    assert spin_until(lambda: node.count_publishers(tp.ACTUATOR_FORCES_STAMPED) >= 1, 20)
-    spin_until(lambda: False, 0.3)
-    sim = procs(SIM + _args(mode='lockstep', duration_s=N_LOCKSTEP / 1000.0, run_in_s=0.0,
-                            min_subscribers=2, start_settle_s=0.3), 'sim')
-    assert spin_until(lambda: len(us) >= N_LOCKSTEP and sim.p.poll() is not None, 60), \
-        f'lock-step run incomplete: {len(ys)} y, {len(us)} u\n{sim.output()}'
-    spin_until(lambda: False, 0.2)
-    for s in (s1, s2):
-        node.destroy_subscription(s)
-    assert sim.p.returncode == 0, sim.output()
-    Y, U = dict(ys), dict(us)
-    stamps = sorted(Y)
-    assert stamps == [k * 10 ** 6 for k in range(N_LOCKSTEP)]
-    Y = np.array([Y[s] for s in stamps])
-    U = np.array([U[s] for s in stamps])
+    Y, U, _ = _lockstep_run(ros_ctx, procs, ctl_file)
     for name, got, want in (('y', Y, ref_y[:, :8]), ('u', U, ref_u)):
         err = np.max(np.abs(got - want), axis=0) / np.max(np.abs(want), axis=0)
         assert np.all(err < 1e-9), f'{name}: relative error {err}'

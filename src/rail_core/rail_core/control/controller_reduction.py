@@ -34,28 +34,23 @@ from rail_core.signals import UNITS
 
 __all__ = ['reduce_controller', 'hankel_singular_values', 'INPUT_SCALE', 'FORCE_SCALE']
 
-#: the size of a measured channel in a run, per unit (rms on ERRI high at 200 km/h of our
-#: model, rounded: car-body accelerations about 0.3 m/s^2, secondary deflections about 5 mm,
-#: rates of a few rad/s^2 or mm/s are not among the default channels)
+#: the order of magnitude of a measured channel in a run, per unit: car-body accelerations
+#: of tenths of m/s^2, secondary deflections of millimetres (and the rates of the same)
 INPUT_SCALE = {'m/s^2': 0.3, 'm': 5e-3, 'rad/s^2': 0.3, 'rad': 5e-3, 'm/s': 0.05,
                'rad/s': 0.05}
-#: the size of a force command and of its cut (N)
+#: the order of magnitude of a force command and of its cut (N)
 FORCE_SCALE = 1e4
 
 
-def _scaled(c: Controller):
-    """``(A, B, C, D, s_in, s_out)`` of ``c``'s top-level design on ``[y; cut]`` in the
-    run's sizes."""
+def _channel_scales(c: Controller) -> tuple[np.ndarray, np.ndarray]:
+    """``(s_in, s_out)``: the sizes of ``[y; cut]`` and of ``u`` in a run."""
     units = [u or UNITS.get(n, '') for n, u in zip(c.input_names, c.input_units)]
     unknown = sorted({u for u in units if u not in INPUT_SCALE})
     if unknown:
         raise ValueError(f'no run size for inputs in {unknown} (known: {sorted(INPUT_SCALE)})')
     nu = len(c.output_names)
-    s_in = np.array([INPUT_SCALE[u] for u in units] + [FORCE_SCALE] * nu)
-    s_out = np.full(nu, FORCE_SCALE)
-    B = np.hstack([c.Bc, c.Ec]) * s_in[None, :]
-    D = np.hstack([c.Dc, np.zeros((nu, nu))]) * s_in[None, :]
-    return c.Ac, B, c.Cc / s_out[:, None], D / s_out[:, None], s_in, s_out
+    return (np.array([INPUT_SCALE[u] for u in units] + [FORCE_SCALE] * nu),
+            np.full(nu, FORCE_SCALE))
 
 
 def _gramian_factor(A: np.ndarray, BB: np.ndarray) -> np.ndarray:
@@ -87,7 +82,7 @@ def _balancing(c: Controller):
     """The common balancing of every design of ``c``: the Gramians summed over the designs
     (one design: its own), so that one projection serves them all and a schedule's states
     keep meaning the same signals at every point (its designs still interpolate)."""
-    _, _, _, _, s_in, s_out = _scaled(c)
+    s_in, s_out = _channel_scales(c)
     Lcs, Los = [], []
     for Ac, Bc, Cc, _, Ec in _designs(c):
         Lcs.append(_gramian_factor(Ac, np.hstack([Bc, Ec]) * s_in[None, :]))
@@ -143,16 +138,12 @@ def reduce_controller(c: Controller, order: int) -> tuple[Controller, dict]:
     Ar, Br, Cr, Er = project(c.Ac, c.Bc, c.Cc, c.Ec)
     schedule = None
     if c.schedule:
-        schedule = tuple(SchedulePoint(p.speed_kmh, *_ordered(project(p.Ac, p.Bc, p.Cc, p.Ec),
-                                                               p.Dc)) for p in c.schedule)
+        schedule = []
+        for p in c.schedule:
+            Ap, Bp, Cp, Ep = project(p.Ac, p.Bc, p.Cc, p.Ec)
+            schedule.append(SchedulePoint(p.speed_kmh, Ap, Bp, Cp, p.Dc.copy(), Ep))
     red = dataclasses.replace(c, Ac=Ar, Bc=Br, Cc=Cr, Dc=c.Dc.copy(), provenance=prov,
                               Ec=Er, schedule=schedule)
     if not math.isfinite(float(np.abs(red.Ac).max(initial=0.0))):
         raise ValueError('the balanced realisation is not finite')
     return red, report
-
-
-def _ordered(projected, Dc) -> tuple:
-    """``(Ac, Bc, Cc, Dc, Ec)`` of a projected design, in :class:`SchedulePoint` order."""
-    Ar, Br, Cr, Er = projected
-    return Ar, Br, Cr, Dc.copy(), Er
