@@ -123,6 +123,34 @@ def test_the_ascent_keeps_its_best_point_and_reports_a_dual_below_it(problem):
     assert abs(res['lam'].sum() - 1.0) < 1e3 * EPS and np.all(res['lam'] > 0)
 
 
+def test_state_noise_speeds_up_the_filter_errors_it_hardly_sees(problem):
+    """``state_noise`` q adds q I to the filter's process noise and nothing else, it is not
+    a certificate (the filter is detuned), and it speeds up the slowest error mode of the
+    Kalman filter: without it, at 160 km/h, the yaw and lateral states the vertical
+    measurements hardly see decay with a time constant of about 9 s.  Every error mode
+    also obeys the Lyapunov bound of the filter's Riccati solution Y:
+    (A - L C) Y + Y (A - L C)' = -(G G' + L V L') <= -q I gives Re(lambda) <= -q / (2
+    lambda_max(Y))."""
+    import dataclasses
+    import scipy.linalg as sla
+    q = 1e-3
+    noisy = dataclasses.replace(problem, state_noise=q)
+    assert not noisy.dual_is_bound
+    np.testing.assert_allclose(noisy.kalman_noise - problem.kalman_noise,
+                               q * np.eye(problem.A.shape[0]), rtol=0,
+                               atol=1e3 * EPS * np.abs(problem.kalman_noise).max())
+    slowest = {}
+    for p in (problem, noisy):
+        V = p.V * p.measurement_noise_scale
+        Y = sla.solve_continuous_are(p.A.T, p.Cm.T, p.kalman_noise, V)
+        L = Y @ p.Cm.T @ np.linalg.inv(V)
+        slowest[p.state_noise] = np.linalg.eigvals(p.A - L @ p.Cm).real.max()
+        if p.state_noise:
+            lam_max = np.linalg.eigvalsh(0.5 * (Y + Y.T)).max()
+            assert slowest[q] <= -q / (2 * lam_max)
+    assert slowest[q] < 2.0 * slowest[0.0] < 0, slowest
+
+
 @pytest.mark.parametrize('bad, msg', [
     ({'iterations': 0}, 'iterations'), ({'pade_order': 3}, 'pade_order'),
     ({'deflection': float('nan')}, 'deflection'), ({'wz_positions': -0.7}, 'wz_positions'),
@@ -130,7 +158,8 @@ def test_the_ascent_keeps_its_best_point_and_reports_a_dual_below_it(problem):
     ({'payload': 'half'}, 'payload'), ({'spectrum': 'fra-4'}, 'spectrum'),
     ({'preview': 'yes'}, 'preview'), ({'vehicle': [1]}, 'vehicle'),
     ({'speed': 200}, 'unknown'), ({'speed_kmh': True}, 'speed_kmh'),
-    ({'anti_windup': 'both'}, 'anti_windup'), ({'alignment': 'no'}, 'alignment')])
+    ({'anti_windup': 'both'}, 'anti_windup'), ({'alignment': 'no'}, 'alignment'),
+    ({'state_noise': -0.01}, 'state_noise'), ({'state_noise': float('inf')}, 'state_noise')])
 def test_bad_options_are_refused_by_name(bad, msg):
     with pytest.raises(ValueError, match=msg):
         check_target_options(bad)

@@ -246,8 +246,9 @@ def _print_predicted(pred: dict) -> None:
     print(f'  worst criterion over its target {worst:.3f} (<= 1: every target met in the mean '
           f'square)')
     if not pred.get('dual_is_bound'):
-        print(f'  dual {dual:+.3f}: not a bound (the Kalman filter is detuned: input_noise_n or '
-              f'measurement_noise_scale); set input_noise_n 0 for the certificate')
+        print(f'  dual {dual:+.3f}: not a bound (the Kalman filter is detuned: input_noise_n, '
+              f'measurement_noise_scale or state_noise); set input_noise_n and state_noise 0 '
+              f'for the certificate')
     elif dual > 0:
         print(f'  dual {dual:+.3f} > 0: NO controller from the eight measurements meets these '
               f'targets together on this model (rms force <= '

@@ -75,6 +75,8 @@ _TARGET_LQG_OPTIONS = {
     'input_noise_n': 'fictitious force noise at the commands in the Kalman filter, N '
                      '(robustness to model error; 0: none)',
     'measurement_noise_scale': 'Kalman measurement noise factor',
+    'state_noise': 'fictitious white noise intensity on every scaled state of the Kalman '
+                   'filter, 1/s (faster error modes of the states it hardly sees; 0: none)',
     'anti_windup': "where a limit cuts the command: 'observer' (the filter predicts with the "
                    "force applied), 'model-recovery' (a copy of the plant driven by the cut "
                    "corrects the measurements) or 'none'",

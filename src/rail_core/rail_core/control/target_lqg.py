@@ -80,14 +80,18 @@ RATE_PEAK_FACTOR = 6.0
 #: order Pade sections of 1.11 m of track (fewer states than first-order ones for the same
 #: phase error, see observer._pade_section); the Kalman filter's fictitious force noise of
 #: 300 N keeps the loop stable on the high-fidelity model and with full payload, which the
-#: exact-model filter does not.
+#: exact-model filter does not.  ``state_noise`` (0: none) is a fictitious white noise of
+#: intensity q (1/s) on every state of the filter's model in the scaled coordinates, where
+#: each state's passive rms is 1: it bounds how long the filter trusts what it cannot see
+#: (the yaw and lateral states the vertical measurements hardly see keep error modes of
+#: seconds without it, which hold the forces at their limits after a large disturbance).
 TARGET_LQG_DEFAULTS = dict(speed_kmh=200.0, scenario='parallel', payload='empty',
                            spectrum='erri-high', wz_positions=0.75, wz_comfort_points=0.85,
                            deflection=1.0, force_limit_n=37e3, rate_limit_n_per_s=2e6,
                            force_peak_factor=PEAK_FACTOR, rate_peak_factor=RATE_PEAK_FACTOR,
                            actuator_bandwidth_hz=20.0, pade_section_m=1.11, pade_order=2,
                            preview=True, alignment=True, input_noise_n=300.0,
-                           measurement_noise_scale=1.0,
+                           measurement_noise_scale=1.0, state_noise=0.0,
                            vehicle={}, iterations=30, step=1.0, anti_windup='observer')
 #: how the design learns the force applied where a limit cuts its command
 #: (:mod:`rail_core.control.anti_windup`)
@@ -122,10 +126,12 @@ class TargetProblem:
     names: tuple
     state_scale: np.ndarray
     #: Kalman filter robustness: fictitious white force noise at the commands (N, its
-    #: intensity's square root) and a factor on the sensor noise (neither is in the
-    #: predicted variances, which have the real noises only)
+    #: intensity's square root), a factor on the sensor noise and a white noise of
+    #: intensity ``state_noise`` on every scaled state (none is in the predicted variances,
+    #: which have the real noises only)
     input_noise: float = 0.0
     measurement_noise_scale: float = 1.0
+    state_noise: float = 0.0
 
     @property
     def n_criteria(self) -> int:
@@ -136,7 +142,8 @@ class TargetProblem:
     def dual_is_bound(self) -> bool:
         """Whether the dual is a bound: only with the Kalman filter of the true noises is
         each LQG optimal for its multipliers (a detuned filter gives a larger cost)."""
-        return self.input_noise == 0.0 and self.measurement_noise_scale == 1.0
+        return (self.input_noise == 0.0 and self.measurement_noise_scale == 1.0
+                and self.state_noise == 0.0)
 
     @property
     def n_inputs(self) -> int:
@@ -202,9 +209,11 @@ def check_target_options(options: dict | None) -> dict:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                 or v <= 0:
             raise ValueError(f'option {k} must be a positive number, got {v!r}')
-    v = opts['input_noise_n']
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-        raise ValueError(f'option input_noise_n must be a number >= 0, got {v!r}')
+    for k in ('input_noise_n', 'state_noise'):
+        v = opts[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or v < 0:
+            raise ValueError(f'option {k} must be a number >= 0, got {v!r}')
     it = opts['iterations']
     if isinstance(it, bool) or not isinstance(it, int) or it < 1:
         raise ValueError(f'option iterations must be a positive integer, got {it!r}')
@@ -264,7 +273,8 @@ def target_problem(options: dict | None = None, rate_hz: float = 1000.0) -> Targ
                          mw.N / S[:, None], Cz * S[None, :], Cm * S[None, :], V,
                          target_scale(opts, var_p), var_p, f_rms, r_rms,
                          ACC_CHANNELS + DEFL_CHANNELS + ('force', 'force_rate'), S,
-                         float(opts['input_noise_n']), float(opts['measurement_noise_scale']))
+                         float(opts['input_noise_n']), float(opts['measurement_noise_scale']),
+                         float(opts['state_noise']))
 
 
 def _augmented(p: TargetProblem):
@@ -406,8 +416,12 @@ def _discrete_controller(p: TargetProblem, lam: np.ndarray, rate_hz: float, prov
 
 
 def _noise_factor(p: TargetProblem) -> np.ndarray:
-    """``G`` with ``G G' = `` :attr:`TargetProblem.kalman_noise`."""
-    return np.hstack([p.N, p.B * (p.input_noise / p.force_rms)])
+    """``G`` with ``G G' = `` :attr:`TargetProblem.kalman_noise`: the track's white noise,
+    the fictitious force noise and, with ``state_noise`` q > 0, ``sqrt(q) I``."""
+    G = [p.N, p.B * (p.input_noise / p.force_rms)]
+    if p.state_noise > 0:
+        G.append(math.sqrt(p.state_noise) * np.eye(p.A.shape[0]))
+    return np.hstack(G)
 
 
 def _report(p: TargetProblem, res: dict) -> dict:
@@ -450,7 +464,7 @@ def design_target_lqg(options: dict, rate_hz: float = 1000.0, progress=None) -> 
 
 #: what a deflection floor search sets: the dual is a bound only with the Kalman filter of
 #: the true noises, and the limits themselves bound the rms force and rate
-CERTIFICATE_OPTIONS = dict(input_noise_n=0.0, measurement_noise_scale=1.0,
+CERTIFICATE_OPTIONS = dict(input_noise_n=0.0, measurement_noise_scale=1.0, state_noise=0.0,
                            force_peak_factor=1.0, rate_peak_factor=1.0)
 
 
