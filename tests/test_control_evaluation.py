@@ -159,6 +159,11 @@ def test_the_kick_finds_a_limit_cycle_and_a_loop_that_comes_to_rest():
     assert resting['kick']['sustain'] < KICK_SUSTAIN
     assert resting['kick']['kicks'] == cycling['kick']['kicks'] == 18    # 9 per kick gain
     assert resting['kick']['limit_cycle_by_gain'] == {1.0: 0.0, 1.25: 0.0}
+    # a cycle of the limits themselves: the linear loop is stable under both gains, and the
+    # report says nothing of a gain margin
+    from rail_core.cli.cmd_control import _gain_margin_note
+    assert max(cycling['kick']['spectral_radius_by_gain'].values()) < 1.0
+    assert _gain_margin_note(cycling['kick']) == ''
     for r in (cycling, resting):
         assert r['kick']['kick_max_force_n'] == r['force_limit_n']
         assert r['kick']['kick_scale'] > 1
@@ -188,6 +193,11 @@ def test_the_kicks_with_a_quarter_more_gain_find_a_design_at_the_edge_of_a_cycle
     part = evaluate(c, spec)['kick']['limit_cycle_by_gain']
     assert 0.0 == part[1.0] < part[1.25] < 1.0
     up = dataclasses.replace(c, Cc=c.Cc * 1.25, Dc=c.Dc * 1.25)
+    # where the linear loop under a kick gain is unstable, the report names the gain margin
+    from rail_core.cli.cmd_control import _gain_margin_note
+    unstable = dict(edge['kick'], spectral_radius_by_gain={1.0: 0.9995, 1.25: 1.0013})
+    assert 'LINEAR loop is unstable under force x 1.25' in _gain_margin_note(unstable)
+    assert 'spectral radius 1.00130' in _gain_margin_note(unstable)
     assert evaluate(up, spec)['kick']['limit_cycle_by_gain'][1.0] == part[1.25]
 
 

@@ -398,7 +398,7 @@ def print_result(result: dict) -> None:
               f"x {' and x '.join(f'{g:g}' for g in result['spec']['kick_gains'])}): " +
               (f"LIMIT CYCLE (force x {k['gain']:g}): at a limit in "
                f"{100 * k['limit_cycle']:.0f} % of the samples after {SETTLE_S:g} s of rest, "
-               f"rms force {k['tail_rms_force_n'] / 1e3:.1f} kN"
+               f"rms force {k['tail_rms_force_n'] / 1e3:.1f} kN" + _gain_margin_note(k)
                if k['limit_cycle'] > 0 else
                f"comes to rest every time (no limit active after {SETTLE_S:g} s of rest)"))
     print(f"targets (Wz ratio <= 0.80 positions, <= 0.85 comfort points, deflection ratio <= 1.0, "
@@ -408,6 +408,15 @@ def print_result(result: dict) -> None:
           f"{cr['limit_cycle']:.2f})")
     for n in result['notes']:
         print(f'- {n}')
+
+
+def _gain_margin_note(kick: dict) -> str:
+    """Why the kicks cycled where the linear loop is itself unstable under that gain."""
+    rho = kick.get('spectral_radius_by_gain', {}).get(kick['gain'])
+    if rho is None or rho < 1.0:
+        return ''
+    return (f"; the LINEAR loop is unstable under force x {kick['gain']:g} (spectral radius "
+            f"{rho:.5f}): a gain margin below {kick['gain']:g}, which the limits hold")
 
 
 def summary_rows(results):

@@ -418,16 +418,21 @@ def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, mea
     kick's ``gain``, ``sustain``, ``at_limit`` (the share whether sustained or not),
     ``tail_rms_force_n`` (over the same samples), ``kick_scale`` (the factor on the track)
     and ``kick_max_force_n``; ``kicks``, how many there were, and ``limit_cycle_by_gain``,
-    the largest share per gain (``{gain: share}``).
+    the largest share per gain (``{gain: share}``); ``spectral_radius_by_gain``, the
+    spectral radius of the LINEAR closed loop under each gain (>= 1: that gain is past the
+    loop's gain margin, and what the kicks find there is that instability held by the
+    limits, not a cycle of the limits themselves).
     """
     fs = 1.0 / dplant.dt
     nk, nr, ns = (int(round(v * fs)) for v in (KICK_S, REST_S, SETTLE_S))
     W_track = np.asarray(W_track, dtype=float)
     n = W_track.shape[0]
     ends = sorted({max(n * j // KICKS, nk) for j in range(1, KICKS + 1)})
-    kicks = []
+    kicks, rho = [], {}
     for g in kick_gains(gains):
         dc = dcontroller if g == 1.0 else _with_gain(dcontroller, g)
+        rho[g] = float(np.max(np.abs(np.linalg.eigvals(
+            closed_loop(dplant, dc, measured).A))))
         kicks += [dict(k, gain=g) for e in ends
                   for k in _kicks(dplant, dc, measured, W_track[e - nk:e], nk, nr, ns,
                                   limit, rate_limit)]
@@ -437,7 +442,8 @@ def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, mea
                                       k['tail_rms_force_n']))
     by_gain = {g: max(k['limit_cycle'] for k in kicks if k['gain'] == g)
                for g in kick_gains(gains)}
-    return dict(worst, kicks=len(kicks), limit_cycle_by_gain=by_gain)
+    return dict(worst, kicks=len(kicks), limit_cycle_by_gain=by_gain,
+                spectral_radius_by_gain=rho)
 
 
 def _with_gain(dcontroller: NamedStateSpace, g: float) -> NamedStateSpace:
