@@ -99,6 +99,27 @@ def test_the_anti_windup_is_scheduled_with_the_designs_and_followed_by_the_runti
         load_controller(tmp_path / 'bad.json')
 
 
+def test_a_design_unstable_on_its_own_by_intent_makes_a_schedule_that_allows_it(tmp_path):
+    """An LQG may be unstable on its own with a stable loop; its design says so
+    (``allow_unstable_controller``).  A schedule of it and a stable design is made, kept
+    through its file, and says so too; its file without the flag is refused."""
+    slow, fast = _designs()
+    A = slow.Ac.copy()
+    A[0, 0] = 1.5
+    wild = dataclasses.replace(slow, Ac=A, provenance=dict(slow.provenance,
+                                                           allow_unstable_controller=True))
+    c = scheduled_controller({80: wild, 200: fast}, default_kmh=200.0)
+    assert c.provenance['allow_unstable_controller'] is True
+    assert 'allow_unstable_controller' not in fast.provenance
+    p = save_controller(c, tmp_path / 's.json')
+    assert np.array_equal(load_controller(p).matrices_at(80.0)[0], A)
+    doc = json.loads(p.read_text())
+    del doc['provenance']['allow_unstable_controller']
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ControllerFileError, match='unstable on its own at 80 km/h'):
+        load_controller(p)
+
+
 def test_designs_of_another_shape_or_rate_make_no_schedule():
     slow, _ = _designs()
     other = design_skyhook(SkyhookGains(hp_hz=0.5))           # 14 states, not 18

@@ -373,7 +373,10 @@ def scheduled_controller(designs, default_kmh: float | None = None, **provenance
     ``designs``: ``{speed_kmh: Controller}`` (or pairs), two or more, all of one rate,
     channels, limits and shape.  The top-level matrices (used while no speed is known) are
     the design nearest to ``default_kmh`` (default: the highest speed).  ``provenance``
-    adds to that design's provenance, with the speeds and each design's own.
+    adds to that design's provenance, with the speeds and each design's own.  Where a
+    design is unstable on its own by intent (its ``allow_unstable_controller``, e.g. an
+    LQG whose loop, not whose controller, is stable) the schedule allows it too: its
+    interpolated designs are then not checked for stability on their own.
     """
     items = sorted(dict(designs).items())
     if len(items) < 2:
@@ -393,6 +396,8 @@ def scheduled_controller(designs, default_kmh: float | None = None, **provenance
     prov = dict(top.provenance, scheduled=True, schedule_speeds_kmh=speeds,
                 schedule_default_kmh=float(default_kmh),
                 schedule_designs=[d.provenance for _, d in items], **provenance)
+    if any(d.provenance.get('allow_unstable_controller', False) for _, d in items):
+        prov['allow_unstable_controller'] = True
     return Controller(top.Ac, top.Bc, top.Cc, top.Dc, first.rate_hz, first.input_names,
                       first.input_units, first.output_names, first.output_units,
                       first.force_limit_n, first.rate_limit_n_per_s, prov,
