@@ -80,6 +80,16 @@ def files(tmp_path_factory) -> Path:
     (d / 'w_list.json').write_text('[1, 2, 3]')
     (d / 'w_broken.json').write_text('{"c_sky": ')
     (d / 'w_badvalue.json').write_text('{"hp_hz": -1}')
+    (d / 's_one.json').write_text('{"schedule": {"80": {}}}')
+    (d / 's_good.json').write_text('{"schedule": {"80": {}, "200": {}}}')
+    (d / 's_list.json').write_text('{"schedule": [80, 200]}')
+    (d / 's_speed.json').write_text('{"schedule": {"fast": {}, "200": {}}}')
+    (d / 's_zero.json').write_text('{"schedule": {"0": {}, "200": {}}}')
+    (d / 's_point.json').write_text('{"schedule": {"80": [1], "200": {}}}')
+    (d / 's_key.json').write_text('{"schedule": {"80": {"no_such_gain": 1}, "200": {}}}')
+    (d / 's_own_speed.json').write_text('{"schedule": {"80": {"speed_kmh": 120}, "200": {}}}')
+    (d / 's_default.json').write_text('{"schedule": {"80": {}, "200": {}}, "default_kmh": -1}')
+    (d / 's_shape.json').write_text('{"schedule": {"80": {"hp_order": 2}, "200": {}}}')
     (d / 'ctrl_broken.json').write_text('{"not": "a controller"}')
     B = np.ones((3, 1))
     scipy.io.savemat(d / 'complex.mat', dict(A=np.diag([-1 + 1j, -2, -3]), B=B))
@@ -348,6 +358,36 @@ ROWS = [
      r'hp_hz must be positive'),
     ('design-model-missing', ['design', '--method', 'h2', '--model', '{d}/nope.mat',
                               '--out', '{d}/c.json'], r'--model .*no such file'),
+    ('design-workers-single', ['design', '--method', 'skyhook', '--workers', '2', '--out',
+                               '{d}/c.json'], r'--workers / --scheduler run the points of a '
+                                              r'schedule recipe'),
+    ('design-schedule-one', ['design', '--method', 'skyhook', '--weights', '{d}/s_one.json',
+                             '--out', '{d}/c.json'], r'schedule needs two or more speed points'),
+    ('design-schedule-list', ['design', '--method', 'skyhook', '--weights', '{d}/s_list.json',
+                              '--out', '{d}/c.json'], r'schedule must be an object of speed'),
+    ('design-schedule-speed', ['design', '--method', 'skyhook', '--weights',
+                               '{d}/s_speed.json', '--out', '{d}/c.json'],
+     r"schedule point 'fast': a speed point must be a number"),
+    ('design-schedule-zero', ['design', '--method', 'skyhook', '--weights', '{d}/s_zero.json',
+                              '--out', '{d}/c.json'], r"point '0': a speed point must be a pos"),
+    ('design-schedule-point', ['design', '--method', 'skyhook', '--weights',
+                               '{d}/s_point.json', '--out', '{d}/c.json'],
+     r"schedule point '80': its options must be an object"),
+    ('design-schedule-key', ['design', '--method', 'skyhook', '--weights', '{d}/s_key.json',
+                             '--out', '{d}/c.json'],
+     r"schedule point '80': option\(s\) no_such_gain not taken by skyhook"),
+    ('design-schedule-own-speed', ['design', '--method', 'target-lqg', '--weights',
+                                   '{d}/s_own_speed.json', '--out', '{d}/c.json'],
+     r"schedule point '80' sets speed_kmh 120: a point is designed at its own speed"),
+    ('design-schedule-default', ['design', '--method', 'skyhook', '--weights',
+                                 '{d}/s_default.json', '--out', '{d}/c.json'],
+     r'default_kmh: a speed point must be a positive'),
+    ('design-schedule-shape', ['design', '--method', 'skyhook', '--weights',
+                               '{d}/s_shape.json', '--out', '{d}/c.json'],
+     r'skyhook schedule: .*\(80 km/h\): Ac has shape \(18, 18\), the controller.s is '
+     r'\(14, 14\): every design of a schedule has the same shape'),
+    ('design-workers-0', ['design', '--method', 'skyhook', '--weights', '{d}/s_good.json',
+                          '--workers', '0', '--out', '{d}/c.json'], r'--workers must be >= 1'),
     # ------------------------------------------------------------------ evaluate
     ('eval-no-ctrl', ['evaluate'], r'required: --controller'),
     ('eval-ctrl-missing', ['evaluate', '--controller', '{d}/nope.json'], r'nope.json'),

@@ -16,6 +16,8 @@ from rail_core.control.envelope_tuning import start_gains
 from rail_core.control.evaluation import (KICK_OVERDRIVE, KICK_S, REST_S, RUN_IN_S,
                                          SETTLE_S, EvalSpec, evaluate)
 from rail_core.control.registry import check_options, get_method, method_names, options_help
+from rail_core.control.schedule_design import (design_schedule, is_schedule_recipe,
+                                               schedule_recipe)
 from rail_core.control.sweep import Call, Executor, Progress, SweepError
 from rail_core.control.target_lqg import deflection_floor
 from rail_core.control.tuning import skyhook_parameterisation, tune
@@ -37,6 +39,14 @@ examples:
   rail design --method lq-kalman --weights lq.json --out lq-ctrl.json
       lq.json: {"deflection": [300, 300, 300, 300], "acceleration": [1, 1, 1, 1]}
 
+A speed schedule: the object holds "schedule", speed points (km/h) and each point's own
+options over the shared ones, and optionally "default_kmh" (the design run while no speed
+is known; default the highest).  A method that designs at a speed (speed_kmh) designs each
+point at its own.  The points are independent designs: --workers N / --scheduler run them
+in parallel.
+  rail design --method target-lqg --weights s1.json --workers 2 --out s1-schedule.json
+      s1.json: {"scenario": "1", "schedule": {"80": {"state_noise": 0.001}, "200": {}}}
+
 keys per method (meaning, default):
 """
 
@@ -52,6 +62,7 @@ def register(sub) -> None:
     d.add_argument('--weights', metavar='FILE.json',
                    help='method options / weights (JSON object; keys per method below)')
     d.add_argument('--out', required=True, metavar='FILE.json')
+    add_cluster_flags(d)
     d.add_argument('--json', action='store_true')
     d.set_defaults(func=_design)
 
@@ -195,6 +206,11 @@ def _design(args) -> int:
     if args.model:
         checks.input_file(args.model, '--model')
         options['model_file'] = args.model
+    if is_schedule_recipe(options):
+        return _design_schedule(args, options)
+    if args.workers is not None or args.scheduler is not None:
+        raise CliError('--workers / --scheduler run the points of a schedule recipe (--weights '
+                       'with "schedule"); a single design runs in this process')
     try:
         check_options(method, options)
     except ValueError as exc:
@@ -230,6 +246,43 @@ def _design(args) -> int:
           + ('  [UPPER BOUND, NOT REALISABLE]' if method.bound else ''))
     if pred:
         _print_predicted(pred)
+    return 0
+
+
+def _design_schedule(args, options: dict) -> int:
+    """``rail design`` of a schedule recipe: its points as one sweep, one file."""
+    try:
+        recipe = schedule_recipe(args.method, options)
+    except ValueError as exc:
+        raise CliError(f'--weights: {exc}') from None
+    speeds = ', '.join(f'{v:g}' for v in recipe.speeds_kmh)
+    try:
+        with executor_from_args(args) as ex, \
+                Progress.auto(len(recipe.points), f'{args.method} schedule',
+                              quiet=args.json) as bar:
+            if not args.json:
+                print(f'designing {len(recipe.points)} points ({speeds} km/h)'
+                      + (' in parallel' if ex.parallel else ''), file=sys.stderr, flush=True)
+            ctrl = design_schedule(recipe, args.rate, ex, bar)
+    except (TypeError, ValueError, ControllerFileError, SweepError) as exc:
+        raise CliError(f'{args.method} schedule: {exc}')
+    path = save_controller(ctrl, args.out)
+    designs = ctrl.provenance['schedule_designs']
+    info = dict(path=str(path), method=args.method, states=ctrl.n_states,
+                rate_hz=ctrl.rate_hz, schedule_speeds_kmh=list(ctrl.schedule_speeds_kmh),
+                default_kmh=ctrl.provenance['schedule_default_kmh'],
+                anti_windup=ctrl.has_anti_windup,
+                predicted={f'{v:g}': d['predicted'] for v, d in
+                           zip(ctrl.schedule_speeds_kmh, designs) if 'predicted' in d})
+    if args.json:
+        print_json(info)
+        return 0
+    print(f'wrote {path}: {args.method} schedule of {len(designs)} designs at {speeds} km/h '
+          f'(default {info["default_kmh"]:g}), {ctrl.n_states} states at {ctrl.rate_hz:g} Hz'
+          + (', with anti-windup' if ctrl.has_anti_windup else ''))
+    for v, pred in info['predicted'].items():
+        print(f'  {v} km/h: worst criterion over its target '
+              f'{pred["worst_normalised"]:.3f} (predicted)')
     return 0
 
 
