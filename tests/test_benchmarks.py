@@ -35,6 +35,8 @@ CASES = [
      rf'{_NUMBER}x warm on warmed workers; cold / warm cache: {_NUMBER}x serial, '
      rf'{_NUMBER}x 2 workers; real-time factor {_NUMBER}x serial cold, {_NUMBER}x 2 workers',
      False),
+    ('bench_schedule_slew.py', ['--states', '20', '--n', '20'],
+     rf'RATIO baseline / in place: {_NUMBER}x', False),
     ('bench_kick.py', ['--length', '300', '--rounds', '1'],
      rf'RATIO with / without the kick: {_NUMBER}x; the kick {_NUMBER} % of a run', False),
     ('bench_bag_decode.py', ['--minutes', '0.05', '--generic-messages', '100', '--repeat',

@@ -156,6 +156,24 @@ def _block(c, speed_kmh):
     return np.block([[C, D], [A, B]])
 
 
+def test_the_runtime_interpolates_in_place_what_the_file_interpolates():
+    """The runtime moves its fused matrix and Ec in place, step by step of a slew; the
+    numbers are the file's interpolation bit for bit, at the points, between them (three
+    designs: both intervals), outside them and after moving back."""
+    slow, fast = _designs()
+    mid = design_skyhook(SkyhookGains(hp_hz=0.3, follow=1.0, c_sky=(3e5, 3e5, 1.5e5, 1.5e5)))
+    rng = np.random.default_rng(2)
+    designs = {v: dataclasses.replace(d, Ec=rng.normal(size=d.Ec.shape))
+               for v, d in ((80.0, slow), (140.0, mid), (200.0, fast))}
+    c = scheduled_controller(designs, default_kmh=200.0)
+    rt = ControllerRuntime(c)
+    for v in (200.0, 300.0, 80.0, 50.0, 97.25, 140.0, 171.3, 199.99, 80.01, 140.0):
+        rt._schedule_to(v)
+        assert np.array_equal(rt._M, _block(c, v)), v
+        assert np.array_equal(rt._E, c.anti_windup_at(v)), v
+        assert rt.schedule_speed_kmh == v
+
+
 def test_a_speed_step_during_a_run_moves_the_forces_gradually_not_at_once():
     """The speed signal jumps from 120 to 200 km/h at sample k0: the forces leave those
     of the run that stays at 120 km/h gradually (each sample's change of the difference

@@ -277,6 +277,15 @@ class ControllerRuntime:
             controller.provenance.get('schedule_default_kmh') if controller.scheduled else None)
         self._sched_pending = False
         self._sched_step = SCHEDULE_SLEW_KMH_PER_S * controller.dt
+        # each schedule point's fused matrix and Ec, so that a step of a speed slew
+        # interpolates into _M and _E in place (no temporaries: a 300-state design's five
+        # matrices interpolated and copied cost more than the update itself)
+        pts = controller.schedule or ()
+        self._sched_kmh = [p.speed_kmh for p in pts]
+        self._sched_M = [np.ascontiguousarray(np.block([[p.Cc, p.Dc], [p.Ac, p.Bc]]))
+                         for p in pts]
+        self._sched_E = [np.ascontiguousarray(p.Ec, dtype=float) for p in pts]
+        self._sched_scratch = (np.empty_like(self._M), np.empty_like(self._E)) if pts else None
         # the update and the finiteness check are compiled kernels (numpy twins when numba
         # is missing or RAIL_NUMBA=0), compiled or loaded from the cache here, not at the
         # first sample
@@ -599,13 +608,22 @@ class ControllerRuntime:
             self._sched_pending = True
 
     def _schedule_to(self, v: float) -> None:
-        A, B, C, D = self.c.matrices_at(v)
-        nu, nx = self.n_out, self._nx
-        self._M[:nu, :nx] = C
-        self._M[:nu, nx:] = D
-        self._M[nu:, :nx] = A
-        self._M[nu:, nx:] = B
-        self._E[:] = self.c.anti_windup_at(v)
+        """The design for ``v`` into ``_M`` and ``_E``: the interpolation of
+        :meth:`Controller.matrices_at` (the same arithmetic, so the same numbers), done in
+        place on the fused matrices."""
+        speeds = self._sched_kmh
+        if v <= speeds[0] or v >= speeds[-1]:
+            i = 0 if v <= speeds[0] else len(speeds) - 1
+            np.copyto(self._M, self._sched_M[i])
+            np.copyto(self._E, self._sched_E[i])
+        else:
+            i = int(np.searchsorted(speeds, v)) - 1
+            w = (v - speeds[i]) / (speeds[i + 1] - speeds[i])
+            for out, pts, tmp in ((self._M, self._sched_M, self._sched_scratch[0]),
+                                  (self._E, self._sched_E, self._sched_scratch[1])):
+                np.multiply(pts[i], 1.0 - w, out=out)
+                np.multiply(pts[i + 1], w, out=tmp)
+                out += tmp
         self.schedule_speed_kmh = v
         self._sched_pending = v != self.speed_kmh
 
