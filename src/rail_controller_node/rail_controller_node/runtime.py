@@ -271,21 +271,7 @@ class ControllerRuntime:
         self._z = np.zeros(nx + self.n_in)     # [x_c; y], x_c is a view into it
         # the anti-windup: where a limit cuts the command, x_c+ += Ec (u - u_raw)
         self._E = np.ascontiguousarray(controller.Ec, dtype=float)
-        # speed schedule: the speed the matrices in _M are for, and the one it moves to
-        self.speed_kmh: float | None = None
-        self.schedule_speed_kmh: float | None = (
-            controller.provenance.get('schedule_default_kmh') if controller.scheduled else None)
-        self._sched_pending = False
-        self._sched_step = SCHEDULE_SLEW_KMH_PER_S * controller.dt
-        # each schedule point's fused matrix and Ec, so that a step of a speed slew
-        # interpolates into _M and _E in place (no temporaries: a 300-state design's five
-        # matrices interpolated and copied cost more than the update itself)
-        pts = controller.schedule or ()
-        self._sched_kmh = [p.speed_kmh for p in pts]
-        self._sched_M = [np.ascontiguousarray(np.block([[p.Cc, p.Dc], [p.Ac, p.Bc]]))
-                         for p in pts]
-        self._sched_E = [np.ascontiguousarray(p.Ec, dtype=float) for p in pts]
-        self._sched_scratch = (np.empty_like(self._M), np.empty_like(self._E)) if pts else None
+        self._init_schedule(controller)
         # the update and the finiteness check are compiled kernels (numpy twins when numba
         # is missing or RAIL_NUMBA=0), compiled or loaded from the cache here, not at the
         # first sample
@@ -606,6 +592,23 @@ class ControllerRuntime:
             self._schedule_to(v)        # the state is zero: nothing to kick
         else:
             self._sched_pending = True
+
+    def _init_schedule(self, controller) -> None:
+        """The speed schedule: the speed the matrices in ``_M`` are for and the one it
+        moves to; each point's fused matrix and Ec, so that a step of a speed slew
+        interpolates into ``_M`` and ``_E`` in place (no temporaries: a 300-state design's
+        five matrices interpolated and copied cost more than the update itself)."""
+        self.speed_kmh: float | None = None
+        self.schedule_speed_kmh: float | None = (
+            controller.provenance.get('schedule_default_kmh') if controller.scheduled else None)
+        self._sched_pending = False
+        self._sched_step = SCHEDULE_SLEW_KMH_PER_S * controller.dt
+        pts = controller.schedule or ()
+        self._sched_kmh = [p.speed_kmh for p in pts]
+        self._sched_M = [np.ascontiguousarray(np.block([[p.Cc, p.Dc], [p.Ac, p.Bc]]))
+                         for p in pts]
+        self._sched_E = [np.ascontiguousarray(p.Ec, dtype=float) for p in pts]
+        self._sched_scratch = (np.empty_like(self._M), np.empty_like(self._E)) if pts else None
 
     def _schedule_to(self, v: float) -> None:
         """The design for ``v`` into ``_M`` and ``_E``: the interpolation of
