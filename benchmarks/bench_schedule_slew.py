@@ -1,7 +1,7 @@
 """Cost of one step of a speed slew in the controller runtime: the design moved to the next
 speed (``ControllerRuntime._schedule_to``, in place on the fused matrices) against the
 baseline, the same interpolation through ``Controller.matrices_at`` / ``anti_windup_at``
-and copied into the fused matrix, as the runtime did before, in the same process.
+with the result copied into the fused matrix, in the same process.
 
 The schedule is synthetic (random stable designs of ``--states`` states at five speeds): a
 slew moves 0.01 km/h per 1 ms sample, so every sample of a slew pays this cost on top of

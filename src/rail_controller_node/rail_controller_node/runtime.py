@@ -604,7 +604,6 @@ class ControllerRuntime:
         self._sched_pending = False
         self._sched_step = SCHEDULE_SLEW_KMH_PER_S * controller.dt
         pts = controller.schedule or ()
-        self._sched_kmh = [p.speed_kmh for p in pts]
         self._sched_M = [np.ascontiguousarray(np.block([[p.Cc, p.Dc], [p.Ac, p.Bc]]))
                          for p in pts]
         self._sched_E = [np.ascontiguousarray(p.Ec, dtype=float) for p in pts]
@@ -614,14 +613,11 @@ class ControllerRuntime:
         """The design for ``v`` into ``_M`` and ``_E``: the interpolation of
         :meth:`Controller.matrices_at` (the same arithmetic, so the same numbers), done in
         place on the fused matrices."""
-        speeds = self._sched_kmh
-        if v <= speeds[0] or v >= speeds[-1]:
-            i = 0 if v <= speeds[0] else len(speeds) - 1
+        i, w = self.c.schedule_bracket(v)
+        if w is None:
             np.copyto(self._M, self._sched_M[i])
             np.copyto(self._E, self._sched_E[i])
         else:
-            i = int(np.searchsorted(speeds, v)) - 1
-            w = (v - speeds[i]) / (speeds[i + 1] - speeds[i])
             for out, pts, tmp in ((self._M, self._sched_M, self._sched_scratch[0]),
                                   (self._E, self._sched_E, self._sched_scratch[1])):
                 np.multiply(pts[i], 1.0 - w, out=out)

@@ -178,20 +178,29 @@ class Controller:
         """``Ec`` for running at ``speed_kmh``, interpolated as :meth:`matrices_at`."""
         return self._at(speed_kmh, ('Ec',))[0]
 
-    def _at(self, speed_kmh: float, names: tuple) -> tuple[np.ndarray, ...]:
-        if not self.schedule:
-            return tuple(getattr(self, m) for m in names)
+    def schedule_bracket(self, speed_kmh: float) -> tuple[int, float | None]:
+        """``(i, w)``: the design at ``speed_kmh`` is ``(1 - w)`` times schedule point
+        ``i`` plus ``w`` times point ``i + 1``; ``w`` is None at or outside the first or
+        last point, whose design (point ``i``) holds there.  (Needs a schedule.)"""
         v = float(speed_kmh)
         if not math.isfinite(v):
             raise ValueError(f'speed_kmh must be finite, got {speed_kmh!r}')
-        pts = self.schedule
-        if v <= pts[0].speed_kmh:
-            return tuple(getattr(pts[0], m) for m in names)
-        if v >= pts[-1].speed_kmh:
-            return tuple(getattr(pts[-1], m) for m in names)
-        i = int(np.searchsorted([q.speed_kmh for q in pts], v)) - 1
-        a, b = pts[i], pts[i + 1]
-        w = (v - a.speed_kmh) / (b.speed_kmh - a.speed_kmh)
+        speeds = self.schedule_speeds_kmh
+        if v <= speeds[0]:
+            return 0, None
+        if v >= speeds[-1]:
+            return len(speeds) - 1, None
+        i = int(np.searchsorted(speeds, v)) - 1
+        return i, (v - speeds[i]) / (speeds[i + 1] - speeds[i])
+
+    def _at(self, speed_kmh: float, names: tuple) -> tuple[np.ndarray, ...]:
+        if not self.schedule:
+            return tuple(getattr(self, m) for m in names)
+        i, w = self.schedule_bracket(speed_kmh)
+        a = self.schedule[i]
+        if w is None:
+            return tuple(getattr(a, m) for m in names)
+        b = self.schedule[i + 1]
         return tuple((1.0 - w) * getattr(a, m) + w * getattr(b, m) for m in names)
 
     @property

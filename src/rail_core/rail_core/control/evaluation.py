@@ -419,9 +419,9 @@ def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, mea
     ``tail_rms_force_n`` (over the same samples), ``kick_scale`` (the factor on the track)
     and ``kick_max_force_n``; ``kicks``, how many there were, and ``limit_cycle_by_gain``,
     the largest share per gain (``{gain: share}``); ``spectral_radius_by_gain``, the
-    spectral radius of the LINEAR closed loop under each gain (>= 1: that gain is past the
-    loop's gain margin, and what the kicks find there is that instability held by the
-    limits, not a cycle of the limits themselves).
+    spectral radius of the LINEAR closed loop under each gain whose kicks cycled (>= 1:
+    that gain is past the loop's gain margin, and what the kicks find there is that
+    instability held by the limits, not a cycle of the limits themselves).
     """
     fs = 1.0 / dplant.dt
     nk, nr, ns = (int(round(v * fs)) for v in (KICK_S, REST_S, SETTLE_S))
@@ -431,11 +431,14 @@ def limit_cycle_check(dplant: NamedStateSpace, dcontroller: NamedStateSpace, mea
     kicks, rho = [], {}
     for g in kick_gains(gains):
         dc = dcontroller if g == 1.0 else _with_gain(dcontroller, g)
-        rho[g] = float(np.max(np.abs(np.linalg.eigvals(
-            closed_loop(dplant, dc, measured).A))))
-        kicks += [dict(k, gain=g) for e in ends
-                  for k in _kicks(dplant, dc, measured, W_track[e - nk:e], nk, nr, ns,
-                                  limit, rate_limit)]
+        mine = [dict(k, gain=g) for e in ends
+                for k in _kicks(dplant, dc, measured, W_track[e - nk:e], nk, nr, ns,
+                                limit, rate_limit)]
+        if max(k['limit_cycle'] for k in mine) > 0:
+            # only where the kicks cycled: is it the linear loop's own instability?
+            rho[g] = float(np.max(np.abs(np.linalg.eigvals(
+                closed_loop(dplant, dc, measured).A))))
+        kicks += mine
     # the worst kick; of equal shares the one at the lowest gain (a cycle as designed first),
     # then the one longest at a limit
     worst = max(kicks, key=lambda k: (k['limit_cycle'], -k['gain'], k['at_limit'],
