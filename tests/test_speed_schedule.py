@@ -54,6 +54,8 @@ def test_a_schedule_survives_its_file_and_a_bad_one_is_refused(tmp_path):
                                                     scheduled_controller(
                                                         {80: slow, 200: fast}).matrices_at(123.0)))
     good = json.loads(p.read_text())
+    # the top-level design is the default (highest) point's, named, not held twice
+    assert good['design_at_kmh'] == 200.0 and 'Ac' not in good
 
     def refused(edit, words):
         d = json.loads(json.dumps(good))
@@ -63,17 +65,18 @@ def test_a_schedule_survives_its_file_and_a_bad_one_is_refused(tmp_path):
             load_controller(p)
         assert str(p) in str(exc.value) and all(w in str(exc.value) for w in words), exc.value
 
-    refused(lambda d: d['schedule'][1].update(speed_kmh=60), ['must increase'])
+    refused(lambda d: d['schedule'][0].update(speed_kmh=300), ['must increase'])
+    refused(lambda d: d['schedule'][1].update(speed_kmh=60), ['design_at_kmh 200.0', 'no point'])
     refused(lambda d: d['schedule'][0].update(speed_kmh=-5), ['speed_kmh', 'positive'])
-    refused(lambda d: d['schedule'][1].update(Ac=[[0.5]]), ['Ac', 'same shape'])
+    refused(lambda d: d['schedule'][0].update(Ac=[[0.5]]), ['Ac', 'same shape'])
     refused(lambda d: d.update(schedule=d['schedule'][:1]), ['two or more'])
     refused(lambda d: d['schedule'][0].pop('Dc'), ['lacks', 'Dc'])
     refused(lambda d: d.update(schedule={'80': 1}), ['list'])
 
     def unstable(d):
-        A = np.array(d['schedule'][1]['Ac'])
+        A = np.array(d['schedule'][0]['Ac'])
         A[0, 0] = 1.5                           # one design (and its interpolations) unstable
-        d['schedule'][1]['Ac'] = A.tolist()
+        d['schedule'][0]['Ac'] = A.tolist()
     refused(unstable, ['unstable', 'km/h'])
 
 

@@ -24,7 +24,12 @@ File format (``.json``, human-readable): ``{"format": "rail-controller", "versio
 "rate_hz", "input_names", "input_units", "output_names", "output_units", "Ac", "Bc", "Cc",
 "Dc", "limits": {"force_limit_n", "rate_limit_n_per_s"}, "provenance": {...}}``, and
 optionally ``"Ec"`` and ``"schedule": [{"speed_kmh", "Ac", "Bc", "Cc", "Dc"[, "Ec"]}, ...]``
-(a missing ``Ec`` is zero).
+(a missing ``Ec`` is zero).  Version 2 adds two ways of giving a design: an
+``"observer_form"`` in place of ``Ac .. Ec`` (an observer-based design as its design model
+and gains, :mod:`~rail_core.control.observer_form`: a tenth of the size for a large
+model), and at the top level ``"design_at_kmh": V`` in place of the matrices, naming the
+schedule's design at V as the one used while no speed is known (a schedule's file then
+holds each design once).  A file that uses neither is written as version 1.
 
 Speed schedule: a train's speed is known on board, and a wavelength of the track is a
 frequency only at a given speed, so a controller may hold designs at speed points (two or
@@ -49,6 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rail_core.control.observer_form import ObserverForm, ObserverFormError
 from rail_core.signals import ACTUATOR_CHANNELS, MEASUREMENT_CHANNELS, MEASUREMENT_UNITS, UNITS
 from rail_core.sim.simulation import closed_loop, discretize
 from rail_core.statespace import NamedStateSpace
@@ -58,7 +64,12 @@ __all__ = ['Controller', 'ControllerFileError', 'load_controller', 'save_control
            'static_gain_controller', 'check_rate', 'SchedulePoint', 'scheduled_controller']
 
 FORMAT = 'rail-controller'
-VERSION = 1
+#: the version written where a file uses what version 1 lacks (an observer form, the
+#: top-level design given as a schedule point's); every file this software writes
+#: otherwise is version 1
+VERSION = 2
+#: the versions read
+READS_VERSIONS = (1, 2)
 #: A controller reads the measured channels y1..y8 and commands the four actuator forces
 #: unless its file says otherwise.
 DEFAULT_INPUTS = MEASUREMENT_CHANNELS
@@ -83,10 +94,10 @@ class SchedulePoint:
     Cc: np.ndarray
     Dc: np.ndarray
     Ec: np.ndarray | None = None
+    observer_form: ObserverForm | None = None
 
-    def to_json(self) -> dict:
-        return dict(speed_kmh=self.speed_kmh, Ac=self.Ac.tolist(), Bc=self.Bc.tolist(),
-                    Cc=self.Cc.tolist(), Dc=self.Dc.tolist(), **_ec_json(self.Ec))
+    def to_json(self, dt: float) -> dict:
+        return dict(speed_kmh=self.speed_kmh, **_design_json(self, dt))
 
 
 @dataclass
@@ -120,6 +131,10 @@ class Controller:
         every speed.
     Ec : array_like, optional
         ``nx x nu`` anti-windup (module docstring); None: zero.
+    observer_form : ObserverForm, optional
+        The design model and gains the matrices follow from
+        (:mod:`~rail_core.control.observer_form`): the file holds it in place of the
+        matrices while they are still its own.
 
     Raises
     ------
@@ -152,6 +167,7 @@ class Controller:
     provenance: dict = field(default_factory=dict)
     schedule: tuple | None = None
     Ec: np.ndarray | None = None
+    observer_form: ObserverForm | None = None
 
     def __post_init__(self):
         _validate(self, 'controller')
@@ -232,16 +248,17 @@ class Controller:
 
     def to_json(self) -> dict:
         """The file's JSON object (see the module docstring)."""
-        return dict(format=FORMAT, version=VERSION, rate_hz=self.rate_hz,
+        top = _top_level_json(self)
+        sched = None if self.schedule is None else [p.to_json(self.dt) for p in self.schedule]
+        v2 = 'design_at_kmh' in top or 'observer_form' in top or \
+            any('observer_form' in p for p in sched or ())
+        return dict(format=FORMAT, version=VERSION if v2 else 1, rate_hz=self.rate_hz,
                     input_names=list(self.input_names), input_units=list(self.input_units),
                     output_names=list(self.output_names), output_units=list(self.output_units),
-                    Ac=self.Ac.tolist(), Bc=self.Bc.tolist(), Cc=self.Cc.tolist(),
-                    Dc=self.Dc.tolist(),
+                    **top,
                     limits=dict(force_limit_n=self.force_limit_n,
                                 rate_limit_n_per_s=self.rate_limit_n_per_s),
-                    provenance=self.provenance, **_ec_json(self.Ec),
-                    **({} if self.schedule is None else
-                       dict(schedule=[p.to_json() for p in self.schedule])))
+                    provenance=self.provenance, **({} if sched is None else dict(schedule=sched)))
 
     def as_statespace(self) -> NamedStateSpace:
         """The controller as a discrete :class:`NamedStateSpace` (provenance in ``meta``,
@@ -252,6 +269,48 @@ class Controller:
                                      input_units=self.input_units, output_units=self.output_units,
                                      dt=self.dt, meta=dict(provenance=self.provenance,
                                                            anti_windup=self.Ec))
+
+
+def _top_level_json(c: 'Controller') -> dict:
+    """The top-level design's fields: ``design_at_kmh`` where it is one of the schedule's
+    designs (as it is in a schedule made by :func:`scheduled_controller`), so that the
+    file holds it once, else its own (:func:`_design_json`)."""
+    for p in c.schedule or ():
+        if all(np.array_equal(getattr(p, m), getattr(c, m))
+               for m in ('Ac', 'Bc', 'Cc', 'Dc', 'Ec')):
+            return dict(design_at_kmh=p.speed_kmh)
+    return _design_json(c, c.dt)
+
+
+def _design_json(d, dt: float) -> dict:
+    """A design's fields of the file (``d``: a Controller or SchedulePoint): its observer
+    form where the matrices are still the form's, else the matrices."""
+    form = d.observer_form
+    if form is not None and form.gives(dt, d.Ac, d.Bc, d.Cc, d.Dc, d.Ec):
+        return dict(observer_form=form.to_json())
+    return dict(Ac=d.Ac.tolist(), Bc=d.Bc.tolist(), Cc=d.Cc.tolist(), Dc=d.Dc.tolist(),
+                **_ec_json(d.Ec))
+
+
+def _from_form(d: dict, rate_hz, where: str) -> dict:
+    """``d`` with a design's ``observer_form`` replaced by its matrices and the form kept
+    under ``observer_form`` as an :class:`ObserverForm` (``d`` itself without one)."""
+    if 'observer_form' not in d:
+        return d
+    clash = [k for k in ('Ac', 'Bc', 'Cc', 'Dc', 'Ec') if k in d]
+    if clash:
+        raise ControllerFileError(f'{where}: a design gives either its observer_form or its '
+                                  f'matrices, this one gives both (observer_form and {clash})')
+    if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz)
+            and 1.0 <= rate_hz <= 100e3):
+        raise ControllerFileError(f'{where}: rate_hz must be in 1 Hz .. 100 kHz, got '
+                                  f'{rate_hz!r}')
+    try:
+        form = ObserverForm.from_json(d['observer_form'])
+    except ObserverFormError as exc:
+        raise ControllerFileError(f'{where}: {exc}') from None
+    Ac, Bc, Cc, Dc, Ec = form.matrices(1.0 / rate_hz)
+    return dict(d, Ac=Ac, Bc=Bc, Cc=Cc, Dc=Dc, Ec=Ec, observer_form=form)
 
 
 def _ec_json(Ec) -> dict:
@@ -332,10 +391,12 @@ def _validate_schedule(c: Controller, schedule, where: str) -> tuple:
     pts = []
     for i, p in enumerate(schedule):
         if isinstance(p, dict):
+            p = _from_form(p, c.rate_hz, f'{where}: schedule point {i}')
             missing = [k for k in ('speed_kmh', 'Ac', 'Bc', 'Cc', 'Dc') if k not in p]
             if missing:
                 raise ControllerFileError(f'{where}: schedule point {i} lacks {missing}')
-            p = SchedulePoint(p['speed_kmh'], p['Ac'], p['Bc'], p['Cc'], p['Dc'], p.get('Ec'))
+            p = SchedulePoint(p['speed_kmh'], p['Ac'], p['Bc'], p['Cc'], p['Dc'], p.get('Ec'),
+                              p.get('observer_form'))
         if not isinstance(p, SchedulePoint):
             raise ControllerFileError(f'{where}: schedule point {i} is not a design')
         v = p.speed_kmh
@@ -354,7 +415,8 @@ def _validate_schedule(c: Controller, schedule, where: str) -> tuple:
                 raise ControllerFileError(f'{here}: {m} has shape {arr.shape}, the '
                                           f'controller\'s is {ref.shape}: every design of '
                                           f'a schedule has the same shape')
-        pts.append(SchedulePoint(float(v), *mats, _anti_windup(p.Ec, c.Ec.shape, here)))
+        pts.append(SchedulePoint(float(v), *mats, _anti_windup(p.Ec, c.Ec.shape, here),
+                                 p.observer_form))
     if len(pts) < 2:
         raise ControllerFileError(f'{where}: a schedule needs two or more speed points, '
                                   f'got {len(pts)}')
@@ -410,8 +472,10 @@ def scheduled_controller(designs, default_kmh: float | None = None, **provenance
     return Controller(top.Ac, top.Bc, top.Cc, top.Dc, first.rate_hz, first.input_names,
                       first.input_units, first.output_names, first.output_units,
                       first.force_limit_n, first.rate_limit_n_per_s, prov,
-                      schedule=tuple(SchedulePoint(float(v), d.Ac, d.Bc, d.Cc, d.Dc, d.Ec)
-                                     for v, d in items), Ec=top.Ec)
+                      schedule=tuple(SchedulePoint(float(v), d.Ac, d.Bc, d.Cc, d.Dc, d.Ec,
+                                                   d.observer_form)
+                                     for v, d in items), Ec=top.Ec,
+                      observer_form=top.observer_form)
 
 
 def _check_units(c: Controller, where: str) -> None:
@@ -540,9 +604,14 @@ def load_controller(path: str | Path, design_model=None,
                                   f'({exc.msg} at line {exc.lineno})') from None
     if not isinstance(d, dict) or d.get('format') != FORMAT:
         raise ControllerFileError(f'{where}: not a {FORMAT} file (missing "format": "{FORMAT}")')
-    if d.get('version') != VERSION:
+    if d.get('version') not in READS_VERSIONS:
         raise ControllerFileError(f'{where}: file version {d.get("version")!r} is not supported '
-                                  f'(this software reads version {VERSION})')
+                                  f'(this software reads versions '
+                                  f'{", ".join(map(str, READS_VERSIONS))})')
+    if 'rate_hz' not in d:
+        raise ControllerFileError(f'{where}: missing field(s) [\'rate_hz\']')
+    top, here = _top_level_design(d, where)
+    d = _from_form(top, d['rate_hz'], here)
     missing = [k for k in ('rate_hz', 'Ac', 'Bc', 'Cc', 'Dc', 'input_names', 'output_names')
                if k not in d]
     if missing:
@@ -556,7 +625,7 @@ def load_controller(path: str | Path, design_model=None,
                        tuple(d.get('output_units', ('N',) * len(d['output_names']))),
                        limits.get('force_limit_n', 37e3), limits.get('rate_limit_n_per_s', 2e6),
                        d.get('provenance', {}), _schedule_field(d.get('schedule'), where),
-                       d.get('Ec'))
+                       d.get('Ec'), d.get('observer_form'))
     except ControllerFileError as exc:
         raise ControllerFileError(str(exc).replace('controller:', f'{where}:', 1)) from None
     if rate_hz is not None:
@@ -564,6 +633,33 @@ def load_controller(path: str | Path, design_model=None,
     if design_model is not None:
         check_closed_loop_stability(c, design_model, where)
     return c
+
+
+def _top_level_design(d: dict, where: str) -> tuple[dict, str]:
+    """``d`` with a top-level ``design_at_kmh`` replaced by that schedule point's design,
+    and where its faults are (that point's name)."""
+    if 'design_at_kmh' not in d:
+        return d, where
+    v = d['design_at_kmh']
+    schedule = _schedule_field(d.get('schedule'), where) or []
+    if len(schedule) < 2:
+        raise ControllerFileError(f'{where}: design_at_kmh needs a schedule of two or more '
+                                  f'speed points, got {len(schedule)}')
+    clash = [k for k in ('Ac', 'Bc', 'Cc', 'Dc', 'Ec', 'observer_form') if k in d]
+    if clash:
+        raise ControllerFileError(f'{where}: the top-level design is given twice '
+                                  f'(design_at_kmh and {clash})')
+    points = [i for i, p in enumerate(schedule) if isinstance(p, dict)
+              and isinstance(p.get('speed_kmh'), (int, float))
+              and not isinstance(v, bool) and p['speed_kmh'] == v]
+    if not points:
+        raise ControllerFileError(f'{where}: design_at_kmh {v!r} names no point of the '
+                                  f'schedule')
+    i = points[0]
+    fields = {k: d['schedule'][i][k] for k in ('Ac', 'Bc', 'Cc', 'Dc', 'Ec', 'observer_form')
+              if k in d['schedule'][i]}
+    return (dict({k: x for k, x in d.items() if k != 'design_at_kmh'}, **fields),
+            f'{where}: schedule point {i}')
 
 
 def _schedule_field(value, where: str):

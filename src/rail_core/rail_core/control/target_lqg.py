@@ -52,6 +52,7 @@ from rail_core.control.h2 import weighted_plant
 from rail_core.control.lq import dlqr
 from rail_core.control.observer import (augment_with_disturbance_model, kalman_filter,
                                         track_disturbance_model, van_loan_noise)
+from rail_core.control.observer_form import ObserverForm
 from rail_core.model.actuator import ActuatorModel, SensorNoise, with_actuator_dynamics
 from rail_core.model.vehicle import MEASURED_OUTPUTS, build_vehicle_model
 from rail_core.signals import POSITIONS
@@ -387,23 +388,13 @@ def _discrete_controller(p: TargetProblem, lam: np.ndarray, rate_hz: float, prov
     Q, Rv = _lq_weights(p, lam)
     K, _, _ = dlqr(Aa, Ba, Q * dt, Rv * dt)
     Kx, Ku = K[:, :n], K[:, n:]
-    Kf, C = kf.K_f, kf.C
-    Ef = np.eye(n) - Kf @ C
-    # controller state s = [x~^[k|k-1]; u~[k-1]],  x~^[k|k] = Ef x~^ + Kf y
-    Cc = np.hstack([-dt * g * Kx @ Ef, np.eye(m) - dt * g * Ku])
-    Dc = -dt * g * Kx @ Kf
-    Ac = np.block([[Ad @ Ef, np.zeros((n, m))], [np.zeros((m, n + m))]]) + \
-        np.vstack([Bd, np.eye(m)]) @ Cc
-    Bc = np.vstack([Ad @ Kf, np.zeros((m, len(MEASURED_OUTPUTS)))]) + \
-        np.vstack([Bd, np.eye(m)]) @ Dc
-    # anti-windup: with the command u~ applied in place of the one asked for, the filter
-    # predicts with it and the command state holds it (s+ gains [Bd; I] (u~_a - u~))
-    Ec = np.vstack([Bd, np.eye(m)])
-    # physical coordinates: state [x^; u] = T s, u[k] = force_rms u~[k]
+    # the controller file's matrices from the sampled model and the gains (its reader
+    # computes the same ones from the same form), the filter and the command state
+    # predicting with the applied force (anti-windup); state [x^; u] = T s in physical
+    # coordinates, u[k] = force_rms u~[k]
     T = np.concatenate([p.state_scale, np.full(m, p.force_rms)])
-    Ac, Bc = Ac * T[:, None] / T[None, :], Bc * T[:, None]
-    Cc, Dc = p.force_rms * Cc / T[None, :], p.force_rms * Dc
-    Ec = Ec * T[:, None] / p.force_rms
+    form = ObserverForm(p.A, p.B, p.Cm, kf.K_f, dt * g * Kx, dt * g * Ku, T, p.force_rms)
+    Ac, Bc, Cc, Dc, Ec = form.matrices(dt)
     prov = dict(provenance)
     prov['controller_spectral_radius'] = float(np.max(np.abs(np.linalg.eigvals(Ac))))
     if prov['controller_spectral_radius'] >= 1.0:
@@ -412,7 +403,7 @@ def _discrete_controller(p: TargetProblem, lam: np.ndarray, rate_hz: float, prov
                       output_names=tuple(DEFAULT_OUTPUTS),
                       output_units=('N',) * len(DEFAULT_OUTPUTS),
                       force_limit_n=force_limit_n, rate_limit_n_per_s=rate_limit_n_per_s,
-                      provenance=prov, Ec=Ec)
+                      provenance=prov, Ec=Ec, observer_form=form)
 
 
 def _noise_factor(p: TargetProblem) -> np.ndarray:
