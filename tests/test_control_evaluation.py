@@ -1,5 +1,6 @@
 """Closed-loop evaluation on the full model, skyhook design, tuning objective, CLI."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -248,8 +249,8 @@ def test_criteria_margin_and_objective():
 
 
 @pytest.mark.parametrize('name, scenario', [('best-parallel', 'parallel'),
-                                            ('best-scenario1', '1')])
-def test_shipped_best_controllers_are_envelope_schedules_their_record_reproduces(
+                                            ('skyhook-scenario1', '1')])
+def test_shipped_skyhook_schedules_are_envelope_tuned_and_their_record_reproduces(
         name, scenario):
     """The shipped controllers are skyhook schedules tuned over the envelope
     (``rail tune --envelope``) on seeds the acceptance check never uses, one design per
@@ -275,8 +276,32 @@ def test_shipped_best_controllers_are_envelope_schedules_their_record_reproduces
     assert r['worst']['force'] < 1
 
 
+def test_the_shipped_scenario1_lqg_schedule_is_the_design_of_its_recipe():
+    """``best-scenario1.json`` is the target-LQG schedule of
+    ``lqg-scenario1.weights.json`` (``rail design --weights RECIPE``), each design held as
+    its observer form, and the LQG of a point's recorded multipliers is that point's design.
+    On the machine that wrote the file they agree bit for bit; elsewhere the Riccati
+    solutions and the matrix exponential round differently (relative ~1e-12 here times
+    their conditioning), and a design of other multipliers differs in the leading digits:
+    1e-6 of each matrix's largest entry separates the two."""
+    from rail_core.control.target_lqg import lqg_of_multipliers
+    ctrl = load_controller('ros2_ws/controllers/best-scenario1.json')
+    prov = ctrl.provenance
+    recipe = json.loads(Path('ros2_ws/controllers/lqg-scenario1.weights.json').read_text())
+    assert prov['method'] == 'target-lqg' and prov['schedule_recipe'] == recipe
+    assert ctrl.schedule_speeds_kmh == (80.0, 120.0, 160.0, 200.0, 250.0)
+    assert all(p.observer_form is not None for p in ctrl.schedule)
+    point, design = ctrl.schedule[-1], prov['schedule_designs'][-1]
+    assert design['options']['input_noise_n'] == recipe['schedule']['250']['input_noise_n']
+    again = lqg_of_multipliers(design['options'], design['predicted']['multipliers'])
+    for k in ('Ac', 'Bc', 'Cc', 'Dc', 'Ec'):
+        a, b = getattr(point, k), getattr(again, k)
+        assert np.max(np.abs(a - b)) <= 1e-6 * np.max(np.abs(a)), k
+
+
 @pytest.mark.parametrize('name, scenario', [('best-parallel', 'parallel'),
-                                            ('best-scenario1', '1')])
+                                            ('best-scenario1', '1'),
+                                            ('skyhook-scenario1', '1')])
 def test_shipped_schedules_come_to_rest_after_a_kick_at_every_speed(name, scenario):
     """No design of a shipped schedule is left in a limit cycle by the kicks (stretches of
     ERRI high track driven past the force limit, then silence; as designed and with a

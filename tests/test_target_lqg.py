@@ -12,8 +12,8 @@ import pytest
 from rail_core.control.observer import (_delay_chain, _pade_section, shaping_filter,
                                         track_disturbance_model)
 from rail_core.control.target_lqg import (ACC_CHANNELS, DEFL_CHANNELS, check_target_options,
-                                          design_target_lqg, lqg_variances, target_problem,
-                                          target_weights)
+                                          design_target_lqg, lqg_of_multipliers, lqg_variances,
+                                          target_problem, target_weights)
 from rail_core.track.irregularities import spectrum as track_spectrum
 
 EPS = np.finfo(float).eps
@@ -225,6 +225,47 @@ def test_the_discrete_controller_does_what_the_continuous_design_predicts(design
     ratio = ride_indices_wz(ya[k0:], 1000.0) / ride_indices_wz(yp[k0:], 1000.0)
     pred = np.array([design.provenance['predicted']['wz_ratio'][c] for c in outs])
     assert np.all(np.abs(ratio - pred) < 0.03), dict(zip(outs, ratio - pred))
+
+
+def test_a_design_is_rebuilt_from_its_multipliers_and_its_file_holds_its_observer_form(
+        design, tmp_path):
+    """The design's last step alone, from the multipliers in its provenance, gives its
+    matrices (the same arithmetic: equal bit for bit); its file holds the observer form
+    (model and gains, a seventh of the matrices' size) and reads back the same matrices."""
+    import os
+    from rail_core.control.controller_file import load_controller, save_controller
+    pred = design.provenance['predicted']
+    again = lqg_of_multipliers(design.provenance['options'], pred['multipliers'])
+    for k in ('Ac', 'Bc', 'Cc', 'Dc', 'Ec'):
+        assert np.array_equal(getattr(again, k), getattr(design, k)), k
+    path = save_controller(design, tmp_path / 'c.json')
+    d = json.loads(path.read_text())
+    assert 'observer_form' in d and 'Ac' not in d
+    back = load_controller(path)
+    assert all(np.array_equal(getattr(back, k), getattr(design, k))
+               for k in ('Ac', 'Bc', 'Cc', 'Dc', 'Ec'))
+    full = dict(d, version=1, **{k: getattr(design, k).tolist()
+                                 for k in ('Ac', 'Bc', 'Cc', 'Dc', 'Ec')})
+    del full['observer_form']
+    (tmp_path / 'full.json').write_text(json.dumps(full, indent=1))
+    assert os.path.getsize(path) * 7 < os.path.getsize(tmp_path / 'full.json')
+
+
+@pytest.mark.parametrize('bad, msg', [
+    ({}, 'missing'),
+    (dict(nonsense=1.0), 'unknown'),
+    ('x', 'must be an object'),
+])
+def test_bad_multipliers_are_refused(design, bad, msg):
+    with pytest.raises(ValueError, match=msg):
+        lqg_of_multipliers(design.provenance['options'], bad)
+    lam = dict(design.provenance['predicted']['multipliers'])
+    lam[next(iter(lam))] = -1.0
+    with pytest.raises(ValueError, match='non-negative'):
+        lqg_of_multipliers(design.provenance['options'], lam)
+    lam[next(iter(lam))] = 'a'
+    with pytest.raises(ValueError, match='must be numbers'):
+        lqg_of_multipliers(design.provenance['options'], lam)
 
 
 def test_rail_design_writes_a_target_lqg_file(tmp_path, capsys):

@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -541,9 +542,22 @@ def save_controller(controller: Controller, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + '.tmp')
-    tmp.write_text(json.dumps(controller.to_json(), indent=1))
+    tmp.write_text(_dumps(controller.to_json()))
     tmp.replace(path)          # atomic: a reader never sees half a file
     return path
+
+
+#: a list of numbers as ``json.dumps(indent=1)`` writes it: one number per line
+_NUMBER = r'-?[0-9][0-9.eE+-]*'
+_NUMBER_LIST = re.compile(r'\[\n\s*(' + _NUMBER + r'(?:,\n\s*' + _NUMBER + r')*)\n\s*\]')
+
+
+def _dumps(obj) -> str:
+    """Indented JSON with each list of numbers (a matrix's row) on one line: readable, and
+    a third of the size of a number per line.  (A string cannot hold the newline the
+    pattern starts with, so only the structure's lists are joined.)"""
+    return _NUMBER_LIST.sub(lambda m: '[' + ', '.join(re.split(r',\n\s*', m.group(1))) + ']',
+                            json.dumps(obj, indent=1))
 
 
 def load_controller(path: str | Path, design_model=None,

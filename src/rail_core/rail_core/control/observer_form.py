@@ -83,6 +83,14 @@ class ObserverForm:
                                     f'got {f!r}')
         object.__setattr__(self, 'force_scale', float(f))
 
+    def __getstate__(self) -> dict:
+        # the computed matrices are not sent along (a worker computes them if it needs them)
+        return {k: v for k, v in self.__dict__.items() if k != '_expanded'}
+
+    def __setstate__(self, state: dict) -> None:
+        for k, v in dict(state, _expanded={}).items():
+            object.__setattr__(self, k, v)
+
     @property
     def n_states(self) -> int:
         """The controller's states, ``n + m``."""

@@ -64,6 +64,29 @@ def _run_call(call: Call):
     return call.fn(*call.args, **call.kwargs)
 
 
+def _run_parts(fn: Callable, args: list, kwargs: dict):
+    """A call as a worker gets it: ``args`` with the scattered ones resolved by dask."""
+    return fn(*args, **kwargs)
+
+
+#: argument types sent with each call (small): anything else shared by calls is sent once
+_INLINE = (bool, int, float, str, bytes, type(None))
+
+
+def _scatter_shared(client, calls: list[Call]) -> dict:
+    """``{id(arg): future}`` for the positional arguments that several calls share (one
+    controller over all the runs of a sweep), each sent to the cluster once instead of
+    with every call: a 314-state schedule pickles to ~10 MB."""
+    seen: dict[int, Any] = {}
+    count: dict[int, int] = {}
+    for c in calls:
+        for a in c.args:
+            if not isinstance(a, _INLINE):
+                seen[id(a)] = a
+                count[id(a)] = count.get(id(a), 0) + 1
+    return {k: client.scatter(seen[k], hash=False) for k, n in count.items() if n > 1}
+
+
 def _is_terminal(stream) -> bool:
     """A terminal with a size (a pseudo-terminal of size 0 x 0, as ``script`` makes,
     cannot show a bar: tqdm draws nothing there)."""
@@ -234,7 +257,9 @@ def _dask_map(client, calls: list[Call], progress, on_result, watch_workers: boo
     from distributed.client import FutureCancelledError
 
     tag = uuid.uuid4().hex[:8]
-    futures = [client.submit(_run_call, c, key=f'rail-{tag}-{i}', pure=False)
+    shared = _scatter_shared(client, calls)
+    futures = [client.submit(_run_parts, c.fn, [shared.get(id(a), a) for a in c.args],
+                             c.kwargs, key=f'rail-{tag}-{i}', pure=False)
                for i, c in enumerate(calls)]
     index = {f.key: i for i, f in enumerate(futures)}
     results: dict[int, Any] = {}

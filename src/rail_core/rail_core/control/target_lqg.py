@@ -62,7 +62,7 @@ from rail_core.statespace import NamedStateSpace
 __all__ = ['ACC_CHANNELS', 'DEFL_CHANNELS', 'PEAK_FACTOR', 'RATE_PEAK_FACTOR',
            'TARGET_LQG_DEFAULTS', 'ANTI_WINDUP', 'CERTIFICATE_OPTIONS', 'TargetProblem',
            'check_target_options', 'target_problem', 'target_scale', 'lqg_variances',
-           'target_weights', 'design_target_lqg', 'deflection_floor']
+           'target_weights', 'design_target_lqg', 'lqg_of_multipliers', 'deflection_floor']
 
 #: comfort-filtered accelerations with a Wz target: the four positions, then B1_C, C_C, B2_C
 ACC_CHANNELS = tuple(f'acc_{p}' for p in POSITIONS) + ('acc_z_B1_C', 'acc_z_C_C',
@@ -443,7 +443,40 @@ def design_target_lqg(options: dict, rate_hz: float = 1000.0, progress=None) -> 
                           'filtered accelerations at the positions and B1_C, C_C, B2_C, '
                           'deflections, force and force rate',
                 predicted=_report(p, res))
-    c = _discrete_controller(p, res['lam'], rate_hz, prov, float(opts['force_limit_n']),
+    return _controller(p, opts, res['lam'], rate_hz, prov)
+
+
+def lqg_of_multipliers(options: dict, multipliers: dict, rate_hz: float = 1000.0
+                       ) -> Controller:
+    """The LQG of ``options`` with the given multipliers (a design's
+    ``provenance['predicted']['multipliers']``, by criterion name) instead of those of the
+    dual ascent: the design's last step alone, seconds instead of minutes, which rebuilds a
+    design from its provenance.  ValueError for a missing, unknown or negative multiplier."""
+    opts = check_target_options(options)
+    p = target_problem(opts, rate_hz)
+    if not isinstance(multipliers, dict):
+        raise ValueError(f'multipliers must be an object by criterion, got '
+                         f'{type(multipliers).__name__}')
+    missing = [n for n in p.names if n not in multipliers]
+    unknown = sorted(set(multipliers) - set(p.names))
+    if missing or unknown:
+        raise ValueError(f'multipliers: missing {missing}, unknown {unknown}')
+    try:
+        lam = np.array([multipliers[n] for n in p.names], dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError('multipliers must be numbers') from None
+    if not (np.all(np.isfinite(lam)) and np.all(lam >= 0) and lam.sum() > 0):
+        raise ValueError('multipliers must be finite, non-negative and not all zero')
+    prov = dict(method='target-lqg', options=opts, design_model_states=p.A.shape[0],
+                multipliers=dict(zip(p.names, lam.tolist())),
+                criterion='LQG of the given multipliers (no dual ascent)')
+    return _controller(p, opts, lam, rate_hz, prov)
+
+
+def _controller(p: TargetProblem, opts: dict, lam: np.ndarray, rate_hz: float,
+                prov: dict) -> Controller:
+    """The discrete LQG of ``lam`` with the anti-windup ``opts`` asks for."""
+    c = _discrete_controller(p, lam, rate_hz, prov, float(opts['force_limit_n']),
                              float(opts['rate_limit_n_per_s']))
     if opts['anti_windup'] == 'none':
         return dataclasses.replace(c, Ec=None)
