@@ -411,6 +411,12 @@ ROWS = [
     ('eval-track-missing', ['evaluate', '--controller', '{ctrl}', '--track', '{d}/no.csv'],
      r'--track .*no such file'),
     ('eval-seed', ['evaluate', '--controller', '{ctrl}', '--seed', '-1'], r'--seed must be'),
+    ('eval-front-single', ['evaluate', '--controller', '{ctrl}', '--front',
+                           '{d}/f.pareto.json'], r'--front and --front-label go with --envelope'),
+    ('eval-front-suffix', ['evaluate', '--envelope', '--controller', '{ctrl}', '--front',
+                           '{d}/f.png'], r'--front must end in .pareto.json'),
+    ('eval-front-dir', ['evaluate', '--envelope', '--controller', '{ctrl}', '--front',
+                        '{d}/track.csv/f.pareto.json'], r'--front'),
     # ------------------------------------------------------------------ tune
     ('tune-no-out', ['tune'], r'required: --out'),
     ('tune-evals-0', ['tune', '--evaluations', '0', '--out', '{d}/t.json'],

@@ -109,3 +109,18 @@ def test_a_file_made_for_another_rate_is_refused_for_a_node_at_its_rate(tmp_path
     with pytest.raises(ControllerFileError, match='made for 1000 Hz, but it would run at '
                                                   '500 Hz'):
         load_controller(path, rate_hz=500.0)
+
+
+def test_a_controller_names_the_scenario_it_was_made_for():
+    """``rail evaluate`` and the envelope run a controller in its own scenario unless told:
+    a tuned one's ``tuned_for_scenario``, a model-based design's ``options.scenario``."""
+    c = _dynamic_controller()
+    assert c.scenario == 'parallel'
+    for prov, want in ((dict(tuned_for_scenario='1'), '1'),
+                       (dict(options=dict(scenario='1', speed_kmh=200.0)), '1'),
+                       (dict(options=dict(speed_kmh=200.0)), 'parallel'),
+                       (dict(tuned_for_scenario='parallel', options=dict(scenario='1')),
+                        'parallel')):
+        assert Controller(c.Ac, c.Bc, c.Cc, c.Dc, 1000.0, provenance=prov).scenario == want
+    assert load_controller('ros2_ws/controllers/best-scenario1.json').scenario == '1'
+    assert load_controller('ros2_ws/controllers/best-parallel.json').scenario == 'parallel'

@@ -194,6 +194,28 @@ def test_dask_gives_the_serial_numbers():
     assert serial[1]['worst']['failing'] == ['run']
 
 
+def test_the_front_of_controllers_keeps_the_non_dominated_and_leaves_out_the_cycling(tmp_path):
+    """Each controller is one point (worst comfort over its target, worst deflection); a
+    controller that cycled after the kicks or failed a run is listed, not on the front."""
+    from rail_core.cli.envelope import write_front
+
+    def result(label, wz_pos, wz_cp, defl, cycle=0.0, failed=()):
+        return dict(label=label, controller_file=f'{label}.json',
+                    worst=dict(wz_positions=wz_pos, wz_comfort_points=wz_cp, deflection=defl,
+                               limit_cycle=cycle, failed_runs=list(failed)))
+    res = [result('a', 0.90, 0.95, 1.10),      # comfort 1.2, deflection 1.10
+           result('b', 0.75, 0.85, 1.30),      # 1.0, 1.30
+           result('c', 0.96, 0.95, 1.20),      # 1.28, 1.20: dominated by a
+           result('d', 0.60, 0.70, 1.00, cycle=1.0),
+           result('e', 0.60, 0.70, 1.00, failed=[dict(where='x', reason='unstable')])]
+    d = write_front(tmp_path / 'f.pareto.json', res, [1, 2], 300.0, 'family')
+    assert d['label'] == 'family'
+    assert d['front']['envelope'] == [[pytest.approx(0.90 / 0.75), 1.10], [1.0, 1.30]]
+    assert [m['left_out'] for m in d['members']] == [
+        None, None, None, 'a limit cycle after the kicks', 'a run failed']
+    assert json.loads((tmp_path / 'f.pareto.json').read_text()) == json.loads(json.dumps(d))
+
+
 @pytest.mark.slow
 def test_cli_envelope_json_and_table(tmp_path, capsys):
     from rail_core.cli import main
@@ -215,9 +237,20 @@ def test_cli_envelope_json_and_table(tmp_path, capsys):
     assert row['deflection'] == pytest.approx(crit['max_deflection_ratio'], rel=RTOL)
     assert row['force'] == pytest.approx(crit['force_utilisation'], rel=RTOL)
 
+    front = tmp_path / 'pair.pareto.json'
     assert main(['evaluate', '--envelope', '--controller', f'{BEST},{zero}',
-                 '--length', '300', '--seeds', '1']) == 0
+                 '--length', '300', '--seeds', '1', '--front', str(front)]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
+    # the front: each controller one point, the passive one at (1 / 0.75, 1)
+    f = json.loads(front.read_text())
+    assert f['label'] == 'pair' and f['seeds'] == [1] and f['controller'] == [BEST, str(zero)]
+    assert f['members'][1]['comfort'] == pytest.approx(1 / 0.75, **ONE)
+    assert f['members'][1]['deflection'] == pytest.approx(1.0, **ONE)
+    assert f['members'][0]['comfort'] < 1 / 0.75
+    assert main(['pareto', str(front), 'ros2_ws/controllers/best-parallel.pareto.json',
+                 '--json']) == 0
+    listed = json.loads(capsys.readouterr().out)['fronts']
+    assert listed[0]['label'] == 'pair' and listed[0]['envelope'] == f['front']['envelope']
     assert sum(line.startswith('| WORST OF ALL') for line in lines) == 2
     assert sum(line.startswith('| fra-4 160 ') for line in lines) == 2
     assert lines[-1].startswith('envelope: best-parallel ') and '; zero FAIL' in lines[-1]
@@ -242,6 +275,10 @@ def test_cli_fidelity_of_a_single_run(capsys):
     (['--envelope', '--case', '2'], 'drop --case'),
     (['--envelope', '--fidelity', 'high', '--seed', '4'], 'drop --fidelity, --seed'),
     (['--seeds', '1,2'], '--seeds goes with --envelope'),
+    (['--front', 'f.pareto.json'], '--front and --front-label go with --envelope'),
+    (['--envelope', '--front', 'f.json'], '--front must end in .pareto.json'),
+    (['--envelope', '--front-label', 'x'], '--front-label names the front of --front'),
+    (['--envelope', '--front', '/proc/nope/f.pareto.json'], '--front'),
 ])
 def test_cli_refuses_bad_envelope_input(argv, message, capsys):
     from rail_core.cli import main

@@ -397,7 +397,7 @@ def _check_evaluate_args(args) -> None:
 
 
 def _specs_from_args(args, ctrl):
-    scenario = args.scenario or ctrl.provenance.get('tuned_for_scenario', 'parallel')
+    scenario = args.scenario or ctrl.scenario
     common = dict(seed=args.seed, length_m=args.length, scenario=scenario,
                   run_in_s=args.run_in, fidelity=args.fidelity)
     if args.payload:

@@ -6,12 +6,14 @@ table of ``rail evaluate`` (:mod:`rail_core.cli.cmd_control`); the numbers come 
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from rail_core.cli import CliError, checks
 from rail_core.control.controller_file import ControllerFileError, load_controller
 from rail_core.control.envelope import (CRITERIA, DESIGN_SEEDS, ENVELOPE, ENVELOPE_TARGETS,
                                         REPORT_SEEDS, WZ_COMFORT_POINTS, evaluate_envelope)
+from rail_core.control.envelope_tuning import comfort_score, non_dominated
 from rail_core.control.evaluation import KICK_GAINS
 from rail_core.control.sweep import Progress, SweepError
 from rail_core.report import format_table, print_json
@@ -48,6 +50,13 @@ def add_flags(p) -> None:
                         f"({','.join(map(str, DESIGN_SEEDS))}) or a comma-separated list of "
                         f"seeds and ranges (21-40); with more than 3 seeds the table adds the "
                         f"share of runs meeting each target")
+    p.add_argument('--front', default=None, metavar='FILE.pareto.json',
+                   help='--envelope: write the controllers\' Pareto front (worst comfort over '
+                        'its target against worst deflection ratio, each controller one '
+                        'point; one that failed a run or cycled after the kicks left out) '
+                        'as a pareto file that rail pareto draws beside the searches\' fronts')
+    p.add_argument('--front-label', default=None, metavar='TEXT',
+                   help='--front: the front\'s name in rail pareto (default: the file\'s)')
 
 
 def parse_seeds(text: str) -> tuple[list[int], str | None]:
@@ -91,6 +100,8 @@ def check_args(args) -> bool:
     if not args.envelope:
         if args.seeds is not None:
             raise CliError('--seeds goes with --envelope; a single run takes --seed')
+        if args.front is not None or args.front_label is not None:
+            raise CliError('--front and --front-label go with --envelope')
         args.seed = 1 if args.seed is None else args.seed
         args.fidelity = args.fidelity or 'default'
         return False
@@ -100,6 +111,12 @@ def check_args(args) -> bool:
                        f'every condition; drop {", ".join(given)} (--seeds LIST picks the '
                        f'track seeds)')
     args.seeds, args.seed_set = parse_seeds('report' if args.seeds is None else args.seeds)
+    if args.front_label is not None and args.front is None:
+        raise CliError('--front-label names the front of --front FILE.pareto.json')
+    if args.front is not None:
+        if not args.front.endswith('.pareto.json'):
+            raise CliError(f'--front must end in .pareto.json, got {Path(args.front).name!r}')
+        checks.output_file(args.front, '--front', ('.json',))
     return True
 
 
@@ -135,6 +152,8 @@ def run(args, executor) -> int:
         raise CliError(str(exc)) from None
     for r, path in zip(results, paths):
         r['controller_file'] = path
+    if args.front:
+        write_front(args.front, results, args.seeds, args.length, args.front_label)
     if args.json:
         print_json(dict(conditions=[c.name for c in ENVELOPE], seeds=args.seeds,
                         seed_set=args.seed_set, length_m=args.length,
@@ -142,6 +161,36 @@ def run(args, executor) -> int:
         return 0
     print_table(results, args.seeds, args.seed_set, args.length)
     return 0
+
+
+def write_front(path, results: list[dict], seeds, length_m: float,
+                label: str | None = None) -> dict:
+    """Write the Pareto front of envelope results (``results``: one per controller, as
+    :func:`~rail_core.control.envelope.evaluate_envelope` returns them) to ``path``, in the
+    format of ``rail tune --envelope``'s ``.pareto.json``: each controller one point
+    (:func:`~rail_core.control.envelope_tuning.comfort_score` of its worst, worst
+    deflection ratio), the non-dominated ones as the envelope's front.  A controller
+    with a failed run or a limit cycle after the kicks is listed with the reason and left
+    out of the front, as a search leaves such candidates out of its own."""
+    members = []
+    for r in results:
+        w = r['worst']
+        out = ('a run failed' if w['failed_runs'] else
+               'a limit cycle after the kicks' if (w['limit_cycle'] or 0) > 0 else None)
+        members.append(dict(controller=r.get('controller_file', r['label']), label=r['label'],
+                            comfort=None if w['failed_runs'] else comfort_score(w),
+                            deflection=w['deflection'], left_out=out))
+    front = non_dominated([(m['comfort'], m['deflection']) for m in members
+                           if m['left_out'] is None])
+    d = dict(label=label or Path(path).name.removesuffix('.pareto.json'),
+             controller=[m['controller'] for m in members],
+             seeds=list(seeds), length_m=length_m, members=members,
+             front=dict(points={}, envelope=[list(p) for p in front]))
+    tmp = Path(str(path) + '.tmp')
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    tmp.write_text(json.dumps(d, indent=1))
+    tmp.replace(path)
+    return d
 
 
 def _failing_text(row: dict) -> str:

@@ -238,6 +238,15 @@ class Controller:
                           Ec=self.anti_windup_at(speed_kmh))
 
     @property
+    def scenario(self) -> str:
+        """The suspension scenario the controller was made for: its provenance's
+        ``tuned_for_scenario`` (a tuned skyhook), else its design options' ``scenario`` (a
+        model-based design), else ``'parallel'``."""
+        prov = self.provenance
+        opts = prov.get('options') if isinstance(prov.get('options'), dict) else {}
+        return str(prov.get('tuned_for_scenario') or opts.get('scenario') or 'parallel')
+
+    @property
     def n_states(self) -> int:
         """Number of controller states ``nx``."""
         return self.Ac.shape[0]

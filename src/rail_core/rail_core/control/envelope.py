@@ -208,8 +208,8 @@ def evaluate_envelope(controllers, seeds: Sequence[int] = REPORT_SEEDS, *,
     executor : where the runs go (default: serially in this process).
     progress : advanced once per run.
     cache : the on-disk cache of :func:`evaluate`.
-    scenario : the vehicle scenario of every run; default: each controller's
-        ``tuned_for_scenario`` (else ``'parallel'``).
+    scenario : the vehicle scenario of every run; default: each controller's own
+        (:attr:`~rail_core.control.controller_file.Controller.scenario`).
     **common : further :class:`EvalSpec` fields for every run (``length_m``, ``noise`` ...);
         they must not be fields a condition sets.
 
@@ -237,7 +237,7 @@ def evaluate_envelope(controllers, seeds: Sequence[int] = REPORT_SEEDS, *,
     calls: list[Call] = []
     plan = []   # per controller: scenario, per condition: [(seed, call index)]
     for label, ctrl in labelled:
-        scen = scenario or ctrl.provenance.get('tuned_for_scenario', 'parallel')
+        scen = scenario or ctrl.scenario
         unique: dict[EvalSpec, int] = {}
         rows = []
         for cond in conditions:

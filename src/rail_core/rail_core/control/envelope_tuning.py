@@ -54,7 +54,8 @@ from rail_core.plotting import Curve, Panel, figure
 
 __all__ = ['condition_speed', 'schedule_speeds', 'conditions_at', 'PointResult',
            'EnvelopeTuneResult', 'tune_point', 'tune_envelope', 'pareto_front',
-           'comfort_score', 'following_skyhook_parameterisation', 'h2_parameterisation',
+           'comfort_score', 'non_dominated', 'following_skyhook_parameterisation',
+           'h2_parameterisation',
            'objective', 'FAMILIES', 'plot_pareto', 'start_gains']
 
 #: the controller families :func:`tune_envelope` tunes, and whether each is scheduled
@@ -386,7 +387,7 @@ def tune_envelope(*, family: str = 'skyhook', scenario: str = 'parallel',
     return EnvelopeTuneResult(ctrl, points, time.monotonic() - t0)
 
 
-def _front(pairs) -> list[tuple[float, float]]:
+def non_dominated(pairs) -> list[tuple[float, float]]:
     """The non-dominated (comfort, deflection) pairs, by increasing deflection."""
     front, best_c = [], math.inf
     for c, d in sorted(pairs, key=lambda p: (p[1], p[0])):
@@ -405,7 +406,7 @@ def pareto_front(points: Sequence[PointResult]) -> dict:
     bounds = set()
     for p in points:
         pairs = [(h[1], h[2]) for h in p.history if h is not None]
-        per[p.speed_kmh] = _front(pairs)
+        per[p.speed_kmh] = non_dominated(pairs)
         bounds.update(d for _, d in per[p.speed_kmh])
     env = []
     for b in sorted(bounds):
@@ -419,7 +420,7 @@ def pareto_front(points: Sequence[PointResult]) -> dict:
         else:
             env.append((worst_c, worst_d))
     return dict(points={('all' if v is None else f'{v:g}'): fr for v, fr in per.items()},
-                envelope=_front(env))
+                envelope=non_dominated(env))
 
 
 def plot_pareto(path, fronts: dict, title: str | None = None):
