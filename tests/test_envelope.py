@@ -251,6 +251,7 @@ def test_cli_envelope_json_and_table(tmp_path, capsys):
                  '--json']) == 0
     listed = json.loads(capsys.readouterr().out)['fronts']
     assert listed[0]['label'] == 'pair' and listed[0]['envelope'] == f['front']['envelope']
+    assert listed[0]['seeds'] == [1] and listed[1]['seeds'] is None     # a search's: design
     assert sum(line.startswith('| WORST OF ALL') for line in lines) == 2
     assert sum(line.startswith('| fra-4 160 ') for line in lines) == 2
     assert lines[-1].startswith('envelope: best-parallel ') and '; zero FAIL' in lines[-1]

@@ -105,27 +105,30 @@ def show_fronts(args) -> int:
         env = front['envelope']
         # the point nearest the targets (1, 1): the smallest of its larger coordinate
         near = min(env, key=lambda cd: (max(cd), cd[0])) if env else None
+        seeds = d.get('seeds')
         listed.append(dict(label=label, path=str(path), controller=d.get('controller'),
+                           seeds=seeds if isinstance(seeds, list) else None,
                            envelope=env, nearest=near,
                            meets_targets=bool(near is not None and max(near) <= 1.0)))
     if args.json:
         print_json(dict(fronts=listed, out=args.out))
     else:
-        rows = [[f['label'], len(f['envelope'])] +
+        rows = [[f['label'], ','.join(map(str, f['seeds'])) if f['seeds'] else 'design',
+                 len(f['envelope'])] +
                 (list(f['nearest']) if f['nearest'] else ['-', '-']) +
                 [min((c for c, _ in f['envelope']), default='-'),
                  min((dd for _, dd in f['envelope']), default='-'),
                  'yes' if f['meets_targets'] else 'no'] for f in listed]
-        print(format_table(['front', 'points', 'nearest: comfort / target',
+        print(format_table(['front', 'seeds', 'points', 'nearest: comfort / target',
                             'nearest: deflection ratio', 'best comfort / target',
                             'best deflection ratio', 'every target met'], rows,
                            floatfmt='.3f',
                            title='Pareto fronts over the envelope (worst comfort ratio / its '
-                                 'target, worst max-deflection ratio; design seeds of each '
-                                 'search; <= 1 meets)'))
-        print('nearest: the point of a front whose larger coordinate is smallest. The fronts '
-              "are what each search saw on its design seeds; our own vehicle model and "
-              "generated tracks, not the thesis's.")
+                                 'target, worst max-deflection ratio; <= 1 meets)'))
+        print('nearest: the point of a front whose larger coordinate is smallest. seeds: '
+              "'design' is what a search (rail tune --envelope) saw on its design seeds; a "
+              'front of rail evaluate --envelope --front names its seeds. Our own vehicle '
+              "model and generated tracks, not the thesis's.")
     if args.out:
         plot_pareto(args.out, fronts)
         if not args.json:

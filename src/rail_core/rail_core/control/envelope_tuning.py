@@ -460,7 +460,8 @@ def plot_pareto(path, fronts: dict, title: str | None = None):
                                                if len(fronts) > 1 else
                                                'per schedule point (or the one design)',
                     legend=dict(ncol=2, loc='upper right'), **labels)]
-    return figure(path, panels, ncols=2, title=title or 'Pareto fronts of the tuning searches '
-                  '(design seeds; below and left of (1, 1): every target met)',
+    return figure(path, panels, ncols=2, title=title or 'Pareto fronts (a search\'s on its '
+                  'design seeds, a front of rail evaluate --envelope on its own; below and '
+                  'left of (1, 1): every target met)',
                   footnote='Our own vehicle model (MBV1 extended) and generated tracks, not '
                            "the thesis's coach and measured track.")

@@ -84,7 +84,9 @@ def _scatter_shared(client, calls: list[Call]) -> dict:
             if not isinstance(a, _INLINE):
                 seen[id(a)] = a
                 count[id(a)] = count.get(id(a), 0) + 1
-    return {k: client.scatter(seen[k], hash=False) for k, n in count.items() if n > 1}
+    # on every worker: a worker lost mid-sweep does not take the only copy with it
+    return {k: client.scatter(seen[k], hash=False, broadcast=True)
+            for k, n in count.items() if n > 1}
 
 
 def _is_terminal(stream) -> bool:
