@@ -304,8 +304,9 @@ def _design_json(d, dt: float) -> dict:
 
 def _from_form(d: dict, rate_hz, where: str) -> dict:
     """``d`` with a design's ``observer_form`` replaced by its matrices and the form kept
-    under ``observer_form`` as an :class:`ObserverForm` (``d`` itself without one)."""
-    if 'observer_form' not in d:
+    under ``observer_form`` as an :class:`ObserverForm` (``d`` itself without one, or where
+    that is done already)."""
+    if 'observer_form' not in d or isinstance(d['observer_form'], ObserverForm):
         return d
     clash = [k for k in ('Ac', 'Bc', 'Cc', 'Dc', 'Ec') if k in d]
     if clash:
@@ -633,6 +634,11 @@ def load_controller(path: str | Path, design_model=None,
                                   f'{", ".join(map(str, READS_VERSIONS))})')
     if 'rate_hz' not in d:
         raise ControllerFileError(f'{where}: missing field(s) [\'rate_hz\']')
+    if isinstance(d.get('schedule'), list):
+        # each point's form computed once: the top-level design may be one of them
+        d = dict(d, schedule=[_from_form(p, d['rate_hz'], f'{where}: schedule point {i}')
+                              if isinstance(p, dict) else p
+                              for i, p in enumerate(d['schedule'])])
     top, here = _top_level_design(d, where)
     d = _from_form(top, d['rate_hz'], here)
     missing = [k for k in ('rate_hz', 'Ac', 'Bc', 'Cc', 'Dc', 'input_names', 'output_names')

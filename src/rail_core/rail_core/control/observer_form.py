@@ -23,8 +23,8 @@ forces ``force_scale u``.  The matrices hold ``(n + m)^2`` numbers, most of them
 ``Ad Ef``, which is dense though ``A`` is not: a vehicle model's ``A`` has a few nonzeros per
 row.  This form holds ``A, B, C`` sparse and the gains dense, about ``nnz(A) + n (p + m)``
 numbers (for the 314-state target LQG: 2 MB of matrices in a file against ~0.2 MB), and
-the file's reader computes the matrices from it (:meth:`ObserverForm.matrices`; one matrix
-exponential, ~0.1 s).  The design computes its own matrices with the same function, so a
+the file's reader computes the matrices from it (:meth:`ObserverForm.matrices`: one matrix
+exponential and a few products).  The design computes its own matrices with the same function, so a
 file's matrices are the design's, bit for bit on the same machine.
 """
 from __future__ import annotations
