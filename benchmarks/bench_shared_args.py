@@ -4,7 +4,7 @@ baseline, ``client.submit`` of each call as it is) against sent once to every wo
 same local cluster of two workers.
 
 The calls do almost nothing (the controller's state count), so what is timed is the
-transfer: for a 314-state schedule (``best-scenario1.json``, ~10 MB pickled) it is what an
+transfer: for a 300-400-state schedule (``best-scenario1.json``, ~10 MB pickled) it is what an
 envelope sweep of 45 runs per controller paid before any run started.
 
     .venv/bin/python benchmarks/bench_shared_args.py [--controller FILE] [--calls 45]

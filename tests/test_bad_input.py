@@ -381,7 +381,7 @@ ROWS = [
      r"schedule point '80' sets speed_kmh 120: a point is designed at its own speed"),
     ('design-schedule-default', ['design', '--method', 'skyhook', '--weights',
                                  '{d}/s_default.json', '--out', '{d}/c.json'],
-     r'default_kmh: a speed point must be a positive'),
+     r'default_kmh: the speed of the default design must be a positive'),
     ('design-schedule-shape', ['design', '--method', 'skyhook', '--weights',
                                '{d}/s_shape.json', '--out', '{d}/c.json'],
      r'skyhook schedule: .*\(80 km/h\): Ac has shape \(18, 18\), the controller.s is '

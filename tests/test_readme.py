@@ -24,7 +24,7 @@ LONG = {
                   '1.5 min each (tests/test_target_lqg.py runs it small)',
     'rail evaluate --envelope': '15 conditions x 3 seeds: about 1.5 min on two workers',
     'rail design --method target-lqg --weights ros2_ws/controllers/lqg-scenario1':
-        'five target-LQG designs of 314 states: about 8 min on two workers',
+        'five target-LQG designs of 381 states: about 15 min on two workers',
     'rail reduce --compare --model out/high.npz': 'every method at three orders on 300 states',
 }
 PLACEHOLDER = re.compile(r'\b[A-Z][A-Z_]*\.(mcap|mat|npz|csv|json|toml)\b|\[|\|')

@@ -62,6 +62,21 @@ def test_second_order_sections_delay_better_for_fewer_states():
     assert 10 < e_h / e_h2 < 24
 
 
+@pytest.mark.parametrize('section_m, within', [(0.7, True), (1.11, False)])
+def test_the_default_delay_line_is_converged_at_the_lowest_speed(section_m, within):
+    """At 80 km/h (the envelope's lowest speed) the wavelengths that the comfort at the
+    positions feels are shortest: the design model's passive Wz there, with the default
+    sections (0.7 m), is within 2 % of the model with sections half as long (the phase
+    error of an order-2 section falls like its length^4); with 1.11 m sections it is
+    not (10 % too high: the designs missed their predictions by 0.08-0.09 in Wz ratio)."""
+    def wz(section):
+        p = target_problem(dict(speed_kmh=80.0, pade_section_m=section))
+        return (100 * np.sqrt(p.passive_var[:len(ACC_CHANNELS)])) ** 0.3
+    assert check_target_options({})['pade_section_m'] == 0.7
+    err = np.max(np.abs(wz(section_m) / wz(0.35) - 1))
+    assert (err < 0.02) == within, err
+
+
 def test_the_alignment_filter_has_the_erri_alignment_spectrum():
     """|H(j w)|^2 / pi = S(w / v) / v for the alignment, as for the vertical profile."""
     v = 50.0
@@ -104,7 +119,7 @@ def test_each_lqg_is_optimal_for_its_own_multipliers():
     innovations are white), the LQ gain of multipliers lam minimises sum lam_i v_i against
     the gain of any other multipliers (the separation principle); and the dual value
     lam . v(lam) - 1 is at most the worst v - 1 (weak duality with sum lam = 1)."""
-    problem = target_problem(dict(speed_kmh=160.0, input_noise_n=0.0))
+    problem = target_problem(dict(speed_kmh=160.0, input_noise_n=0.0, curving_rms=0.0))
     n = problem.n_criteria
     rng = np.random.default_rng(5)
     lams = [np.full(n, 1.0 / n)] + [x / x.sum() for x in rng.uniform(0.2, 1.0, (2, n))]
@@ -159,7 +174,8 @@ def test_state_noise_speeds_up_the_filter_errors_it_hardly_sees(problem):
     ({'preview': 'yes'}, 'preview'), ({'vehicle': [1]}, 'vehicle'),
     ({'speed': 200}, 'unknown'), ({'speed_kmh': True}, 'speed_kmh'),
     ({'anti_windup': 'both'}, 'anti_windup'), ({'alignment': 'no'}, 'alignment'),
-    ({'state_noise': -0.01}, 'state_noise'), ({'state_noise': float('inf')}, 'state_noise')])
+    ({'state_noise': -0.01}, 'state_noise'), ({'state_noise': float('inf')}, 'state_noise'),
+    ({'curving_rms': -0.5}, 'curving_rms'), ({'curving_s': 0.0}, 'curving_s')])
 def test_bad_options_are_refused_by_name(bad, msg):
     with pytest.raises(ValueError, match=msg):
         check_target_options(bad)
@@ -168,6 +184,53 @@ def test_bad_options_are_refused_by_name(bad, msg):
 @pytest.fixture(scope='module')
 def design():
     return design_target_lqg(dict(speed_kmh=160.0, iterations=2))
+
+
+def _static_deflections(controller, speed_kmh: float) -> np.ndarray:
+    """Deflections (m) at the four positions per 1 m/s^2 of steady uncompensated lateral
+    acceleration, in closed loop with ``controller`` (None: open) on the full model with
+    the actuator lag at the controller's rate: the steady state of the sampled loop."""
+    from rail_core.control import evaluation as ev
+    from rail_core.control.controller_file import zero_controller
+    from rail_core.sim.simulation import closed_loop, discretize
+    c = controller or zero_controller()
+    plant = discretize(ev.active_plant(ev.EvalSpec(speed_kmh=speed_kmh, scenario='1',
+                                                   noise=None), c), c.dt)
+    cl = closed_loop(plant, c.as_statespace(), list(c.input_names))
+    j = cl.disturbance_index(['qs_lateral_acc'])[0]
+    io = cl.output_index([f'defl_{p}' for p in ('front_right', 'front_left', 'rear_right',
+                                                'rear_left')])
+    x = np.linalg.solve(np.eye(cl.n_states) - cl.A, cl.N[:, j])
+    return cl.C[io] @ x + cl.M[io, j]
+
+
+@pytest.fixture(scope='module')
+def curving_designs():
+    return {rms: design_target_lqg(dict(speed_kmh=80.0, scenario='1', iterations=2,
+                                        curving_rms=rms)) for rms in (0.0, 0.5)}
+
+
+def test_a_steady_curve_does_not_twist_the_body_with_the_curving_state(curving_designs):
+    """A steady curve's uncompensated lateral acceleration rolls the car body on its
+    secondary suspension, front and rear alike in the open loop.  With the curving state
+    (the default) the filter knows where a steady roll comes from, and the loop holds the
+    static deflection at every position below half the open loop's, front and rear alike;
+    without it the filter explains the roll by track and body states, and the loop holds
+    the front more than the rear, twisting the body (the full 80 km/h design in thesis
+    case 2: rear 1.88 times the passive deflection, front 0.18)."""
+    open_loop = _static_deflections(None, 80.0)
+    ref = np.abs(open_loop).max()
+    assert abs(open_loop[0] - open_loop[2]) < 1e-6 * ref            # front = rear
+    for rms, c in curving_designs.items():
+        assert c.provenance['design_model_states'] == (curving_designs[0.0].provenance[
+            'design_model_states'] + (1 if rms else 0))
+    with_state = _static_deflections(curving_designs[0.5], 80.0)
+    without = _static_deflections(curving_designs[0.0], 80.0)
+    assert np.abs(with_state).max() < 0.5 * ref, with_state / ref
+    assert abs(with_state[0] - with_state[2]) < 0.1 * ref, with_state / ref
+    print('static deflection over the open loop\'s: with', with_state / ref, 'without',
+          without / ref)
+    assert abs(without[0] - without[2]) > 0.1 * ref, without / ref
 
 
 def test_the_controller_reads_the_eight_measurements_and_holds_the_command(design):
@@ -289,7 +352,7 @@ def test_an_impossible_target_is_proven_out_of_reach_and_a_loose_one_is_met(caps
     bound of the worst criterion minus 1, stays below zero.  ``rail design`` says which."""
     from rail_core.cli import main as rail_main
     cert = dict(speed_kmh=120.0, iterations=2, input_noise_n=0.0, force_peak_factor=1.0,
-                rate_peak_factor=1.0)
+                rate_peak_factor=1.0, curving_rms=0.0)
     p = target_problem(dict(cert, deflection=0.3))
     assert p.dual_is_bound
     assert target_weights(p, iterations=1)['dual'] > 0
@@ -297,6 +360,7 @@ def test_an_impossible_target_is_proven_out_of_reach_and_a_loose_one_is_met(caps
                                                wz_comfort_points=0.99, deflection=2.0)), 2)
     assert loose['worst'] <= 1.0 and loose['dual'] <= loose['worst'] - 1.0 + 1e-9
     assert not target_problem(dict(speed_kmh=120.0)).dual_is_bound     # detuned filter
+    assert not target_problem(dict(cert, curving_rms=0.5)).dual_is_bound
     import tempfile
     with tempfile.TemporaryDirectory() as d:
         w = f'{d}/w.json'

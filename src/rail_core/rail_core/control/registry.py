@@ -77,6 +77,10 @@ _TARGET_LQG_OPTIONS = {
     'measurement_noise_scale': 'Kalman measurement noise factor',
     'state_noise': 'fictitious white noise intensity on every scaled state of the Kalman '
                    'filter, 1/s (faster error modes of the states it hardly sees; 0: none)',
+    'curving_rms': 'rms of the uncompensated lateral acceleration of curves in the Kalman '
+                   "filter's model, m/s^2 (a steady curve's roll is then not taken for "
+                   'track or body states; 0: none)',
+    'curving_s': "time constant of that acceleration in the filter's model, s",
     'anti_windup': "where a limit cuts the command: 'observer' (the filter predicts with the "
                    "force applied), 'model-recovery' (a copy of the plant driven by the cut "
                    "corrects the measurements) or 'none'",

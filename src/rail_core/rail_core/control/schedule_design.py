@@ -52,15 +52,13 @@ def is_schedule_recipe(options: Mapping) -> bool:
     return isinstance(options, Mapping) and 'schedule' in options
 
 
-def _speed(text, where: str) -> float:
+def _speed(text, where: str, what: str = 'a speed point') -> float:
     try:
         v = float(text)
     except (TypeError, ValueError):
-        raise ValueError(f'{where}: a speed point must be a number of km/h, got {text!r}') \
-            from None
+        raise ValueError(f'{where}: {what} must be a number of km/h, got {text!r}') from None
     if not (math.isfinite(v) and v > 0):
-        raise ValueError(f'{where}: a speed point must be a positive number of km/h, got '
-                         f'{text!r}')
+        raise ValueError(f'{where}: {what} must be a positive number of km/h, got {text!r}')
     return v
 
 
@@ -80,7 +78,7 @@ def schedule_recipe(method: str, options: Mapping) -> ScheduleRecipe:
     if default is not None:
         if isinstance(default, bool):
             raise ValueError(f'default_kmh must be a number of km/h, got {default!r}')
-        default = _speed(default, 'default_kmh')
+        default = _speed(default, 'default_kmh', 'the speed of the default design')
     out = {}
     for key, own in points.items():
         v = _speed(key, f'schedule point {key!r}')

@@ -78,21 +78,37 @@ PEAK_FACTOR = 3.0
 #: command held at its rate limit leaves the controller's own copy of the command behind
 RATE_PEAK_FACTOR = 6.0
 #: design options (``rail design --method target-lqg --weights``).  The delay line: second
-#: order Pade sections of 1.11 m of track (fewer states than first-order ones for the same
-#: phase error, see observer._pade_section); the Kalman filter's fictitious force noise of
+#: order Pade sections of 0.7 m of track (fewer states than first-order ones for the same
+#: phase error, see observer._pade_section).  The section sets the shortest wavelength the
+#: line delays right, whatever the speed; at the envelope's lowest speed the wavelengths
+#: the positions' comfort feels are short: with sections of 1.11 m the model's passive Wz
+#: at the positions is 10 % too high at 80 km/h, and the designs there missed their own
+#: predicted Wz ratio by 0.08-0.09 in the runs.  0.7 m sections are within 2 % of sections
+#: half as long (tests/test_target_lqg.py) for 66 more states than 1.11 m.  The Kalman
+#: filter's fictitious force noise of
 #: 300 N keeps the loop stable on the high-fidelity model and with full payload, which the
 #: exact-model filter does not.  ``state_noise`` (0: none) is a fictitious white noise of
 #: intensity q (1/s) on every state of the filter's model in the scaled coordinates, where
 #: each state's passive rms is 1: it bounds how long the filter trusts what it cannot see
 #: (the yaw and lateral states the vertical measurements hardly see keep error modes of
 #: seconds without it, which hold the forces at their limits after a large disturbance).
+#: ``curving_rms`` (m/s^2; 0: none) gives the filter's model the curves: the uncompensated
+#: lateral acceleration (the plant's ``qs_lateral_acc``) as a first-order process of that
+#: rms and time constant ``curving_s``.  It drives the filter's model only (it is in no
+#: predicted variance, and the criteria are those of the track irregularities); the
+#: feedback acts on its estimate as on any state it cannot change.  Without it the filter
+#: explains the steady roll of a curve by the track and body states it has: in thesis
+#: case 2 (R 300 m, 87 km/h) the 80 km/h design held -21 / +21 kN at the front and +14 /
+#: -14 kN at the rear and twisted the body (rear deflection 23.8 mm against the passive
+#: 7.8 mm, ratio 1.88); with it, 0.95 (report seed 11).
 TARGET_LQG_DEFAULTS = dict(speed_kmh=200.0, scenario='parallel', payload='empty',
                            spectrum='erri-high', wz_positions=0.75, wz_comfort_points=0.85,
                            deflection=1.0, force_limit_n=37e3, rate_limit_n_per_s=2e6,
                            force_peak_factor=PEAK_FACTOR, rate_peak_factor=RATE_PEAK_FACTOR,
-                           actuator_bandwidth_hz=20.0, pade_section_m=1.11, pade_order=2,
+                           actuator_bandwidth_hz=20.0, pade_section_m=0.7, pade_order=2,
                            preview=True, alignment=True, input_noise_n=300.0,
                            measurement_noise_scale=1.0, state_noise=0.0,
+                           curving_rms=0.5, curving_s=10.0,
                            vehicle={}, iterations=30, step=1.0, anti_windup='observer')
 #: how the design learns the force applied where a limit cuts its command
 #: (:mod:`rail_core.control.anti_windup`)
@@ -133,6 +149,10 @@ class TargetProblem:
     input_noise: float = 0.0
     measurement_noise_scale: float = 1.0
     state_noise: float = 0.0
+    #: the curving state (``curving_rms``): the last ``n_filter_only`` states, of unit rms,
+    #: first order of time constant ``filter_only_s``, driven in the filter's model only
+    n_filter_only: int = 0
+    filter_only_s: float = 1.0
 
     @property
     def n_criteria(self) -> int:
@@ -144,7 +164,7 @@ class TargetProblem:
         """Whether the dual is a bound: only with the Kalman filter of the true noises is
         each LQG optimal for its multipliers (a detuned filter gives a larger cost)."""
         return (self.input_noise == 0.0 and self.measurement_noise_scale == 1.0
-                and self.state_noise == 0.0)
+                and self.state_noise == 0.0 and self.n_filter_only == 0)
 
     @property
     def n_inputs(self) -> int:
@@ -171,7 +191,10 @@ def _vehicle_plant(scenario: str, opts: dict) -> NamedStateSpace:
         bandwidth_hz=float(opts['actuator_bandwidth_hz'])))
 
 
-def _plant(scenario: str, opts: dict) -> tuple[NamedStateSpace, np.ndarray, np.ndarray]:
+def _plant(scenario: str, opts: dict) -> tuple[NamedStateSpace, np.ndarray, np.ndarray,
+                                               np.ndarray]:
+    """The design model, its criteria rows, its measured rows, and the column by which the
+    uncompensated lateral acceleration (``qs_lateral_acc``) drives its states."""
     speed = float(opts['speed_kmh'])
     pl = _vehicle_plant(scenario, opts)
     keep = list(dict.fromkeys(list(MEASURED_OUTPUTS) + list(ACC_CHANNELS) +
@@ -188,12 +211,16 @@ def _plant(scenario: str, opts: dict) -> tuple[NamedStateSpace, np.ndarray, np.n
     aug = augment_with_disturbance_model(pl, dist, track_outputs=False)
     mw, Cz, _ = weighted_plant(aug, [(a, 'comfort', 1.0) for a in ACC_CHANNELS])
     Cd = mw.C[mw.output_index(list(DEFL_CHANNELS))]
-    return mw, np.vstack([Cz, Cd]), mw.C[mw.output_index(list(MEASURED_OUTPUTS))]
+    # the vehicle's states come first in the augmented and weighted models
+    qs = np.zeros(mw.n_states)
+    qs[:pl.n_states] = pl.N[:, pl.disturbance_index(['qs_lateral_acc'])[0]]
+    return mw, np.vstack([Cz, Cd]), mw.C[mw.output_index(list(MEASURED_OUTPUTS))], qs
 
 
 _POSITIVE = ('speed_kmh', 'wz_positions', 'wz_comfort_points', 'deflection', 'force_limit_n',
              'rate_limit_n_per_s', 'force_peak_factor', 'rate_peak_factor',
-             'actuator_bandwidth_hz', 'pade_section_m', 'measurement_noise_scale', 'step')
+             'actuator_bandwidth_hz', 'pade_section_m', 'measurement_noise_scale', 'step',
+             'curving_s')
 
 
 def check_target_options(options: dict | None) -> dict:
@@ -210,7 +237,7 @@ def check_target_options(options: dict | None) -> dict:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                 or v <= 0:
             raise ValueError(f'option {k} must be a positive number, got {v!r}')
-    for k in ('input_noise_n', 'state_noise'):
+    for k in ('input_noise_n', 'state_noise', 'curving_rms'):
         v = opts[k]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                 or v < 0:
@@ -258,10 +285,10 @@ def target_problem(options: dict | None = None, rate_hz: float = 1000.0) -> Targ
     original passive vehicle on the same track model (as in the evaluation)."""
     import scipy.linalg as sla
     opts = check_target_options(options)
-    passive, Czp, _ = _plant('passive', opts)
+    passive, Czp, _, _ = _plant('passive', opts)
     P = sla.solve_continuous_lyapunov(passive.A, -passive.N @ passive.N.T)
     var_p = np.einsum('ij,jk,ik->i', Czp, P, Czp)
-    mw, Cz, Cm = _plant(str(opts['scenario']), opts)
+    mw, Cz, Cm, qs = _plant(str(opts['scenario']), opts)
     noise = SensorNoise()
     V = np.diag([noise.std_of(m) ** 2 / rate_hz for m in MEASURED_OUTPUTS])
     f_rms = float(opts['force_limit_n']) / float(opts['force_peak_factor'])
@@ -270,12 +297,31 @@ def target_problem(options: dict | None = None, rate_hz: float = 1000.0) -> Targ
     P = sla.solve_continuous_lyapunov(mw.A, -(mw.N @ mw.N.T + Bf @ Bf.T))
     S = np.sqrt(np.clip(np.diag(P), 0.0, None))
     S = np.where(S > 0, S, 1.0)
-    return TargetProblem(mw.A / S[:, None] * S[None, :], Bf / S[:, None],
-                         mw.N / S[:, None], Cz * S[None, :], Cm * S[None, :], V,
-                         target_scale(opts, var_p), var_p, f_rms, r_rms,
+    A, B, N = mw.A / S[:, None] * S[None, :], Bf / S[:, None], mw.N / S[:, None]
+    Cz, Cm = Cz * S[None, :], Cm * S[None, :]
+    n_extra = 0
+    if float(opts['curving_rms']) > 0:
+        A, B, N, Cz, Cm, S = _with_filter_state(A, B, N, Cz, Cm, S,
+                                                qs * float(opts['curving_rms']) / S,
+                                                float(opts['curving_s']))
+        n_extra = 1
+    return TargetProblem(A, B, N, Cz, Cm, V, target_scale(opts, var_p), var_p, f_rms, r_rms,
                          ACC_CHANNELS + DEFL_CHANNELS + ('force', 'force_rate'), S,
                          float(opts['input_noise_n']), float(opts['measurement_noise_scale']),
-                         float(opts['state_noise']))
+                         float(opts['state_noise']), n_extra, float(opts['curving_s']))
+
+
+def _with_filter_state(A, B, N, Cz, Cm, S, column: np.ndarray, tau: float):
+    """The scaled model with one more state ``c`` of unit rms, ``c' = -c / tau`` (+ its
+    white noise, the Kalman filter's alone: :func:`_noise_factor`), which drives the
+    others through ``column``; no criterion and no measurement reads it directly, and
+    its scale is 1."""
+    n = A.shape[0]
+    A = np.block([[A, column[:, None]], [np.zeros((1, n)), -np.ones((1, 1)) / tau]])
+    return (A, np.vstack([B, np.zeros((1, B.shape[1]))]),
+            np.vstack([N, np.zeros((1, N.shape[1]))]),
+            np.hstack([Cz, np.zeros((Cz.shape[0], 1))]),
+            np.hstack([Cm, np.zeros((Cm.shape[0], 1))]), np.concatenate([S, [1.0]]))
 
 
 def _augmented(p: TargetProblem):
@@ -408,8 +454,13 @@ def _discrete_controller(p: TargetProblem, lam: np.ndarray, rate_hz: float, prov
 
 def _noise_factor(p: TargetProblem) -> np.ndarray:
     """``G`` with ``G G' = `` :attr:`TargetProblem.kalman_noise`: the track's white noise,
-    the fictitious force noise and, with ``state_noise`` q > 0, ``sqrt(q) I``."""
+    the fictitious force noise, the filter-only states' noise (``sqrt(2 / tau)`` on each,
+    of unit rms) and, with ``state_noise`` q > 0, ``sqrt(q) I``."""
     G = [p.N, p.B * (p.input_noise / p.force_rms)]
+    if p.n_filter_only:
+        E = np.zeros((p.A.shape[0], p.n_filter_only))
+        E[-p.n_filter_only:] = math.sqrt(2.0 / p.filter_only_s) * np.eye(p.n_filter_only)
+        G.append(E)
     if p.state_noise > 0:
         G.append(math.sqrt(p.state_noise) * np.eye(p.A.shape[0]))
     return np.hstack(G)
@@ -489,6 +540,7 @@ def _controller(p: TargetProblem, opts: dict, lam: np.ndarray, rate_hz: float,
 #: what a deflection floor search sets: the dual is a bound only with the Kalman filter of
 #: the true noises, and the limits themselves bound the rms force and rate
 CERTIFICATE_OPTIONS = dict(input_noise_n=0.0, measurement_noise_scale=1.0, state_noise=0.0,
+                           curving_rms=0.0,
                            force_peak_factor=1.0, rate_peak_factor=1.0)
 
 

@@ -47,8 +47,8 @@ __all__ = ['disturbance_names', 'disturbance_units', 'wheelset_inputs', 'run_inp
 #: slowest mode of the default passive vehicle (1.96 s, the 0.61 Hz car-body lower sway),
 #: so the start-up transient has decayed by e^-3 in amplitude (e^-6 in the energy the ride
 #: index sums).  The shipped controllers' slowest closed-loop modes at 200 km/h
-#: (eigenvalues of the discrete closed loops, tests/test_run_in.py's helper): 1.59 s
-#: (best-scenario1, 0.66 Hz), 1.51 s (skyhook-scenario1), 1.98 s (skyhook-robust), 2.76 s
+#: (eigenvalues of the discrete closed loops, tests/test_run_in.py's helper): 1.43 s
+#: (best-scenario1, 0.08 Hz), 1.51 s (skyhook-scenario1), 1.98 s (skyhook-robust), 2.76 s
 #: (skyhook-allspeeds: e^-2.2) and 3.74 s (best-parallel, its track-following high-pass
 #: at 200 km/h, non-oscillating: e^-1.6).
 RUN_IN_S = 6.0
