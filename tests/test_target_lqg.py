@@ -217,7 +217,8 @@ def test_a_steady_curve_does_not_twist_the_body_with_the_curving_state(curving_d
     static deflection at every position below half the open loop's, front and rear alike;
     without it the filter explains the roll by track and body states, and the loop holds
     the front more than the rear, twisting the body (the full 80 km/h design in thesis
-    case 2: rear 1.88 times the passive deflection, front 0.18)."""
+    case 2: mean deflection 1.4 mm at the front and 23.8 mm at the rear, against the
+    passive 7.8 mm at both)."""
     open_loop = _static_deflections(None, 80.0)
     ref = np.abs(open_loop).max()
     assert abs(open_loop[0] - open_loop[2]) < 1e-6 * ref            # front = rear

@@ -100,7 +100,7 @@ RATE_PEAK_FACTOR = 6.0
 #: explains the steady roll of a curve by the track and body states it has: in thesis
 #: case 2 (R 300 m, 87 km/h) the 80 km/h design held -21 / +21 kN at the front and +14 /
 #: -14 kN at the rear and twisted the body (rear deflection 23.8 mm against the passive
-#: 7.8 mm, ratio 1.88); with it, 0.95 (report seed 11).
+#: 7.8 mm, max-deflection ratio 1.88); with it, 0.95 (report seed 11).
 TARGET_LQG_DEFAULTS = dict(speed_kmh=200.0, scenario='parallel', payload='empty',
                            spectrum='erri-high', wz_positions=0.75, wz_comfort_points=0.85,
                            deflection=1.0, force_limit_n=37e3, rate_limit_n_per_s=2e6,
