@@ -275,8 +275,8 @@ def test_the_discrete_controller_does_what_the_continuous_design_predicts(design
     dt, T = 1e-3, 200.0
     n = int(T / dt)
     rng = np.random.default_rng(11)
-    passive, _, _ = _plant('passive', opts)
-    active, _, _ = _plant('parallel', opts)
+    passive, _, _, _ = _plant('passive', opts)
+    active, _, _, _ = _plant('parallel', opts)
     xi = rng.normal(size=(n, passive.n_disturbances)) / math.sqrt(dt)
     outs = list(ACC_CHANNELS)
     yp = simulate(discretize(passive, dt), w=xi, outputs=outs).y
