@@ -80,12 +80,10 @@ RATE_PEAK_FACTOR = 6.0
 #: design options (``rail design --method target-lqg --weights``).  The delay line: second
 #: order Pade sections of 0.7 m of track (fewer states than first-order ones for the same
 #: phase error, see observer._pade_section).  The section sets the shortest wavelength the
-#: line delays right, whatever the speed; at the envelope's lowest speed the wavelengths
-#: the positions' comfort feels are short: with sections of 1.11 m the model's passive Wz
-#: at the positions is 10 % too high at 80 km/h, and the designs there missed their own
-#: predicted Wz ratio by 0.08-0.09 in the runs.  0.7 m sections are within 2 % of sections
-#: half as long (tests/test_target_lqg.py) for 66 more states than 1.11 m.  The Kalman
-#: filter's fictitious force noise of
+#: line delays right, whatever the speed, and at the envelope's lowest speed the
+#: wavelengths the positions' comfort feels are short: 0.7 m sections are within 2 % of
+#: sections half as long at 80 km/h, longer ones are not (tests/test_target_lqg.py).  The
+#: Kalman filter's fictitious force noise of
 #: 300 N keeps the loop stable on the high-fidelity model and with full payload, which the
 #: exact-model filter does not.  ``state_noise`` (0: none) is a fictitious white noise of
 #: intensity q (1/s) on every state of the filter's model in the scaled coordinates, where
@@ -97,10 +95,8 @@ RATE_PEAK_FACTOR = 6.0
 #: rms and time constant ``curving_s``.  It drives the filter's model only (it is in no
 #: predicted variance, and the criteria are those of the track irregularities); the
 #: feedback acts on its estimate as on any state it cannot change.  Without it the filter
-#: explains the steady roll of a curve by the track and body states it has: in thesis
-#: case 2 (R 300 m, 87 km/h) the 80 km/h design held -21 / +21 kN at the front and +14 /
-#: -14 kN at the rear and twisted the body (rear deflection 23.8 mm against the passive
-#: 7.8 mm, max-deflection ratio 1.88); with it, 0.95 (report seed 11).
+#: explains the steady roll of a curve by the track and body states it has, and the loop
+#: twists the car body (tests/test_target_lqg.py; the figures are in the README).
 TARGET_LQG_DEFAULTS = dict(speed_kmh=200.0, scenario='parallel', payload='empty',
                            spectrum='erri-high', wz_positions=0.75, wz_comfort_points=0.85,
                            deflection=1.0, force_limit_n=37e3, rate_limit_n_per_s=2e6,
